@@ -1,0 +1,104 @@
+//! Command-line definitions (clap) for every subcommand of CONVENTIONS.md.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// Estimate road profiles and tyre normal forces from body sensors.
+#[derive(Debug, Parser)]
+#[command(name = "roadsense", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Synthesise an ISO 8608 road (two tracks) and write it as CSV plus its JSON sidecar.
+    #[command(after_help = "Example:\n  roadsense road --class C --length-m 1000 --dx-m 0.05 --seed 7 --out road.csv")]
+    Road(RoadArgs),
+    /// Evaluate the MF 5.2 tyre model at one operating point (not built yet).
+    #[command(after_help = "Example:\n  roadsense tire --tir tires/sedan.tir --fz-n 6000 --kappa 0.05 --alpha-rad 0")]
+    Tire(PendingArgs),
+    /// Drive the car over a road and write every signal (run CSV + JSON sidecar).
+    #[command(after_help = "Example:\n  roadsense simulate --config configs/sim/c60.json --out runs/c60.csv")]
+    Simulate(SimulateArgs),
+    /// Generate a labelled dataset of sensor windows from the plant (not built yet).
+    #[command(after_help = "Example:\n  roadsense dataset --config configs/data/paper.json --out datasets/paper")]
+    Dataset(PendingArgs),
+    /// Train the LSTM estimator from a JSON config (not built yet).
+    #[command(after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]")]
+    Train(PendingArgs),
+    /// Run an estimator (lstm or dkf-ui) over a run CSV (not built yet).
+    #[command(after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv")]
+    Infer(PendingArgs),
+    /// Evaluate estimators side by side and write the paper's tables (not built yet).
+    #[command(after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6")]
+    Eval(PendingArgs),
+    /// Random hyper-parameter search over the paper's Table 5 ranges (not built yet).
+    #[command(after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5")]
+    Search(PendingArgs),
+    /// Export a checkpoint's weights as safetensors in PyTorch's LSTM layout (not built yet).
+    #[command(after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors")]
+    Export(PendingArgs),
+    /// Reproduce the paper's Table 6 and robustness studies (not built yet).
+    #[command(after_help = "Example:\n  roadsense reproduce --out reports/paper")]
+    Reproduce(PendingArgs),
+    /// Measure performance and write BENCHMARKS.md (not built yet).
+    #[command(after_help = "Example:\n  roadsense bench --out BENCHMARKS.md")]
+    Bench(PendingArgs),
+}
+
+/// Arguments of a command that is not built yet: accepted and ignored, so that `--help`
+/// works and a call says plainly that the command does not exist yet.
+#[derive(Debug, Args)]
+pub struct PendingArgs {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    pub rest: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct RoadArgs {
+    /// ISO 8608 class, A to H.
+    #[arg(long, default_value = "C")]
+    pub class: String,
+    /// Length of the road, m.
+    #[arg(long = "length-m", default_value_t = 1000.0)]
+    pub length_m: f64,
+    /// Sample spacing, m.
+    #[arg(long = "dx-m", default_value_t = 0.05)]
+    pub dx_m: f64,
+    /// Coherence of the right track with the left, 0 (independent) to 1.
+    #[arg(long = "track-coherence", default_value_t = 0.0)]
+    pub track_coherence: f64,
+    /// Waviness w of the ISO spectrum.
+    #[arg(long, default_value_t = 2.0)]
+    pub waviness: f64,
+    /// Seed of the random phases.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output CSV; the sidecar goes beside it with extension .json.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Simulation config (or a run's JSON sidecar, to make that run again).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Drive over this road CSV (x_m,z_left_m,z_right_m) instead of synthesising one.
+    #[arg(long)]
+    pub road: Option<PathBuf>,
+    /// Plant making the ground truth: linear or nonlinear.
+    #[arg(long, value_parser = ["linear", "nonlinear"])]
+    pub plant: Option<String>,
+    /// Sensor noise: none, case1 or case2.
+    #[arg(long, value_parser = ["none", "case1", "case2"])]
+    pub noise: Option<String>,
+    /// Seed of the road and the noise (overrides the config).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output CSV; the sidecar goes beside it with extension .json.
+    #[arg(long)]
+    pub out: PathBuf,
+}

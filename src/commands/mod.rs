@@ -1,0 +1,29 @@
+//! One module per subcommand: read the config, call the library, write files.
+
+mod road;
+mod simulate;
+
+use crate::cli::Command;
+use std::process::ExitCode;
+
+/// Run one subcommand.
+pub fn run(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
+        Command::Road(args) => road::run(args),
+        Command::Simulate(args) => simulate::run(args),
+        Command::Tire(_) => not_built("tire", 3),
+        Command::Dataset(_) => not_built("dataset", 4),
+        Command::Train(_) => not_built("train", 5),
+        Command::Export(_) => not_built("export", 5),
+        Command::Bench(_) => not_built("bench", 6),
+        Command::Infer(_) => not_built("infer", 5),
+        Command::Eval(_) => not_built("eval", 8),
+        Command::Reproduce(_) => not_built("reproduce", 8),
+        Command::Search(_) => not_built("search", 9),
+    }
+}
+
+fn not_built(name: &str, issue: u32) -> anyhow::Result<ExitCode> {
+    eprintln!("roadsense: `{name}` is not built yet (issue {issue}); nothing was done");
+    Ok(ExitCode::from(2))
+}

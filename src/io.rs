@@ -1,0 +1,220 @@
+//! Column tables and files: CSV with named columns, atomic writes, JSON reading.
+
+use crate::error::{Error, Result};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A table of named f64 columns of equal length, the in-memory form of a run or road CSV.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Table {
+    names: Vec<String>,
+    columns: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// An empty table.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Append a column. Panics only on a programming error (duplicate name or wrong length).
+    pub fn push(&mut self, name: impl Into<String>, values: Vec<f64>) {
+        let name = name.into();
+        assert!(self.index_of(&name).is_none(), "duplicate column {name}");
+        if let Some(first) = self.columns.first() {
+            assert_eq!(first.len(), values.len(), "column {name} has the wrong length");
+        }
+        self.names.push(name);
+        self.columns.push(values);
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.columns.first().map_or(0, Vec::len)
+    }
+
+    /// Column names in order.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    fn index_of(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// The column called `name`, if present.
+    pub fn get(&self, name: &str) -> Option<&[f64]> {
+        self.index_of(name).map(|i| self.columns[i].as_slice())
+    }
+
+    /// The column called `name`, or an error naming `source` (usually the file).
+    pub fn column(&self, name: &str, source: &str) -> Result<&[f64]> {
+        self.get(name).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{source}: missing column `{name}` (has: {})",
+                self.names.join(", ")
+            ))
+        })
+    }
+
+    /// Write as CSV (header, then rows; numbers in Rust's shortest round-trip form).
+    pub fn to_csv_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.rows() * self.names.len() * 20 + 64);
+        out.extend_from_slice(self.names.join(",").as_bytes());
+        out.push(b'\n');
+        let mut buffer = ryu_like::Buffer::default();
+        for row in 0..self.rows() {
+            for (j, col) in self.columns.iter().enumerate() {
+                if j > 0 {
+                    out.push(b',');
+                }
+                out.extend_from_slice(buffer.format(col[row]).as_bytes());
+            }
+            out.push(b'\n');
+        }
+        out
+    }
+
+    /// Read a CSV with a header row; every cell must be a finite number.
+    pub fn read_csv(path: &Path) -> Result<Table> {
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut reader = csv::ReaderBuilder::new().has_headers(true).from_reader(file);
+        let headers = reader
+            .headers()
+            .map_err(|e| Error::line(path, 1, format!("cannot read the header: {e}")))?
+            .clone();
+        let names: Vec<String> = headers.iter().map(|h| h.trim().to_string()).collect();
+        if names.is_empty() || names.iter().any(String::is_empty) {
+            return Err(Error::line(path, 1, "the header has an empty column name"));
+        }
+        for (i, name) in names.iter().enumerate() {
+            if names[..i].contains(name) {
+                return Err(Error::line(path, 1, format!("column `{name}` appears twice")));
+            }
+        }
+        let mut columns = vec![Vec::new(); names.len()];
+        for (row, record) in reader.records().enumerate() {
+            let line = row + 2;
+            let record = record.map_err(|e| Error::line(path, line, e.to_string()))?;
+            if record.len() != names.len() {
+                return Err(Error::line(
+                    path,
+                    line,
+                    format!("{} fields, the header has {}", record.len(), names.len()),
+                ));
+            }
+            for (j, cell) in record.iter().enumerate() {
+                let value: f64 = cell.trim().parse().map_err(|_| {
+                    Error::line(path, line, format!("column `{}`: `{cell}` is not a number", names[j]))
+                })?;
+                if !value.is_finite() {
+                    return Err(Error::line(
+                        path,
+                        line,
+                        format!("column `{}`: value {cell} is not finite", names[j]),
+                    ));
+                }
+                columns[j].push(value);
+            }
+        }
+        Ok(Table { names, columns })
+    }
+}
+
+/// Shortest round-trip formatting of f64 without extra dependencies.
+mod ryu_like {
+    use std::fmt::Write;
+
+    #[derive(Default)]
+    pub struct Buffer(String);
+
+    impl Buffer {
+        pub fn format(&mut self, value: f64) -> &str {
+            self.0.clear();
+            // `{}` on f64 prints the shortest string that parses back to the same value.
+            let _ = write!(self.0, "{value}");
+            &self.0
+        }
+    }
+}
+
+/// Write `bytes` to `path` atomically: a temporary file in the same folder, then rename.
+/// A killed job leaves either the old file or the new one, never half of one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| Error::Invalid(format!("{}: not a file path", path.display())))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}",
+        file_name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::io(path, e));
+    }
+    Ok(())
+}
+
+/// Read a JSON file into `T`; serde's message (with line and column) names the file.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    parse_json(&text, path)
+}
+
+/// Parse JSON text that came from `path` (used in messages).
+pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T> {
+    serde_json::from_str(text).map_err(|e| {
+        Error::line(path, e.line(), format!("column {}: {}", e.column(), e))
+    })
+}
+
+/// Serialise `value` as pretty JSON with a trailing newline.
+pub fn to_json_bytes<T: serde::Serialize>(value: &T) -> Vec<u8> {
+    let mut bytes = serde_json::to_vec_pretty(value).expect("serialising plain data cannot fail");
+    bytes.push(b'\n');
+    bytes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_round_trip_is_exact() {
+        let mut t = Table::new();
+        t.push("t_s", vec![0.0, 0.001, 1.0 / 3.0]);
+        t.push("z_m", vec![-1e-300, 12345.678, f64::MIN_POSITIVE]);
+        let dir = std::env::temp_dir().join(format!("rs-io-{}", std::process::id()));
+        let path = dir.join("t.csv");
+        write_atomic(&path, &t.to_csv_bytes()).unwrap();
+        let back = Table::read_csv(&path).unwrap();
+        assert_eq!(back, t);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn bad_cells_name_the_line_and_column() {
+        let dir = std::env::temp_dir().join(format!("rs-io-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.csv");
+        std::fs::write(&path, "a,b\n1,2\n3,NaN\n").unwrap();
+        let err = Table::read_csv(&path).unwrap_err().to_string();
+        assert!(err.contains("line 3") && err.contains("`b`"), "{err}");
+        std::fs::write(&path, "a,b\n1,2\n3,x\n").unwrap();
+        let err = Table::read_csv(&path).unwrap_err().to_string();
+        assert!(err.contains("line 3") && err.contains("not a number"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,362 @@
+//! A two-track road profile, how it is made from a [`RoadConfig`], and its CSV file.
+
+use super::iso8608::{self, Band, IsoSpectrum, RoadClass};
+use crate::error::{Error, Result};
+use crate::io::Table;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Left or right wheel track.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Track {
+    Left,
+    Right,
+}
+
+/// A road: heights of the left and right tracks on an even grid starting at `x0_m`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RoadProfile {
+    /// Position of the first sample, m.
+    pub x0_m: f64,
+    /// Spacing of the samples, m.
+    pub dx_m: f64,
+    /// Left-track heights, m (positive up).
+    pub left_m: Vec<f64>,
+    /// Right-track heights, m.
+    pub right_m: Vec<f64>,
+}
+
+/// One stretch of a (possibly non-stationary) road with its own ISO class.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoadSegment {
+    /// ISO 8608 class `A`..`H`.
+    pub class: RoadClass,
+    /// Length of the stretch, m. Omitted on the last segment: it runs to the end of the road.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub length_m: Option<f64>,
+}
+
+fn default_segments() -> Vec<RoadSegment> {
+    vec![RoadSegment { class: RoadClass::C, length_m: None }]
+}
+fn default_dx_m() -> f64 {
+    0.05
+}
+fn default_waviness() -> f64 {
+    2.0
+}
+fn default_band_min_cpm() -> f64 {
+    0.011
+}
+fn default_band_max_cpm() -> f64 {
+    2.83
+}
+fn default_transition_m() -> f64 {
+    2.0
+}
+
+/// How to synthesise a road (the `road` object of a simulation config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoadConfig {
+    /// Stretches in driving order; default one class-C stretch.
+    #[serde(default = "default_segments")]
+    pub segments: Vec<RoadSegment>,
+    /// Sample spacing, m; default 0.05.
+    #[serde(default = "default_dx_m")]
+    pub dx_m: f64,
+    /// ISO 8608 waviness w (dimensionless); default 2.
+    #[serde(default = "default_waviness")]
+    pub waviness: f64,
+    /// Lowest spatial frequency synthesised, cycle/m; default 0.011.
+    #[serde(default = "default_band_min_cpm")]
+    pub band_min_cpm: f64,
+    /// Highest spatial frequency synthesised, cycle/m; default 2.83.
+    #[serde(default = "default_band_max_cpm")]
+    pub band_max_cpm: f64,
+    /// Coherence of the right track with the left (0 independent, 1 identical), same at
+    /// every frequency (dimensionless); default 0.
+    #[serde(default)]
+    pub track_coherence: f64,
+    /// Length over which the roughness blends from one segment's class to the next, m;
+    /// default 2. The profile itself is continuous: only its amplitude scale changes.
+    #[serde(default = "default_transition_m")]
+    pub transition_m: f64,
+}
+
+impl Default for RoadConfig {
+    fn default() -> Self {
+        RoadConfig {
+            segments: default_segments(),
+            dx_m: default_dx_m(),
+            waviness: default_waviness(),
+            band_min_cpm: default_band_min_cpm(),
+            band_max_cpm: default_band_max_cpm(),
+            track_coherence: 0.0,
+            transition_m: default_transition_m(),
+        }
+    }
+}
+
+impl RoadConfig {
+    /// A stationary road of one class with the defaults.
+    pub fn stationary(class: RoadClass) -> Self {
+        RoadConfig {
+            segments: vec![RoadSegment { class, length_m: None }],
+            ..RoadConfig::default()
+        }
+    }
+
+    /// Check every field; `place` prefixes messages (e.g. `configs/sim/c60.json: road`).
+    pub fn validate(&self, place: &str) -> Result<()> {
+        let field = |name: &str, msg: String| Error::field(format!("{place}.{name}"), msg);
+        if !(self.dx_m.is_finite() && self.dx_m > 0.0) {
+            return Err(field("dx_m", format!("must be a positive length, got {}", self.dx_m)));
+        }
+        if !(self.waviness.is_finite() && self.waviness > 0.0) {
+            return Err(field("waviness", format!("must be positive, got {}", self.waviness)));
+        }
+        if !(self.band_min_cpm.is_finite() && self.band_min_cpm > 0.0) {
+            return Err(field("band_min_cpm", format!("must be positive, got {}", self.band_min_cpm)));
+        }
+        if !(self.band_max_cpm.is_finite() && self.band_max_cpm > self.band_min_cpm) {
+            return Err(field(
+                "band_max_cpm",
+                format!("must exceed band_min_cpm = {}, got {}", self.band_min_cpm, self.band_max_cpm),
+            ));
+        }
+        if self.band_max_cpm >= 0.5 / self.dx_m {
+            return Err(field(
+                "dx_m",
+                format!(
+                    "{} m is too coarse for band_max_cpm = {} (needs dx_m < {})",
+                    self.dx_m,
+                    self.band_max_cpm,
+                    0.5 / self.band_max_cpm
+                ),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.track_coherence) {
+            return Err(field("track_coherence", format!("must lie in [0, 1], got {}", self.track_coherence)));
+        }
+        if !(self.transition_m.is_finite() && self.transition_m >= 0.0) {
+            return Err(field("transition_m", format!("must be ≥ 0, got {}", self.transition_m)));
+        }
+        if self.segments.is_empty() {
+            return Err(field("segments", "needs at least one segment".into()));
+        }
+        for (i, seg) in self.segments.iter().enumerate() {
+            let last = i + 1 == self.segments.len();
+            match seg.length_m {
+                Some(l) if !(l.is_finite() && l > 0.0) => {
+                    return Err(field(&format!("segments[{i}].length_m"), format!("must be positive, got {l}")));
+                }
+                None if !last => {
+                    return Err(field(
+                        &format!("segments[{i}].length_m"),
+                        "is required on every segment but the last".into(),
+                    ));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Synthesise `length_m` of road from x = 0 with the seeded generator.
+    /// Left and right tracks use independent phase streams of the same seed.
+    pub fn synthesize(&self, length_m: f64, seed: u64) -> Result<RoadProfile> {
+        if !(length_m.is_finite() && length_m > 0.0) {
+            return Err(Error::Invalid(format!("road length must be positive, got {length_m} m")));
+        }
+        let count = (length_m / self.dx_m).ceil() as usize + 1;
+        let unit = IsoSpectrum { gd_n0_m3: 1.0, waviness: self.waviness };
+        let band = Band { min_cpm: self.band_min_cpm, max_cpm: self.band_max_cpm };
+        let mut rng_left = ChaCha8Rng::seed_from_u64(seed);
+        rng_left.set_stream(1);
+        let mut rng_right = ChaCha8Rng::seed_from_u64(seed);
+        rng_right.set_stream(2);
+        let left_unit = iso8608::synthesize(unit, band, self.dx_m, count, &mut rng_left)?;
+        let independent = iso8608::synthesize(unit, band, self.dx_m, count, &mut rng_right)?;
+        let c = self.track_coherence;
+        let s = (1.0 - c * c).sqrt();
+        let mut left_m = Vec::with_capacity(count);
+        let mut right_m = Vec::with_capacity(count);
+        for i in 0..count {
+            let x = i as f64 * self.dx_m;
+            let scale = self.amplitude_scale(x);
+            left_m.push(scale * left_unit[i]);
+            right_m.push(scale * (c * left_unit[i] + s * independent[i]));
+        }
+        Ok(RoadProfile { x0_m: 0.0, dx_m: self.dx_m, left_m, right_m })
+    }
+
+    /// sqrt(Gd(n0)) at distance `x_m`, blended with a raised cosine across segment joins.
+    fn amplitude_scale(&self, x_m: f64) -> f64 {
+        let amp = |seg: &RoadSegment| seg.class.gd_n0_m3().sqrt();
+        let mut boundary = 0.0;
+        let mut scale = amp(&self.segments[0]);
+        for pair in self.segments.windows(2) {
+            boundary += pair[0].length_m.unwrap_or(f64::INFINITY);
+            let half = 0.5 * self.transition_m;
+            let (a, b) = (amp(&pair[0]), amp(&pair[1]));
+            if x_m >= boundary + half {
+                scale = b;
+            } else if x_m > boundary - half && half > 0.0 {
+                let u = (x_m - (boundary - half)) / self.transition_m;
+                let w = 0.5 - 0.5 * (std::f64::consts::PI * u).cos();
+                return a + (b - a) * w;
+            } else {
+                return scale;
+            }
+        }
+        scale
+    }
+}
+
+impl RoadProfile {
+    /// Number of samples per track.
+    pub fn len(&self) -> usize {
+        self.left_m.len()
+    }
+
+    /// True when the profile has no samples.
+    pub fn is_empty(&self) -> bool {
+        self.left_m.is_empty()
+    }
+
+    /// Position of the last sample, m.
+    pub fn x_end_m(&self) -> f64 {
+        self.x0_m + (self.len().saturating_sub(1)) as f64 * self.dx_m
+    }
+
+    /// Height of `track` at `x_m` by linear interpolation, clamped to the ends, m.
+    pub fn height_m(&self, track: Track, x_m: f64) -> f64 {
+        let z = match track {
+            Track::Left => &self.left_m,
+            Track::Right => &self.right_m,
+        };
+        let u = ((x_m - self.x0_m) / self.dx_m).max(0.0);
+        let i = u.floor() as usize;
+        if i + 1 >= z.len() {
+            return *z.last().unwrap_or(&0.0);
+        }
+        let frac = u - i as f64;
+        z[i] + (z[i + 1] - z[i]) * frac
+    }
+
+    /// The profile as a table `x_m, z_left_m, z_right_m`.
+    pub fn to_table(&self) -> Table {
+        let mut t = Table::new();
+        t.push(
+            "x_m",
+            (0..self.len()).map(|i| self.x0_m + i as f64 * self.dx_m).collect(),
+        );
+        t.push("z_left_m", self.left_m.clone());
+        t.push("z_right_m", self.right_m.clone());
+        t
+    }
+
+    /// Read a road CSV: exactly the columns `x_m,z_left_m,z_right_m`, x increasing evenly.
+    pub fn read_csv(path: &Path) -> Result<RoadProfile> {
+        let table = Table::read_csv(path)?;
+        let expected = ["x_m", "z_left_m", "z_right_m"];
+        if table.names() != expected {
+            return Err(Error::line(
+                path,
+                1,
+                format!(
+                    "a road file has the columns x_m,z_left_m,z_right_m; found {}",
+                    table.names().join(",")
+                ),
+            ));
+        }
+        let x = table.column("x_m", "")?;
+        if x.len() < 2 {
+            return Err(Error::Invalid(format!(
+                "{}: a road file needs at least two rows, found {}",
+                path.display(),
+                x.len()
+            )));
+        }
+        let dx = x[1] - x[0];
+        for i in 1..x.len() {
+            let step = x[i] - x[i - 1];
+            if step <= 0.0 {
+                return Err(Error::line(
+                    path,
+                    i + 2,
+                    format!("x_m must increase: {} follows {}", x[i], x[i - 1]),
+                ));
+            }
+            if (step - dx).abs() > 1e-6 * dx.abs().max(1e-9) + 1e-9 {
+                return Err(Error::line(
+                    path,
+                    i + 2,
+                    format!("x_m must be evenly spaced: step {step} differs from the first step {dx}"),
+                ));
+            }
+        }
+        Ok(RoadProfile {
+            x0_m: x[0],
+            dx_m: (x[x.len() - 1] - x[0]) / (x.len() - 1) as f64,
+            left_m: table.column("z_left_m", "")?.to_vec(),
+            right_m: table.column("z_right_m", "")?.to_vec(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_is_linear_and_clamped() {
+        let road = RoadProfile { x0_m: 1.0, dx_m: 0.5, left_m: vec![0.0, 1.0, 3.0], right_m: vec![0.0; 3] };
+        assert_eq!(road.height_m(Track::Left, 1.25), 0.5);
+        assert_eq!(road.height_m(Track::Left, 1.75), 2.0);
+        assert_eq!(road.height_m(Track::Left, 0.0), 0.0);
+        assert_eq!(road.height_m(Track::Left, 9.0), 3.0);
+        assert_eq!(road.x_end_m(), 2.0);
+    }
+
+    #[test]
+    fn segments_blend_without_steps() {
+        let cfg = RoadConfig {
+            segments: vec![
+                RoadSegment { class: RoadClass::C, length_m: Some(30.0) },
+                RoadSegment { class: RoadClass::D, length_m: Some(80.0) },
+                RoadSegment { class: RoadClass::C, length_m: None },
+            ],
+            ..RoadConfig::default()
+        };
+        cfg.validate("test").unwrap();
+        let (c, d) = (RoadClass::C.gd_n0_m3().sqrt(), RoadClass::D.gd_n0_m3().sqrt());
+        assert!((cfg.amplitude_scale(10.0) - c).abs() < 1e-15);
+        assert!((cfg.amplitude_scale(60.0) - d).abs() < 1e-15);
+        assert!((cfg.amplitude_scale(200.0) - c).abs() < 1e-15);
+        // Continuous scale: no jump larger than the raised-cosine slope allows.
+        let mut prev = cfg.amplitude_scale(0.0);
+        for i in 1..4000 {
+            let s = cfg.amplitude_scale(i as f64 * 0.05);
+            assert!((s - prev).abs() < (d - c) * 0.05, "jump at x = {}", i as f64 * 0.05);
+            prev = s;
+        }
+    }
+
+    #[test]
+    fn a_middle_segment_without_length_is_an_error() {
+        let cfg = RoadConfig {
+            segments: vec![
+                RoadSegment { class: RoadClass::C, length_m: None },
+                RoadSegment { class: RoadClass::D, length_m: None },
+            ],
+            ..RoadConfig::default()
+        };
+        let err = cfg.validate("x.json: road").unwrap_err().to_string();
+        assert!(err.contains("segments[0].length_m"), "{err}");
+    }
+}

@@ -1,0 +1,494 @@
+//! One simulation run: a car driven over a road at a speed profile, every signal of
+//! CONVENTIONS.md recorded at the sample rate, plus the sensors' measurements.
+
+use crate::error::{Error, Result};
+use crate::io::{self, Table};
+use crate::road::{RoadConfig, RoadProfile, Track};
+use crate::sensors::{self, NoiseCase, SensorConfig, TrueSignals};
+use crate::units;
+use crate::vehicle::integrate::rk4_step;
+use crate::vehicle::linear::{PITCH, ROLL, ZS, zu_index};
+use crate::vehicle::{LinearFullCar, NQ, NX, VehicleParams};
+use crate::wheel::{Wheel, wheel_column};
+use nalgebra::SVector;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One point of a piecewise-linear speed profile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedPoint {
+    /// Time of the point, s.
+    pub t_s: f64,
+    /// Forward speed at that time, km/h.
+    pub speed_kmh: f64,
+}
+
+/// Which plant makes the ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantKind {
+    /// The linear 7-DOF model.
+    Linear,
+    /// The nonlinear plant with MF 5.2 tyres (not built yet).
+    Nonlinear,
+}
+
+impl PlantKind {
+    /// Parse `linear` or `nonlinear`.
+    pub fn parse(text: &str) -> Option<PlantKind> {
+        match text {
+            "linear" => Some(PlantKind::Linear),
+            "nonlinear" => Some(PlantKind::Nonlinear),
+            _ => None,
+        }
+    }
+}
+
+/// The vehicle of a config: a path to a vehicle JSON (relative to the config's folder)
+/// or the parameters inline (as run sidecars store them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum VehicleSource {
+    Path(String),
+    Inline(Box<VehicleParams>),
+}
+
+fn default_duration_s() -> f64 {
+    9.0
+}
+fn default_sample_rate_hz() -> f64 {
+    1000.0
+}
+fn default_vehicle() -> VehicleSource {
+    VehicleSource::Inline(Box::new(VehicleParams::paper_sedan()))
+}
+fn default_plant() -> PlantKind {
+    PlantKind::Linear
+}
+
+/// A simulation config (`configs/sim/*.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Length of the run, s; default 9 (the paper).
+    #[serde(default = "default_duration_s")]
+    pub duration_s: f64,
+    /// Integration and output rate, Hz; default 1000 (the paper's ode4 at 1 ms).
+    #[serde(default = "default_sample_rate_hz")]
+    pub sample_rate_hz: f64,
+    /// Constant forward speed, km/h. Give this or `speed_profile`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_kmh: Option<f64>,
+    /// Piecewise-linear speed over time (held after the last point).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_profile: Option<Vec<SpeedPoint>>,
+    /// The road to synthesise (ignored when a road file is given).
+    #[serde(default)]
+    pub road: RoadConfig,
+    /// The car; default the paper's Table 2 car.
+    #[serde(default = "default_vehicle")]
+    pub vehicle: VehicleSource,
+    /// Plant making the ground truth.
+    #[serde(default = "default_plant")]
+    pub plant: PlantKind,
+    /// Sensor noise case; default none.
+    #[serde(default)]
+    pub noise: NoiseCase,
+    /// Filters of the IMU chain.
+    #[serde(default)]
+    pub sensors: SensorConfig,
+    /// Seed of the road and the sensor noise; default 0.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl SimConfig {
+    /// Read a config file, or a run sidecar (whose `config` field is a config), resolve
+    /// its vehicle file and validate it.
+    pub fn load(path: &Path) -> Result<SimConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let value: serde_json::Value = io::parse_json(&text, path)?;
+        let mut config: SimConfig = if value.get("roadsense_version").is_some() && value.get("config").is_some() {
+            let sidecar: RunSidecar = io::parse_json(&text, path)?;
+            sidecar.config
+        } else {
+            io::parse_json(&text, path)?
+        };
+        let base = path.parent().unwrap_or(Path::new("."));
+        config.resolve_vehicle(base)?;
+        config.validate(&path.display().to_string())?;
+        Ok(config)
+    }
+
+    /// Replace a vehicle path by the parameters it names (relative paths from `base`).
+    pub fn resolve_vehicle(&mut self, base: &Path) -> Result<()> {
+        if let VehicleSource::Path(p) = &self.vehicle {
+            let path: PathBuf = base.join(p);
+            let params: VehicleParams = io::read_json(&path)?;
+            params.validate(&path.display().to_string())?;
+            self.vehicle = VehicleSource::Inline(Box::new(params));
+        }
+        Ok(())
+    }
+
+    /// The vehicle parameters (after [`SimConfig::resolve_vehicle`]).
+    pub fn vehicle_params(&self) -> Result<&VehicleParams> {
+        match &self.vehicle {
+            VehicleSource::Inline(p) => Ok(p),
+            VehicleSource::Path(p) => Err(Error::Invalid(format!("vehicle file {p} was not resolved"))),
+        }
+    }
+
+    /// Check every field; `place` is the file name for messages.
+    pub fn validate(&self, place: &str) -> Result<()> {
+        let field = |name: &str, msg: String| Error::field(format!("{place}: field {name}"), msg);
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
+            return Err(field("duration_s", format!("must be a positive time, got {}", self.duration_s)));
+        }
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            return Err(field("sample_rate_hz", format!("must be positive, got {}", self.sample_rate_hz)));
+        }
+        match (&self.speed_kmh, &self.speed_profile) {
+            (Some(_), Some(_)) => {
+                return Err(field("speed_profile", "give either speed_kmh or speed_profile, not both".into()));
+            }
+            (None, None) => return Err(field("speed_kmh", "a speed (speed_kmh or speed_profile) is required".into())),
+            (Some(v), None) if !(v.is_finite() && *v > 0.0) => {
+                return Err(field("speed_kmh", format!("must be positive, got {v}")));
+            }
+            (None, Some(points)) => {
+                if points.is_empty() {
+                    return Err(field("speed_profile", "needs at least one point".into()));
+                }
+                for (i, p) in points.iter().enumerate() {
+                    if !(p.speed_kmh.is_finite() && p.speed_kmh > 0.0) {
+                        return Err(field(&format!("speed_profile[{i}].speed_kmh"), format!("must be positive, got {}", p.speed_kmh)));
+                    }
+                    if !p.t_s.is_finite() || (i == 0 && p.t_s != 0.0) || (i > 0 && p.t_s <= points[i - 1].t_s) {
+                        return Err(field(
+                            &format!("speed_profile[{i}].t_s"),
+                            "times must start at 0 and increase".into(),
+                        ));
+                    }
+                }
+            }
+            _ => {}
+        }
+        self.road.validate(&format!("{place}: field road"))?;
+        self.sensors.validate(&format!("{place}: field sensors"), self.sample_rate_hz)?;
+        if let VehicleSource::Inline(p) = &self.vehicle {
+            p.validate(&format!("{place}: field vehicle"))?;
+        }
+        Ok(())
+    }
+
+    /// The speed profile as points (a constant speed is one point).
+    pub fn speed_points(&self) -> Vec<SpeedPoint> {
+        match (&self.speed_profile, self.speed_kmh) {
+            (Some(points), _) => points.clone(),
+            (None, Some(v)) => vec![SpeedPoint { t_s: 0.0, speed_kmh: v }],
+            (None, None) => vec![],
+        }
+    }
+
+    /// Number of samples of the run (t = 0 included).
+    pub fn samples(&self) -> usize {
+        (self.duration_s * self.sample_rate_hz).round() as usize + 1
+    }
+}
+
+/// Speed, acceleration and travelled distance over time of a piecewise-linear profile.
+#[derive(Debug, Clone)]
+pub struct SpeedSchedule {
+    points: Vec<(f64, f64)>,
+}
+
+impl SpeedSchedule {
+    /// From points in km/h.
+    pub fn new(points: &[SpeedPoint]) -> Self {
+        SpeedSchedule {
+            points: points.iter().map(|p| (p.t_s, units::mps_from_kmh(p.speed_kmh))).collect(),
+        }
+    }
+
+    /// Speed at `t_s`, m/s (held after the last point).
+    pub fn speed_mps(&self, t_s: f64) -> f64 {
+        let last = self.points[self.points.len() - 1];
+        for pair in self.points.windows(2) {
+            let ((t0, v0), (t1, v1)) = (pair[0], pair[1]);
+            if t_s < t1 {
+                return v0 + (v1 - v0) * (t_s - t0).max(0.0) / (t1 - t0);
+            }
+        }
+        last.1
+    }
+
+    /// Forward acceleration at `t_s`, m/s².
+    pub fn accel_mps2(&self, t_s: f64) -> f64 {
+        for pair in self.points.windows(2) {
+            let ((t0, v0), (t1, v1)) = (pair[0], pair[1]);
+            if t_s < t1 {
+                return (v1 - v0) / (t1 - t0);
+            }
+        }
+        0.0
+    }
+
+    /// Distance travelled from t = 0 to `t_s`, m (exact for the piecewise-linear speed).
+    pub fn distance_m(&self, t_s: f64) -> f64 {
+        let mut x = 0.0;
+        for pair in self.points.windows(2) {
+            let ((t0, v0), (t1, _)) = (pair[0], pair[1]);
+            if t_s <= t0 {
+                return x;
+            }
+            let end = t_s.min(t1);
+            let v_end = self.speed_mps(end);
+            x += 0.5 * (v0 + v_end) * (end - t0);
+            if t_s <= t1 {
+                return x;
+            }
+        }
+        let last = self.points[self.points.len() - 1];
+        x + last.1 * (t_s - last.0).max(0.0)
+    }
+}
+
+/// Where each wheel is on the road: the rear axle starts at the road's first sample, the
+/// front axle a wheelbase ahead; the rear wheels meet the front profile (a1 + a2) later.
+#[derive(Debug, Clone)]
+pub struct RoadUnderCar<'a> {
+    pub road: &'a RoadProfile,
+    pub wheelbase_m: f64,
+    pub schedule: SpeedSchedule,
+}
+
+impl RoadUnderCar<'_> {
+    /// Road height under each wheel at time `t_s`, wheel order.
+    pub fn heights_m(&self, t_s: f64) -> SVector<f64, 4> {
+        let rear = self.road.x0_m + self.schedule.distance_m(t_s);
+        let front = rear + self.wheelbase_m;
+        let mut r = SVector::<f64, 4>::zeros();
+        for w in Wheel::ALL {
+            let x = if w.is_front() { front } else { rear };
+            let track = if w.is_left() { Track::Left } else { Track::Right };
+            r[w.index()] = self.road.height_m(track, x);
+        }
+        r
+    }
+
+    /// Road length needed for a run of `duration_s`, from the first sample, m.
+    pub fn required_length_m(&self, duration_s: f64) -> f64 {
+        self.wheelbase_m + self.schedule.distance_m(duration_s)
+    }
+}
+
+/// The road a config drives over: from a file, or synthesised with the config's seed.
+pub fn road_for(config: &SimConfig, road_file: Option<&Path>) -> Result<RoadProfile> {
+    let params = config.vehicle_params()?;
+    let schedule = SpeedSchedule::new(&config.speed_points());
+    let needed = params.wheelbase_m() + schedule.distance_m(config.duration_s);
+    match road_file {
+        Some(path) => {
+            let road = RoadProfile::read_csv(path)?;
+            let have = road.x_end_m() - road.x0_m;
+            if have + 1e-9 < needed {
+                return Err(Error::Invalid(format!(
+                    "{}: the road is {have:.3} m long but the run needs {needed:.3} m (wheelbase + distance driven)",
+                    path.display()
+                )));
+            }
+            Ok(road)
+        }
+        None => config.road.synthesize(needed + 1.0, config.seed),
+    }
+}
+
+/// Simulate a run; returns the table of every signal (CONVENTIONS.md column names).
+pub fn simulate(config: &SimConfig, road: &RoadProfile) -> Result<Table> {
+    let params = config.vehicle_params()?;
+    if config.plant == PlantKind::Nonlinear {
+        return Err(Error::Invalid(
+            "the nonlinear plant is not built yet; use --plant linear (or \"plant\": \"linear\")".into(),
+        ));
+    }
+    let car = LinearFullCar::new(params);
+    let under = RoadUnderCar {
+        road,
+        wheelbase_m: params.wheelbase_m(),
+        schedule: SpeedSchedule::new(&config.speed_points()),
+    };
+    let needed = under.required_length_m(config.duration_s);
+    if road.x_end_m() - road.x0_m + 1e-9 < needed {
+        return Err(Error::Invalid(format!(
+            "the road is {:.3} m long but the run needs {needed:.3} m",
+            road.x_end_m() - road.x0_m
+        )));
+    }
+    let n = config.samples();
+    let dt = 1.0 / config.sample_rate_hz;
+    let mut rec = Recorder::with_capacity(n);
+    let mut x = car.settled_state(&under.heights_m(0.0));
+    for k in 0..n {
+        let t = k as f64 * dt;
+        if k > 0 {
+            x = rk4_step((k - 1) as f64 * dt, &x, dt, |t, s| car.derivative(s, &under.heights_m(t)));
+        }
+        let r = under.heights_m(t);
+        let qdd = car.accelerations(&x, &r);
+        let fz = car.tire_forces_n(&x, &r);
+        rec.push(t, &under, &x, &qdd, &r, fz.0);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    rng.set_stream(3);
+    let meas = sensors::measure(&rec.truth, dt, &config.sensors, config.noise.variances(), &mut rng);
+    Ok(rec.into_table(meas))
+}
+
+/// Collects the true signals sample by sample.
+struct Recorder {
+    t_s: Vec<f64>,
+    x_m: Vec<f64>,
+    v_mps: Vec<f64>,
+    ax_mps2: Vec<f64>,
+    road_m: [Vec<f64>; 4],
+    fz_n: [Vec<f64>; 4],
+    zs_dot_mps: Vec<f64>,
+    roll_rad: Vec<f64>,
+    roll_acc_dps2: Vec<f64>,
+    pitch_rad: Vec<f64>,
+    pitch_acc_dps2: Vec<f64>,
+    zu_m: [Vec<f64>; 4],
+    truth: TrueSignals,
+}
+
+impl Recorder {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Recorder {
+            t_s: v(),
+            x_m: v(),
+            v_mps: v(),
+            ax_mps2: v(),
+            road_m: std::array::from_fn(|_| v()),
+            fz_n: std::array::from_fn(|_| v()),
+            zs_dot_mps: v(),
+            roll_rad: v(),
+            roll_acc_dps2: v(),
+            pitch_rad: v(),
+            pitch_acc_dps2: v(),
+            zu_m: std::array::from_fn(|_| v()),
+            truth: TrueSignals {
+                zs_m: v(),
+                zs_ddot_mps2: v(),
+                roll_rate_dps: v(),
+                pitch_rate_dps: v(),
+                zu_ddot_mps2: std::array::from_fn(|_| v()),
+            },
+        }
+    }
+
+    fn push(
+        &mut self,
+        t: f64,
+        under: &RoadUnderCar,
+        x: &SVector<f64, NX>,
+        qdd: &SVector<f64, NQ>,
+        r: &SVector<f64, 4>,
+        fz: [f64; 4],
+    ) {
+        self.t_s.push(t);
+        self.x_m.push(under.schedule.distance_m(t));
+        self.v_mps.push(under.schedule.speed_mps(t));
+        self.ax_mps2.push(under.schedule.accel_mps2(t));
+        for w in Wheel::ALL {
+            let i = w.index();
+            self.road_m[i].push(r[i]);
+            self.fz_n[i].push(fz[i]);
+            self.zu_m[i].push(x[zu_index(w)]);
+            self.truth.zu_ddot_mps2[i].push(qdd[zu_index(w)]);
+        }
+        self.truth.zs_m.push(x[ZS]);
+        self.zs_dot_mps.push(x[NQ + ZS]);
+        self.truth.zs_ddot_mps2.push(qdd[ZS]);
+        self.roll_rad.push(x[ROLL]);
+        self.truth.roll_rate_dps.push(units::deg_from_rad(x[NQ + ROLL]));
+        self.roll_acc_dps2.push(units::deg_from_rad(qdd[ROLL]));
+        self.pitch_rad.push(x[PITCH]);
+        self.truth.pitch_rate_dps.push(units::deg_from_rad(x[NQ + PITCH]));
+        self.pitch_acc_dps2.push(units::deg_from_rad(qdd[PITCH]));
+    }
+
+    fn into_table(self, meas: sensors::Measurements) -> Table {
+        let mut t = Table::new();
+        t.push("t_s", self.t_s);
+        t.push("x_m", self.x_m);
+        t.push("v_mps", self.v_mps);
+        t.push("ax_mps2", self.ax_mps2);
+        let [r0, r1, r2, r3] = self.road_m;
+        for (w, col) in Wheel::ALL.into_iter().zip([r0, r1, r2, r3]) {
+            t.push(wheel_column("road", w, "m"), col);
+        }
+        let [f0, f1, f2, f3] = self.fz_n;
+        for (w, col) in Wheel::ALL.into_iter().zip([f0, f1, f2, f3]) {
+            t.push(wheel_column("fz", w, "n"), col);
+        }
+        t.push("zs_m", self.truth.zs_m);
+        t.push("zs_dot_mps", self.zs_dot_mps);
+        t.push("zs_ddot_mps2", self.truth.zs_ddot_mps2);
+        t.push("roll_rad", self.roll_rad);
+        t.push("roll_rate_dps", self.truth.roll_rate_dps);
+        t.push("roll_acc_dps2", self.roll_acc_dps2);
+        t.push("pitch_rad", self.pitch_rad);
+        t.push("pitch_rate_dps", self.truth.pitch_rate_dps);
+        t.push("pitch_acc_dps2", self.pitch_acc_dps2);
+        let [z0, z1, z2, z3] = self.zu_m;
+        for (w, col) in Wheel::ALL.into_iter().zip([z0, z1, z2, z3]) {
+            t.push(wheel_column("zu", w, "m"), col);
+        }
+        let [a0, a1, a2, a3] = self.truth.zu_ddot_mps2;
+        for (w, col) in Wheel::ALL.into_iter().zip([a0, a1, a2, a3]) {
+            t.push(wheel_column("zu_ddot", w, "mps2"), col);
+        }
+        t.push("meas_zs_m", meas.zs_m);
+        t.push("meas_zs_dot_mps", meas.zs_dot_mps);
+        t.push("meas_zs_ddot_mps2", meas.zs_ddot_mps2);
+        t.push("meas_roll_rate_dps", meas.roll_rate_dps);
+        t.push("meas_roll_acc_dps2", meas.roll_acc_dps2);
+        t.push("meas_pitch_rate_dps", meas.pitch_rate_dps);
+        t.push("meas_pitch_acc_dps2", meas.pitch_acc_dps2);
+        let [m0, m1, m2, m3] = meas.zu_ddot_mps2;
+        for (w, col) in Wheel::ALL.into_iter().zip([m0, m1, m2, m3]) {
+            t.push(wheel_column("meas_zu_ddot", w, "mps2"), col);
+        }
+        t
+    }
+}
+
+/// The JSON beside a run CSV: everything needed to make the run again.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSidecar {
+    /// roadsense's version.
+    pub roadsense_version: String,
+    /// Git revision roadsense was built from.
+    pub git_revision: String,
+    /// Seed of the road and the noise.
+    pub seed: u64,
+    /// The road file driven over, if one was given (otherwise the road was synthesised
+    /// from `config.road` and `seed`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub road_file: Option<String>,
+    /// Number of samples written.
+    pub samples: usize,
+    /// The full config, vehicle inline.
+    pub config: SimConfig,
+}
+
+/// The sidecar path beside a CSV path: `runs/c60.csv` → `runs/c60.json`.
+pub fn sidecar_path(csv: &Path) -> PathBuf {
+    csv.with_extension("json")
+}

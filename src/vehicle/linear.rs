@@ -1,0 +1,178 @@
+//! The paper's linear 7-DOF full car (heave, roll, pitch, four wheel hops), derived here
+//! from the equations of motion rather than copied from the paper's appendix.
+//!
+//! Generalised coordinates `q = [z_s, φ, θ, z_u,lf, z_u,lr, z_u,rf, z_u,rr]`, deviations
+//! from static equilibrium on a flat road at height 0. The corner of wheel i sits at
+//! `(x_i, y_i)` and moves by `z_c,i = T_i·q_body` with `T_i = [1, y_i, −x_i]`
+//! (CONVENTIONS.md: `z_corner = z_s + y·φ − x·θ`). The suspension pushes the body up by
+//! `F_s,i = k_s,i (z_u,i − z_c,i) + c_s,i (ż_u,i − ż_c,i)`; the tyre pushes the wheel up by
+//! `k_t,i (z_r,i − z_u,i)`. Hence `M q̈ + C q̇ + K q = K_r r` with
+//! `K = Σ_i k_s,i [T_iᵀT_i, −T_iᵀ; −T_i, 1] + diag(0,0,0,k_t)` and `K_r` = k_t on the
+//! wheel rows. State `x = [q; q̇]` (14), `ẋ = A x + B r`.
+
+use super::params::VehicleParams;
+use crate::wheel::{PerWheel, Wheel};
+use nalgebra::{DMatrix, SMatrix, SVector};
+
+/// Number of generalised coordinates.
+pub const NQ: usize = 7;
+/// Number of states.
+pub const NX: usize = 14;
+/// Index of heave in `q`.
+pub const ZS: usize = 0;
+/// Index of roll in `q`.
+pub const ROLL: usize = 1;
+/// Index of pitch in `q`.
+pub const PITCH: usize = 2;
+
+/// Index of the unsprung mass of `wheel` in `q`.
+pub fn zu_index(wheel: Wheel) -> usize {
+    3 + wheel.index()
+}
+
+/// Matrices of the linear full car.
+#[derive(Debug, Clone)]
+pub struct LinearFullCar {
+    /// Mass matrix (diagonal), kg and kg·m².
+    pub mass: SMatrix<f64, NQ, NQ>,
+    /// Stiffness matrix.
+    pub stiffness: SMatrix<f64, NQ, NQ>,
+    /// Damping matrix.
+    pub damping: SMatrix<f64, NQ, NQ>,
+    /// Road-height input matrix (tyre stiffness on the wheel rows).
+    pub road_stiffness: SMatrix<f64, NQ, 4>,
+    /// Continuous state matrix A.
+    pub a: SMatrix<f64, NX, NX>,
+    /// Continuous input matrix B (road heights in wheel order).
+    pub b: SMatrix<f64, NX, 4>,
+    /// M⁻¹ (diagonal).
+    mass_inv: SMatrix<f64, NQ, NQ>,
+    /// Tyre stiffness per wheel, N/m.
+    pub tire_stiffness_npm: PerWheel<f64>,
+    /// Static total tyre force per wheel, N.
+    pub static_force_n: PerWheel<f64>,
+}
+
+/// How the road input behaves between samples in the exact discretisation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hold {
+    /// Zero-order hold: input constant over a step (the paper).
+    Zoh,
+    /// First-order hold: input linear between samples.
+    Foh,
+}
+
+/// Exact discrete form: `x_{k+1} = Φ x_k + Γ0 r_k + Γ1 r_{k+1}`.
+#[derive(Debug, Clone)]
+pub struct DiscreteModel {
+    pub phi: SMatrix<f64, NX, NX>,
+    pub gamma0: SMatrix<f64, NX, 4>,
+    pub gamma1: SMatrix<f64, NX, 4>,
+}
+
+impl LinearFullCar {
+    /// Build the matrices from validated parameters.
+    pub fn new(p: &VehicleParams) -> Self {
+        let mut mass = SMatrix::<f64, NQ, NQ>::zeros();
+        mass[(ZS, ZS)] = p.sprung_mass_kg;
+        mass[(ROLL, ROLL)] = p.roll_inertia_kgm2;
+        mass[(PITCH, PITCH)] = p.pitch_inertia_kgm2;
+        let mut stiffness = SMatrix::<f64, NQ, NQ>::zeros();
+        let mut damping = SMatrix::<f64, NQ, NQ>::zeros();
+        let mut road_stiffness = SMatrix::<f64, NQ, 4>::zeros();
+        for w in Wheel::ALL {
+            let axle = p.axle(w);
+            let u = zu_index(w);
+            mass[(u, u)] = axle.unsprung_mass_kg;
+            let t = [1.0, p.corner_y_m(w), -p.corner_x_m(w)];
+            for (matrix, rate) in [
+                (&mut stiffness, axle.spring_stiffness_npm),
+                (&mut damping, axle.damping_nspm),
+            ] {
+                for i in 0..3 {
+                    for j in 0..3 {
+                        matrix[(i, j)] += rate * t[i] * t[j];
+                    }
+                    matrix[(i, u)] -= rate * t[i];
+                    matrix[(u, i)] -= rate * t[i];
+                }
+                matrix[(u, u)] += rate;
+            }
+            stiffness[(u, u)] += axle.tire_stiffness_npm;
+            road_stiffness[(u, w.index())] = axle.tire_stiffness_npm;
+        }
+        let mass_inv = SMatrix::<f64, NQ, NQ>::from_diagonal(&mass.diagonal().map(|m| 1.0 / m));
+        let mut a = SMatrix::<f64, NX, NX>::zeros();
+        a.fixed_view_mut::<NQ, NQ>(0, NQ).fill_with_identity();
+        a.fixed_view_mut::<NQ, NQ>(NQ, 0).copy_from(&(-mass_inv * stiffness));
+        a.fixed_view_mut::<NQ, NQ>(NQ, NQ).copy_from(&(-mass_inv * damping));
+        let mut b = SMatrix::<f64, NX, 4>::zeros();
+        b.fixed_view_mut::<NQ, 4>(NQ, 0).copy_from(&(mass_inv * road_stiffness));
+        LinearFullCar {
+            mass,
+            stiffness,
+            damping,
+            road_stiffness,
+            a,
+            b,
+            mass_inv,
+            tire_stiffness_npm: PerWheel::from_fn(|w| p.axle(w).tire_stiffness_npm),
+            static_force_n: p.static_tire_force_n(),
+        }
+    }
+
+    /// State derivative for road heights `road_m` (wheel order).
+    pub fn derivative(&self, x: &SVector<f64, NX>, road_m: &SVector<f64, 4>) -> SVector<f64, NX> {
+        self.a * x + self.b * road_m
+    }
+
+    /// Generalised accelerations q̈ for state `x` and road heights `road_m`.
+    pub fn accelerations(&self, x: &SVector<f64, NX>, road_m: &SVector<f64, 4>) -> SVector<f64, NQ> {
+        let q = x.fixed_rows::<NQ>(0);
+        let qd = x.fixed_rows::<NQ>(NQ);
+        self.mass_inv * (self.road_stiffness * road_m - self.stiffness * q - self.damping * qd)
+    }
+
+    /// The state at rest on constant road heights `road_m`: K q = K_r r, q̇ = 0.
+    pub fn settled_state(&self, road_m: &SVector<f64, 4>) -> SVector<f64, NX> {
+        let q = self
+            .stiffness
+            .lu()
+            .solve(&(self.road_stiffness * road_m))
+            .expect("the stiffness matrix of a car with positive springs is invertible");
+        let mut x = SVector::<f64, NX>::zeros();
+        x.fixed_rows_mut::<NQ>(0).copy_from(&q);
+        x
+    }
+
+    /// Total tyre normal forces: static share + k_t (z_r − z_u), N (may go negative: the
+    /// linear model has no lift-off).
+    pub fn tire_forces_n(&self, x: &SVector<f64, NX>, road_m: &SVector<f64, 4>) -> PerWheel<f64> {
+        PerWheel::from_fn(|w| {
+            self.static_force_n[w]
+                + self.tire_stiffness_npm[w] * (road_m[w.index()] - x[zu_index(w)])
+        })
+    }
+
+    /// Exact discretisation at step `dt_s` with the matrix exponential of an augmented
+    /// matrix (Van Loan): ZOH `[[A, B], [0, 0]]`, FOH `[[A, B, 0], [0, 0, I], [0, 0, 0]]`.
+    pub fn discretize(&self, dt_s: f64, hold: Hold) -> DiscreteModel {
+        let n = NX + 8;
+        let mut aug = DMatrix::<f64>::zeros(n, n);
+        aug.view_mut((0, 0), (NX, NX)).copy_from(&(self.a * dt_s));
+        aug.view_mut((0, NX), (NX, 4)).copy_from(&(self.b * dt_s));
+        aug.view_mut((NX, NX + 4), (4, 4)).fill_with_identity();
+        let e = aug.exp();
+        let phi = SMatrix::<f64, NX, NX>::from_fn(|i, j| e[(i, j)]);
+        let g1 = SMatrix::<f64, NX, 4>::from_fn(|i, j| e[(i, NX + j)]);
+        match hold {
+            Hold::Zoh => DiscreteModel { phi, gamma0: g1, gamma1: SMatrix::zeros() },
+            Hold::Foh => {
+                // x(T) = Φx + G1 r_k + G2 (r_{k+1} − r_k), with G2 the (1,3) block
+                // (the scaled augmentation already divides by T).
+                let g2 = SMatrix::<f64, NX, 4>::from_fn(|i, j| e[(i, NX + 4 + j)]);
+                DiscreteModel { phi, gamma0: g1 - g2, gamma1: g2 }
+            }
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! The car: parameters, the linear 7-DOF full-car model and the RK4 integrator.
+
+pub mod integrate;
+pub mod linear;
+pub mod params;
+
+pub use linear::{LinearFullCar, NQ, NX};
+pub use params::{AxleParams, VehicleParams};
