@@ -14,38 +14,56 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Synthesise an ISO 8608 road (two tracks) and write it as CSV plus its JSON sidecar.
-    #[command(after_help = "Example:\n  roadsense road --class C --length-m 1000 --dx-m 0.05 --seed 7 --out road.csv")]
+    #[command(
+        after_help = "Example:\n  roadsense road --class C --length-m 1000 --dx-m 0.05 --seed 7 --out road.csv"
+    )]
     Road(RoadArgs),
     /// Evaluate the MF 5.2 tyre model at one operating point (not built yet).
-    #[command(after_help = "Example:\n  roadsense tire --tir tires/sedan.tir --fz-n 6000 --kappa 0.05 --alpha-rad 0")]
+    #[command(
+        after_help = "Example:\n  roadsense tire --tir tires/sedan.tir --fz-n 6000 --kappa 0.05 --alpha-rad 0"
+    )]
     Tire(PendingArgs),
     /// Drive the car over a road and write every signal (run CSV + JSON sidecar).
-    #[command(after_help = "Example:\n  roadsense simulate --config configs/sim/c60.json --out runs/c60.csv")]
+    #[command(
+        after_help = "Example:\n  roadsense simulate --config configs/sim/c60.json --out runs/c60.csv"
+    )]
     Simulate(SimulateArgs),
     /// Generate a labelled dataset of sensor windows from the plant (not built yet).
-    #[command(after_help = "Example:\n  roadsense dataset --config configs/data/paper.json --out datasets/paper")]
+    #[command(
+        after_help = "Example:\n  roadsense dataset --config configs/data/paper.json --out datasets/paper"
+    )]
     Dataset(PendingArgs),
     /// Train the LSTM estimator from a JSON config (not built yet).
-    #[command(after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]")]
+    #[command(
+        after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]"
+    )]
     Train(PendingArgs),
     /// Run an estimator (lstm or dkf-ui) over a run CSV (not built yet).
-    #[command(after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv")]
+    #[command(
+        after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv"
+    )]
     Infer(PendingArgs),
     /// Evaluate estimators side by side and write the paper's tables (not built yet).
-    #[command(after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6")]
+    #[command(
+        after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6"
+    )]
     Eval(PendingArgs),
     /// Random hyper-parameter search over the paper's Table 5 ranges (not built yet).
-    #[command(after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5")]
+    #[command(
+        after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5"
+    )]
     Search(PendingArgs),
     /// Export a checkpoint's weights as safetensors in PyTorch's LSTM layout (not built yet).
-    #[command(after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors")]
+    #[command(
+        after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors"
+    )]
     Export(PendingArgs),
     /// Reproduce the paper's Table 6 and robustness studies (not built yet).
     #[command(after_help = "Example:\n  roadsense reproduce --out reports/paper")]
     Reproduce(PendingArgs),
-    /// Measure performance and write BENCHMARKS.md (not built yet).
+    /// Measure performance and write BENCHMARKS.md (road and plant so far).
     #[command(after_help = "Example:\n  roadsense bench --out BENCHMARKS.md")]
-    Bench(PendingArgs),
+    Bench(BenchArgs),
 }
 
 /// Arguments of a command that is not built yet: accepted and ignored, so that `--help`
@@ -101,4 +119,14 @@ pub struct SimulateArgs {
     /// Output CSV; the sidecar goes beside it with extension .json.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Markdown file to write the figures into (between generated markers); a JSON goes beside it.
+    #[arg(long, default_value = "BENCHMARKS.md")]
+    pub out: PathBuf,
+    /// Few repeats: checks that the benchmarks run, for the test suite.
+    #[arg(long)]
+    pub quick: bool,
 }

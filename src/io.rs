@@ -22,7 +22,11 @@ impl Table {
         let name = name.into();
         assert!(self.index_of(&name).is_none(), "duplicate column {name}");
         if let Some(first) = self.columns.first() {
-            assert_eq!(first.len(), values.len(), "column {name} has the wrong length");
+            assert_eq!(
+                first.len(),
+                values.len(),
+                "column {name} has the wrong length"
+            );
         }
         self.names.push(name);
         self.columns.push(values);
@@ -78,7 +82,9 @@ impl Table {
     /// Read a CSV with a header row; every cell must be a finite number.
     pub fn read_csv(path: &Path) -> Result<Table> {
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut reader = csv::ReaderBuilder::new().has_headers(true).from_reader(file);
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .from_reader(file);
         let headers = reader
             .headers()
             .map_err(|e| Error::line(path, 1, format!("cannot read the header: {e}")))?
@@ -89,7 +95,11 @@ impl Table {
         }
         for (i, name) in names.iter().enumerate() {
             if names[..i].contains(name) {
-                return Err(Error::line(path, 1, format!("column `{name}` appears twice")));
+                return Err(Error::line(
+                    path,
+                    1,
+                    format!("column `{name}` appears twice"),
+                ));
             }
         }
         let mut columns = vec![Vec::new(); names.len()];
@@ -105,7 +115,11 @@ impl Table {
             }
             for (j, cell) in record.iter().enumerate() {
                 let value: f64 = cell.trim().parse().map_err(|_| {
-                    Error::line(path, line, format!("column `{}`: `{cell}` is not a number", names[j]))
+                    Error::line(
+                        path,
+                        line,
+                        format!("column `{}`: `{cell}` is not a number", names[j]),
+                    )
                 })?;
                 if !value.is_finite() {
                     return Err(Error::line(
@@ -175,9 +189,8 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 
 /// Parse JSON text that came from `path` (used in messages).
 pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T> {
-    serde_json::from_str(text).map_err(|e| {
-        Error::line(path, e.line(), format!("column {}: {}", e.column(), e))
-    })
+    serde_json::from_str(text)
+        .map_err(|e| Error::line(path, e.line(), format!("column {}: {}", e.column(), e)))
 }
 
 /// Serialise `value` as pretty JSON with a trailing newline.
@@ -214,7 +227,10 @@ mod tests {
         assert!(err.contains("line 3") && err.contains("`b`"), "{err}");
         std::fs::write(&path, "a,b\n1,2\n3,x\n").unwrap();
         let err = Table::read_csv(&path).unwrap_err().to_string();
-        assert!(err.contains("line 3") && err.contains("not a number"), "{err}");
+        assert!(
+            err.contains("line 3") && err.contains("not a number"),
+            "{err}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -3,6 +3,7 @@
 //!
 //! The library holds all the work; the `roadsense` binary parses arguments and calls it.
 
+pub mod bench;
 pub mod error;
 pub mod io;
 pub mod road;

@@ -42,12 +42,18 @@ impl SensorConfig {
     pub fn validate(&self, place: &str, sample_rate_hz: f64) -> Result<()> {
         for (name, v) in [
             ("heave_speed_highpass_hz", self.heave_speed_highpass_hz),
-            ("rate_derivative_lowpass_hz", self.rate_derivative_lowpass_hz),
+            (
+                "rate_derivative_lowpass_hz",
+                self.rate_derivative_lowpass_hz,
+            ),
         ] {
             if !(v.is_finite() && v > 0.0 && v < 0.5 * sample_rate_hz) {
                 return Err(Error::field(
                     format!("{place}.{name}"),
-                    format!("must be positive and below half the sample rate ({} Hz), got {v}", 0.5 * sample_rate_hz),
+                    format!(
+                        "must be positive and below half the sample rate ({} Hz), got {v}",
+                        0.5 * sample_rate_hz
+                    ),
                 ));
             }
         }
@@ -192,8 +198,16 @@ pub fn measure<R: rand::Rng>(
             .collect()
     };
     let zs_dot = integrate_highpass(&truth.zs_ddot_mps2, dt_s, config.heave_speed_highpass_hz);
-    let roll_acc = differentiate_lowpass(&truth.roll_rate_dps, dt_s, config.rate_derivative_lowpass_hz);
-    let pitch_acc = differentiate_lowpass(&truth.pitch_rate_dps, dt_s, config.rate_derivative_lowpass_hz);
+    let roll_acc = differentiate_lowpass(
+        &truth.roll_rate_dps,
+        dt_s,
+        config.rate_derivative_lowpass_hz,
+    );
+    let pitch_acc = differentiate_lowpass(
+        &truth.pitch_rate_dps,
+        dt_s,
+        config.rate_derivative_lowpass_hz,
+    );
     Measurements {
         zs_m: noisy(truth.zs_m.clone(), noise.zs_m2),
         zs_dot_mps: noisy(zs_dot, noise.zs_dot_m2ps2),
@@ -202,7 +216,8 @@ pub fn measure<R: rand::Rng>(
         roll_acc_dps2: noisy(roll_acc, noise.roll_acc_d2ps4),
         pitch_rate_dps: noisy(truth.pitch_rate_dps.clone(), noise.pitch_rate_d2ps2),
         pitch_acc_dps2: noisy(pitch_acc, noise.pitch_acc_d2ps4),
-        zu_ddot_mps2: [0, 1, 2, 3].map(|i| noisy(truth.zu_ddot_mps2[i].clone(), noise.zu_ddot_m2ps4)),
+        zu_ddot_mps2: [0, 1, 2, 3]
+            .map(|i| noisy(truth.zu_ddot_mps2[i].clone(), noise.zu_ddot_m2ps4)),
     }
 }
 
@@ -221,7 +236,10 @@ mod tests {
         let tail = &v[10_000..];
         let amp = tail.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let expected = w / (w * w + (std::f64::consts::TAU * fc).powi(2)).sqrt();
-        assert!((amp - expected).abs() < 2e-3, "amplitude {amp}, expected {expected}");
+        assert!(
+            (amp - expected).abs() < 2e-3,
+            "amplitude {amp}, expected {expected}"
+        );
     }
 
     #[test]
@@ -246,7 +264,13 @@ mod tests {
             zu_ddot_mps2: std::array::from_fn(|_| vec![0.0; n]),
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let m = measure(&truth, 0.001, &SensorConfig::default(), NoiseCase::Case1.variances(), &mut rng);
+        let m = measure(
+            &truth,
+            0.001,
+            &SensorConfig::default(),
+            NoiseCase::Case1.variances(),
+            &mut rng,
+        );
         let var = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64;
         assert!((var(&m.zs_ddot_mps2) / 0.06 - 1.0).abs() < 0.02);
         assert!((var(&m.pitch_rate_dps) / 0.3 - 1.0).abs() < 0.02);

@@ -111,12 +111,13 @@ impl SimConfig {
     pub fn load(path: &Path) -> Result<SimConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let value: serde_json::Value = io::parse_json(&text, path)?;
-        let mut config: SimConfig = if value.get("roadsense_version").is_some() && value.get("config").is_some() {
-            let sidecar: RunSidecar = io::parse_json(&text, path)?;
-            sidecar.config
-        } else {
-            io::parse_json(&text, path)?
-        };
+        let mut config: SimConfig =
+            if value.get("roadsense_version").is_some() && value.get("config").is_some() {
+                let sidecar: RunSidecar = io::parse_json(&text, path)?;
+                sidecar.config
+            } else {
+                io::parse_json(&text, path)?
+            };
         let base = path.parent().unwrap_or(Path::new("."));
         config.resolve_vehicle(base)?;
         config.validate(&path.display().to_string())?;
@@ -138,7 +139,9 @@ impl SimConfig {
     pub fn vehicle_params(&self) -> Result<&VehicleParams> {
         match &self.vehicle {
             VehicleSource::Inline(p) => Ok(p),
-            VehicleSource::Path(p) => Err(Error::Invalid(format!("vehicle file {p} was not resolved"))),
+            VehicleSource::Path(p) => {
+                Err(Error::Invalid(format!("vehicle file {p} was not resolved")))
+            }
         }
     }
 
@@ -146,16 +149,30 @@ impl SimConfig {
     pub fn validate(&self, place: &str) -> Result<()> {
         let field = |name: &str, msg: String| Error::field(format!("{place}: field {name}"), msg);
         if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
-            return Err(field("duration_s", format!("must be a positive time, got {}", self.duration_s)));
+            return Err(field(
+                "duration_s",
+                format!("must be a positive time, got {}", self.duration_s),
+            ));
         }
         if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
-            return Err(field("sample_rate_hz", format!("must be positive, got {}", self.sample_rate_hz)));
+            return Err(field(
+                "sample_rate_hz",
+                format!("must be positive, got {}", self.sample_rate_hz),
+            ));
         }
         match (&self.speed_kmh, &self.speed_profile) {
             (Some(_), Some(_)) => {
-                return Err(field("speed_profile", "give either speed_kmh or speed_profile, not both".into()));
+                return Err(field(
+                    "speed_profile",
+                    "give either speed_kmh or speed_profile, not both".into(),
+                ));
             }
-            (None, None) => return Err(field("speed_kmh", "a speed (speed_kmh or speed_profile) is required".into())),
+            (None, None) => {
+                return Err(field(
+                    "speed_kmh",
+                    "a speed (speed_kmh or speed_profile) is required".into(),
+                ));
+            }
             (Some(v), None) if !(v.is_finite() && *v > 0.0) => {
                 return Err(field("speed_kmh", format!("must be positive, got {v}")));
             }
@@ -165,9 +182,15 @@ impl SimConfig {
                 }
                 for (i, p) in points.iter().enumerate() {
                     if !(p.speed_kmh.is_finite() && p.speed_kmh > 0.0) {
-                        return Err(field(&format!("speed_profile[{i}].speed_kmh"), format!("must be positive, got {}", p.speed_kmh)));
+                        return Err(field(
+                            &format!("speed_profile[{i}].speed_kmh"),
+                            format!("must be positive, got {}", p.speed_kmh),
+                        ));
                     }
-                    if !p.t_s.is_finite() || (i == 0 && p.t_s != 0.0) || (i > 0 && p.t_s <= points[i - 1].t_s) {
+                    if !p.t_s.is_finite()
+                        || (i == 0 && p.t_s != 0.0)
+                        || (i > 0 && p.t_s <= points[i - 1].t_s)
+                    {
                         return Err(field(
                             &format!("speed_profile[{i}].t_s"),
                             "times must start at 0 and increase".into(),
@@ -178,7 +201,8 @@ impl SimConfig {
             _ => {}
         }
         self.road.validate(&format!("{place}: field road"))?;
-        self.sensors.validate(&format!("{place}: field sensors"), self.sample_rate_hz)?;
+        self.sensors
+            .validate(&format!("{place}: field sensors"), self.sample_rate_hz)?;
         if let VehicleSource::Inline(p) = &self.vehicle {
             p.validate(&format!("{place}: field vehicle"))?;
         }
@@ -189,7 +213,10 @@ impl SimConfig {
     pub fn speed_points(&self) -> Vec<SpeedPoint> {
         match (&self.speed_profile, self.speed_kmh) {
             (Some(points), _) => points.clone(),
-            (None, Some(v)) => vec![SpeedPoint { t_s: 0.0, speed_kmh: v }],
+            (None, Some(v)) => vec![SpeedPoint {
+                t_s: 0.0,
+                speed_kmh: v,
+            }],
             (None, None) => vec![],
         }
     }
@@ -210,7 +237,10 @@ impl SpeedSchedule {
     /// From points in km/h.
     pub fn new(points: &[SpeedPoint]) -> Self {
         SpeedSchedule {
-            points: points.iter().map(|p| (p.t_s, units::mps_from_kmh(p.speed_kmh))).collect(),
+            points: points
+                .iter()
+                .map(|p| (p.t_s, units::mps_from_kmh(p.speed_kmh)))
+                .collect(),
         }
     }
 
@@ -274,7 +304,11 @@ impl RoadUnderCar<'_> {
         let mut r = SVector::<f64, 4>::zeros();
         for w in Wheel::ALL {
             let x = if w.is_front() { front } else { rear };
-            let track = if w.is_left() { Track::Left } else { Track::Right };
+            let track = if w.is_left() {
+                Track::Left
+            } else {
+                Track::Right
+            };
             r[w.index()] = self.road.height_m(track, x);
         }
         r
@@ -312,7 +346,8 @@ pub fn simulate(config: &SimConfig, road: &RoadProfile) -> Result<Table> {
     let params = config.vehicle_params()?;
     if config.plant == PlantKind::Nonlinear {
         return Err(Error::Invalid(
-            "the nonlinear plant is not built yet; use --plant linear (or \"plant\": \"linear\")".into(),
+            "the nonlinear plant is not built yet; use --plant linear (or \"plant\": \"linear\")"
+                .into(),
         ));
     }
     let car = LinearFullCar::new(params);
@@ -335,7 +370,9 @@ pub fn simulate(config: &SimConfig, road: &RoadProfile) -> Result<Table> {
     for k in 0..n {
         let t = k as f64 * dt;
         if k > 0 {
-            x = rk4_step((k - 1) as f64 * dt, &x, dt, |t, s| car.derivative(s, &under.heights_m(t)));
+            x = rk4_step((k - 1) as f64 * dt, &x, dt, |t, s| {
+                car.derivative(s, &under.heights_m(t))
+            });
         }
         let r = under.heights_m(t);
         let qdd = car.accelerations(&x, &r);
@@ -344,7 +381,13 @@ pub fn simulate(config: &SimConfig, road: &RoadProfile) -> Result<Table> {
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     rng.set_stream(3);
-    let meas = sensors::measure(&rec.truth, dt, &config.sensors, config.noise.variances(), &mut rng);
+    let meas = sensors::measure(
+        &rec.truth,
+        dt,
+        &config.sensors,
+        config.noise.variances(),
+        &mut rng,
+    );
     Ok(rec.into_table(meas))
 }
 
@@ -415,10 +458,14 @@ impl Recorder {
         self.zs_dot_mps.push(x[NQ + ZS]);
         self.truth.zs_ddot_mps2.push(qdd[ZS]);
         self.roll_rad.push(x[ROLL]);
-        self.truth.roll_rate_dps.push(units::deg_from_rad(x[NQ + ROLL]));
+        self.truth
+            .roll_rate_dps
+            .push(units::deg_from_rad(x[NQ + ROLL]));
         self.roll_acc_dps2.push(units::deg_from_rad(qdd[ROLL]));
         self.pitch_rad.push(x[PITCH]);
-        self.truth.pitch_rate_dps.push(units::deg_from_rad(x[NQ + PITCH]));
+        self.truth
+            .pitch_rate_dps
+            .push(units::deg_from_rad(x[NQ + PITCH]));
         self.pitch_acc_dps2.push(units::deg_from_rad(qdd[PITCH]));
     }
 

@@ -1,5 +1,6 @@
 //! One module per subcommand: read the config, call the library, write files.
 
+mod bench;
 mod road;
 mod simulate;
 
@@ -15,7 +16,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Dataset(_) => not_built("dataset", 4),
         Command::Train(_) => not_built("train", 5),
         Command::Export(_) => not_built("export", 5),
-        Command::Bench(_) => not_built("bench", 6),
+        Command::Bench(args) => bench::run(args),
         Command::Infer(_) => not_built("infer", 5),
         Command::Eval(_) => not_built("eval", 8),
         Command::Reproduce(_) => not_built("reproduce", 8),

@@ -18,10 +18,16 @@ struct RoadSidecar<'a> {
 
 pub fn run(args: RoadArgs) -> anyhow::Result<ExitCode> {
     let Some(class) = RoadClass::parse(&args.class) else {
-        bail!("--class: `{}` is not an ISO 8608 class (A to H)", args.class);
+        bail!(
+            "--class: `{}` is not an ISO 8608 class (A to H)",
+            args.class
+        );
     };
     if !(args.length_m.is_finite() && args.length_m > 0.0) {
-        bail!("--length-m: must be a positive length, got {}", args.length_m);
+        bail!(
+            "--length-m: must be a positive length, got {}",
+            args.length_m
+        );
     }
     let config = RoadConfig {
         dx_m: args.dx_m,
@@ -40,6 +46,9 @@ pub fn run(args: RoadArgs) -> anyhow::Result<ExitCode> {
     };
     write_atomic(&args.out, &road.to_table().to_csv_bytes())
         .with_context(|| format!("writing road file {}", args.out.display()))?;
-    write_atomic(&roadsense::sim::sidecar_path(&args.out), &to_json_bytes(&sidecar))?;
+    write_atomic(
+        &roadsense::sim::sidecar_path(&args.out),
+        &to_json_bytes(&sidecar),
+    )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -164,7 +164,12 @@ pub fn welch_psd(signal: &[f64], dx_m: f64, segment: usize) -> (Vec<f64>, Vec<f6
     let scale = dx_m / (window_power * count.max(1) as f64);
     let last = psd.len() - 1;
     for (k, p) in psd.iter_mut().enumerate() {
-        *p *= scale * if k == 0 || (k == last && segment % 2 == 0) { 1.0 } else { 2.0 };
+        *p *= scale
+            * if k == 0 || (k == last && segment % 2 == 0) {
+                1.0
+            } else {
+                2.0
+            };
     }
     let freqs = (0..psd.len())
         .map(|k| k as f64 / (segment as f64 * dx_m))
@@ -191,16 +196,28 @@ mod tests {
     #[test]
     fn closed_form_rms_matches_the_conventions() {
         // CONVENTIONS.md: class C over 0.011–2.83 cycle/m has RMS 15.2 mm, D 30.5 mm.
-        let c = IsoSpectrum { gd_n0_m3: RoadClass::C.gd_n0_m3(), waviness: 2.0 };
-        let d = IsoSpectrum { gd_n0_m3: RoadClass::D.gd_n0_m3(), waviness: 2.0 };
+        let c = IsoSpectrum {
+            gd_n0_m3: RoadClass::C.gd_n0_m3(),
+            waviness: 2.0,
+        };
+        let d = IsoSpectrum {
+            gd_n0_m3: RoadClass::D.gd_n0_m3(),
+            waviness: 2.0,
+        };
         assert!((c.rms_m(0.011, 2.83) * 1e3 - 15.2).abs() < 0.05);
         assert!((d.rms_m(0.011, 2.83) * 1e3 - 30.5).abs() < 0.05);
     }
 
     #[test]
     fn synthesis_rejects_a_spacing_too_coarse_for_the_band() {
-        let spectrum = IsoSpectrum { gd_n0_m3: 1e-4, waviness: 2.0 };
-        let band = Band { min_cpm: 0.011, max_cpm: 2.83 };
+        let spectrum = IsoSpectrum {
+            gd_n0_m3: 1e-4,
+            waviness: 2.0,
+        };
+        let band = Band {
+            min_cpm: 0.011,
+            max_cpm: 2.83,
+        };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         assert!(synthesize(spectrum, band, 0.2, 100, &mut rng).is_err());
     }

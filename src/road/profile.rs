@@ -40,7 +40,10 @@ pub struct RoadSegment {
 }
 
 fn default_segments() -> Vec<RoadSegment> {
-    vec![RoadSegment { class: RoadClass::C, length_m: None }]
+    vec![RoadSegment {
+        class: RoadClass::C,
+        length_m: None,
+    }]
 }
 fn default_dx_m() -> f64 {
     0.05
@@ -105,7 +108,10 @@ impl RoadConfig {
     /// A stationary road of one class with the defaults.
     pub fn stationary(class: RoadClass) -> Self {
         RoadConfig {
-            segments: vec![RoadSegment { class, length_m: None }],
+            segments: vec![RoadSegment {
+                class,
+                length_m: None,
+            }],
             ..RoadConfig::default()
         }
     }
@@ -114,18 +120,30 @@ impl RoadConfig {
     pub fn validate(&self, place: &str) -> Result<()> {
         let field = |name: &str, msg: String| Error::field(format!("{place}.{name}"), msg);
         if !(self.dx_m.is_finite() && self.dx_m > 0.0) {
-            return Err(field("dx_m", format!("must be a positive length, got {}", self.dx_m)));
+            return Err(field(
+                "dx_m",
+                format!("must be a positive length, got {}", self.dx_m),
+            ));
         }
         if !(self.waviness.is_finite() && self.waviness > 0.0) {
-            return Err(field("waviness", format!("must be positive, got {}", self.waviness)));
+            return Err(field(
+                "waviness",
+                format!("must be positive, got {}", self.waviness),
+            ));
         }
         if !(self.band_min_cpm.is_finite() && self.band_min_cpm > 0.0) {
-            return Err(field("band_min_cpm", format!("must be positive, got {}", self.band_min_cpm)));
+            return Err(field(
+                "band_min_cpm",
+                format!("must be positive, got {}", self.band_min_cpm),
+            ));
         }
         if !(self.band_max_cpm.is_finite() && self.band_max_cpm > self.band_min_cpm) {
             return Err(field(
                 "band_max_cpm",
-                format!("must exceed band_min_cpm = {}, got {}", self.band_min_cpm, self.band_max_cpm),
+                format!(
+                    "must exceed band_min_cpm = {}, got {}",
+                    self.band_min_cpm, self.band_max_cpm
+                ),
             ));
         }
         if self.band_max_cpm >= 0.5 / self.dx_m {
@@ -140,10 +158,16 @@ impl RoadConfig {
             ));
         }
         if !(0.0..=1.0).contains(&self.track_coherence) {
-            return Err(field("track_coherence", format!("must lie in [0, 1], got {}", self.track_coherence)));
+            return Err(field(
+                "track_coherence",
+                format!("must lie in [0, 1], got {}", self.track_coherence),
+            ));
         }
         if !(self.transition_m.is_finite() && self.transition_m >= 0.0) {
-            return Err(field("transition_m", format!("must be ≥ 0, got {}", self.transition_m)));
+            return Err(field(
+                "transition_m",
+                format!("must be ≥ 0, got {}", self.transition_m),
+            ));
         }
         if self.segments.is_empty() {
             return Err(field("segments", "needs at least one segment".into()));
@@ -152,7 +176,10 @@ impl RoadConfig {
             let last = i + 1 == self.segments.len();
             match seg.length_m {
                 Some(l) if !(l.is_finite() && l > 0.0) => {
-                    return Err(field(&format!("segments[{i}].length_m"), format!("must be positive, got {l}")));
+                    return Err(field(
+                        &format!("segments[{i}].length_m"),
+                        format!("must be positive, got {l}"),
+                    ));
                 }
                 None if !last => {
                     return Err(field(
@@ -170,11 +197,19 @@ impl RoadConfig {
     /// Left and right tracks use independent phase streams of the same seed.
     pub fn synthesize(&self, length_m: f64, seed: u64) -> Result<RoadProfile> {
         if !(length_m.is_finite() && length_m > 0.0) {
-            return Err(Error::Invalid(format!("road length must be positive, got {length_m} m")));
+            return Err(Error::Invalid(format!(
+                "road length must be positive, got {length_m} m"
+            )));
         }
         let count = (length_m / self.dx_m).ceil() as usize + 1;
-        let unit = IsoSpectrum { gd_n0_m3: 1.0, waviness: self.waviness };
-        let band = Band { min_cpm: self.band_min_cpm, max_cpm: self.band_max_cpm };
+        let unit = IsoSpectrum {
+            gd_n0_m3: 1.0,
+            waviness: self.waviness,
+        };
+        let band = Band {
+            min_cpm: self.band_min_cpm,
+            max_cpm: self.band_max_cpm,
+        };
         let mut rng_left = ChaCha8Rng::seed_from_u64(seed);
         rng_left.set_stream(1);
         let mut rng_right = ChaCha8Rng::seed_from_u64(seed);
@@ -191,7 +226,12 @@ impl RoadConfig {
             left_m.push(scale * left_unit[i]);
             right_m.push(scale * (c * left_unit[i] + s * independent[i]));
         }
-        Ok(RoadProfile { x0_m: 0.0, dx_m: self.dx_m, left_m, right_m })
+        Ok(RoadProfile {
+            x0_m: 0.0,
+            dx_m: self.dx_m,
+            left_m,
+            right_m,
+        })
     }
 
     /// sqrt(Gd(n0)) at distance `x_m`, blended with a raised cosine across segment joins.
@@ -253,7 +293,9 @@ impl RoadProfile {
         let mut t = Table::new();
         t.push(
             "x_m",
-            (0..self.len()).map(|i| self.x0_m + i as f64 * self.dx_m).collect(),
+            (0..self.len())
+                .map(|i| self.x0_m + i as f64 * self.dx_m)
+                .collect(),
         );
         t.push("z_left_m", self.left_m.clone());
         t.push("z_right_m", self.right_m.clone());
@@ -282,21 +324,26 @@ impl RoadProfile {
                 x.len()
             )));
         }
-        let dx = x[1] - x[0];
+        // Order first, then spacing: a swapped row is reported as out of order.
         for i in 1..x.len() {
-            let step = x[i] - x[i - 1];
-            if step <= 0.0 {
+            if x[i] <= x[i - 1] {
                 return Err(Error::line(
                     path,
                     i + 2,
                     format!("x_m must increase: {} follows {}", x[i], x[i - 1]),
                 ));
             }
-            if (step - dx).abs() > 1e-6 * dx.abs().max(1e-9) + 1e-9 {
+        }
+        let dx = x[1] - x[0];
+        for i in 1..x.len() {
+            let step = x[i] - x[i - 1];
+            if (step - dx).abs() > 1e-6 * dx {
                 return Err(Error::line(
                     path,
                     i + 2,
-                    format!("x_m must be evenly spaced: step {step} differs from the first step {dx}"),
+                    format!(
+                        "x_m must be evenly spaced: step {step} differs from the first step {dx}"
+                    ),
                 ));
             }
         }
@@ -315,7 +362,12 @@ mod tests {
 
     #[test]
     fn interpolation_is_linear_and_clamped() {
-        let road = RoadProfile { x0_m: 1.0, dx_m: 0.5, left_m: vec![0.0, 1.0, 3.0], right_m: vec![0.0; 3] };
+        let road = RoadProfile {
+            x0_m: 1.0,
+            dx_m: 0.5,
+            left_m: vec![0.0, 1.0, 3.0],
+            right_m: vec![0.0; 3],
+        };
         assert_eq!(road.height_m(Track::Left, 1.25), 0.5);
         assert_eq!(road.height_m(Track::Left, 1.75), 2.0);
         assert_eq!(road.height_m(Track::Left, 0.0), 0.0);
@@ -327,14 +379,26 @@ mod tests {
     fn segments_blend_without_steps() {
         let cfg = RoadConfig {
             segments: vec![
-                RoadSegment { class: RoadClass::C, length_m: Some(30.0) },
-                RoadSegment { class: RoadClass::D, length_m: Some(80.0) },
-                RoadSegment { class: RoadClass::C, length_m: None },
+                RoadSegment {
+                    class: RoadClass::C,
+                    length_m: Some(30.0),
+                },
+                RoadSegment {
+                    class: RoadClass::D,
+                    length_m: Some(80.0),
+                },
+                RoadSegment {
+                    class: RoadClass::C,
+                    length_m: None,
+                },
             ],
             ..RoadConfig::default()
         };
         cfg.validate("test").unwrap();
-        let (c, d) = (RoadClass::C.gd_n0_m3().sqrt(), RoadClass::D.gd_n0_m3().sqrt());
+        let (c, d) = (
+            RoadClass::C.gd_n0_m3().sqrt(),
+            RoadClass::D.gd_n0_m3().sqrt(),
+        );
         assert!((cfg.amplitude_scale(10.0) - c).abs() < 1e-15);
         assert!((cfg.amplitude_scale(60.0) - d).abs() < 1e-15);
         assert!((cfg.amplitude_scale(200.0) - c).abs() < 1e-15);
@@ -342,7 +406,11 @@ mod tests {
         let mut prev = cfg.amplitude_scale(0.0);
         for i in 1..4000 {
             let s = cfg.amplitude_scale(i as f64 * 0.05);
-            assert!((s - prev).abs() < (d - c) * 0.05, "jump at x = {}", i as f64 * 0.05);
+            assert!(
+                (s - prev).abs() < (d - c) * 0.05,
+                "jump at x = {}",
+                i as f64 * 0.05
+            );
             prev = s;
         }
     }
@@ -351,8 +419,14 @@ mod tests {
     fn a_middle_segment_without_length_is_an_error() {
         let cfg = RoadConfig {
             segments: vec![
-                RoadSegment { class: RoadClass::C, length_m: None },
-                RoadSegment { class: RoadClass::D, length_m: None },
+                RoadSegment {
+                    class: RoadClass::C,
+                    length_m: None,
+                },
+                RoadSegment {
+                    class: RoadClass::D,
+                    length_m: None,
+                },
             ],
             ..RoadConfig::default()
         };

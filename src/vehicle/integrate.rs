@@ -27,7 +27,9 @@ mod tests {
             let mut x = SVector::<f64, 2>::new(1.0, 0.0);
             let steps = (1.0 / h).round() as usize;
             for i in 0..steps {
-                x = rk4_step(i as f64 * h, &x, h, |_, s| SVector::<f64, 2>::new(s[1], -s[0]));
+                x = rk4_step(i as f64 * h, &x, h, |_, s| {
+                    SVector::<f64, 2>::new(s[1], -s[0])
+                });
             }
             (x[0] - 1f64.cos()).abs()
         };

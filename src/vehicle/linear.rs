@@ -104,10 +104,13 @@ impl LinearFullCar {
         let mass_inv = SMatrix::<f64, NQ, NQ>::from_diagonal(&mass.diagonal().map(|m| 1.0 / m));
         let mut a = SMatrix::<f64, NX, NX>::zeros();
         a.fixed_view_mut::<NQ, NQ>(0, NQ).fill_with_identity();
-        a.fixed_view_mut::<NQ, NQ>(NQ, 0).copy_from(&(-mass_inv * stiffness));
-        a.fixed_view_mut::<NQ, NQ>(NQ, NQ).copy_from(&(-mass_inv * damping));
+        a.fixed_view_mut::<NQ, NQ>(NQ, 0)
+            .copy_from(&(-mass_inv * stiffness));
+        a.fixed_view_mut::<NQ, NQ>(NQ, NQ)
+            .copy_from(&(-mass_inv * damping));
         let mut b = SMatrix::<f64, NX, 4>::zeros();
-        b.fixed_view_mut::<NQ, 4>(NQ, 0).copy_from(&(mass_inv * road_stiffness));
+        b.fixed_view_mut::<NQ, 4>(NQ, 0)
+            .copy_from(&(mass_inv * road_stiffness));
         LinearFullCar {
             mass,
             stiffness,
@@ -127,7 +130,11 @@ impl LinearFullCar {
     }
 
     /// Generalised accelerations q̈ for state `x` and road heights `road_m`.
-    pub fn accelerations(&self, x: &SVector<f64, NX>, road_m: &SVector<f64, 4>) -> SVector<f64, NQ> {
+    pub fn accelerations(
+        &self,
+        x: &SVector<f64, NX>,
+        road_m: &SVector<f64, 4>,
+    ) -> SVector<f64, NQ> {
         let q = x.fixed_rows::<NQ>(0);
         let qd = x.fixed_rows::<NQ>(NQ);
         self.mass_inv * (self.road_stiffness * road_m - self.stiffness * q - self.damping * qd)
@@ -166,12 +173,20 @@ impl LinearFullCar {
         let phi = SMatrix::<f64, NX, NX>::from_fn(|i, j| e[(i, j)]);
         let g1 = SMatrix::<f64, NX, 4>::from_fn(|i, j| e[(i, NX + j)]);
         match hold {
-            Hold::Zoh => DiscreteModel { phi, gamma0: g1, gamma1: SMatrix::zeros() },
+            Hold::Zoh => DiscreteModel {
+                phi,
+                gamma0: g1,
+                gamma1: SMatrix::zeros(),
+            },
             Hold::Foh => {
                 // x(T) = Φx + G1 r_k + G2 (r_{k+1} − r_k), with G2 the (1,3) block
                 // (the scaled augmentation already divides by T).
                 let g2 = SMatrix::<f64, NX, 4>::from_fn(|i, j| e[(i, NX + 4 + j)]);
-                DiscreteModel { phi, gamma0: g1 - g2, gamma1: g2 }
+                DiscreteModel {
+                    phi,
+                    gamma0: g1 - g2,
+                    gamma1: g2,
+                }
             }
         }
     }

@@ -78,7 +78,10 @@ impl VehicleParams {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::field(format!("{place}: field {name}"), format!("must be positive, got {v}")))
+                Err(Error::field(
+                    format!("{place}: field {name}"),
+                    format!("must be positive, got {v}"),
+                ))
             }
         };
         positive("sprung_mass_kg", self.sprung_mass_kg)?;
@@ -90,9 +93,18 @@ impl VehicleParams {
         positive("b2_m", self.b2_m)?;
         positive("gravity_mps2", self.gravity_mps2)?;
         for (axle_name, axle) in [("front", &self.front), ("rear", &self.rear)] {
-            positive(&format!("{axle_name}.unsprung_mass_kg"), axle.unsprung_mass_kg)?;
-            positive(&format!("{axle_name}.spring_stiffness_npm"), axle.spring_stiffness_npm)?;
-            positive(&format!("{axle_name}.tire_stiffness_npm"), axle.tire_stiffness_npm)?;
+            positive(
+                &format!("{axle_name}.unsprung_mass_kg"),
+                axle.unsprung_mass_kg,
+            )?;
+            positive(
+                &format!("{axle_name}.spring_stiffness_npm"),
+                axle.spring_stiffness_npm,
+            )?;
+            positive(
+                &format!("{axle_name}.tire_stiffness_npm"),
+                axle.tire_stiffness_npm,
+            )?;
             if !(axle.damping_nspm.is_finite() && axle.damping_nspm >= 0.0) {
                 return Err(Error::field(
                     format!("{place}: field {axle_name}.damping_nspm"),
@@ -110,17 +122,29 @@ impl VehicleParams {
 
     /// Parameters of the axle carrying `wheel`.
     pub fn axle(&self, wheel: Wheel) -> &AxleParams {
-        if wheel.is_front() { &self.front } else { &self.rear }
+        if wheel.is_front() {
+            &self.front
+        } else {
+            &self.rear
+        }
     }
 
     /// Longitudinal position of the wheel's corner from the centre of gravity (+ forward), m.
     pub fn corner_x_m(&self, wheel: Wheel) -> f64 {
-        if wheel.is_front() { self.a1_m } else { -self.a2_m }
+        if wheel.is_front() {
+            self.a1_m
+        } else {
+            -self.a2_m
+        }
     }
 
     /// Lateral position of the wheel's corner from the centre of gravity (+ left), m.
     pub fn corner_y_m(&self, wheel: Wheel) -> f64 {
-        if wheel.is_left() { self.b1_m } else { -self.b2_m }
+        if wheel.is_left() {
+            self.b1_m
+        } else {
+            -self.b2_m
+        }
     }
 
     /// Static total tyre force on a flat road at rest, N: the sprung weight split by the
@@ -130,8 +154,16 @@ impl VehicleParams {
         let l = self.wheelbase_m();
         let track = self.b1_m + self.b2_m;
         PerWheel::from_fn(|w| {
-            let long = if w.is_front() { self.a2_m / l } else { self.a1_m / l };
-            let lat = if w.is_left() { self.b2_m / track } else { self.b1_m / track };
+            let long = if w.is_front() {
+                self.a2_m / l
+            } else {
+                self.a1_m / l
+            };
+            let lat = if w.is_left() {
+                self.b2_m / track
+            } else {
+                self.b1_m / track
+            };
             self.sprung_mass_kg * g * long * lat + self.axle(w).unsprung_mass_kg * g
         })
     }
@@ -164,6 +196,9 @@ mod tests {
         let mut p = VehicleParams::paper_sedan();
         p.rear.spring_stiffness_npm = -1.0;
         let err = p.validate("car.json").unwrap_err().to_string();
-        assert!(err.contains("rear.spring_stiffness_npm") && err.contains("car.json"), "{err}");
+        assert!(
+            err.contains("rear.spring_stiffness_npm") && err.contains("car.json"),
+            "{err}"
+        );
     }
 }

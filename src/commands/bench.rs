@@ -1,0 +1,129 @@
+//! `roadsense bench`: measure what roadsense has and write it into BENCHMARKS.md between
+//! generated markers (the hand-written notes around them are kept), plus a JSON beside it.
+
+use crate::cli::BenchArgs;
+use anyhow::Context;
+use roadsense::bench::{self, Machine, Timing};
+use roadsense::io::{to_json_bytes, write_atomic};
+use roadsense::road::{RoadClass, RoadConfig};
+use roadsense::sim::{self, SimConfig};
+use serde::Serialize;
+use std::process::ExitCode;
+
+const BEGIN: &str = "<!-- roadsense bench: begin (generated, do not edit) -->";
+const END: &str = "<!-- roadsense bench: end -->";
+
+#[derive(Serialize)]
+struct Report {
+    roadsense_version: &'static str,
+    git_revision: &'static str,
+    date: String,
+    machine: Machine,
+    command: String,
+    timings: Vec<Timing>,
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
+    let (warmup, repeats) = if args.quick { (1, 3) } else { (5, 51) };
+    let mut timings = Vec::new();
+    let road_config = RoadConfig::stationary(RoadClass::C);
+    timings.push(bench::time(
+        "road: 1 km of class C at 5 cm, two tracks",
+        warmup,
+        repeats,
+        Some(0.010),
+        || road_config.synthesize(1000.0, 7).expect("valid road"),
+    ));
+    let config: SimConfig = serde_json::from_str("{\"speed_kmh\": 60, \"seed\": 1}")?;
+    config.validate("built-in c60 scenario")?;
+    let road = sim::road_for(&config, None)?;
+    timings.push(bench::time(
+        "linear plant: 9 s at 1 kHz (RK4), sensors included",
+        warmup,
+        repeats,
+        Some(0.009),
+        || sim::simulate(&config, &road).expect("valid run"),
+    ));
+    let table = sim::simulate(&config, &road)?;
+    timings.push(bench::time(
+        "run CSV: format the 9 s run (9001 rows, all columns)",
+        warmup,
+        repeats.min(11),
+        None,
+        || table.to_csv_bytes(),
+    ));
+    let report = Report {
+        roadsense_version: roadsense::VERSION,
+        git_revision: roadsense::GIT_REVISION,
+        date: bench::utc_date(),
+        machine: Machine::current(),
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        timings,
+    };
+    let section = render(&report);
+    let existing = std::fs::read_to_string(&args.out).unwrap_or_default();
+    let text = match (existing.find(BEGIN), existing.find(END)) {
+        (Some(b), Some(e)) if e > b => {
+            format!("{}{section}{}", &existing[..b], &existing[e + END.len()..])
+        }
+        _ if existing.is_empty() => format!("# roadsense benchmarks\n\n{section}\n"),
+        _ => format!("{existing}\n{section}\n"),
+    };
+    write_atomic(&args.out, text.as_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    write_atomic(&args.out.with_extension("json"), &to_json_bytes(&report))?;
+    for t in &report.timings {
+        println!(
+            "{:<55} median {:>10}  (min {}, max {})",
+            t.name,
+            bench::human(t.median_s),
+            bench::human(t.min_s),
+            bench::human(t.max_s)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn render(r: &Report) -> String {
+    let mut s = String::new();
+    s.push_str(BEGIN);
+    s.push('\n');
+    s.push_str(&format!(
+        "Measured {} on {} ({} cores, {}), roadsense {} at {}, with `{}`.\n\n",
+        r.date,
+        r.machine.cpu_model,
+        r.machine.cores,
+        r.machine.os,
+        r.roadsense_version,
+        r.git_revision,
+        r.command
+    ));
+    s.push_str(
+        "| benchmark | median | min | max | repeats | target |\n|---|---|---|---|---|---|\n",
+    );
+    for t in &r.timings {
+        let target = match t.target_s {
+            Some(target) => format!(
+                "≤ {} ({})",
+                bench::human(target),
+                if t.median_s <= target {
+                    "met"
+                } else {
+                    "missed"
+                }
+            ),
+            None => "–".into(),
+        };
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            t.name,
+            bench::human(t.median_s),
+            bench::human(t.min_s),
+            bench::human(t.max_s),
+            t.repeats,
+            target
+        ));
+    }
+    s.push_str(END);
+    s
+}

@@ -1,0 +1,378 @@
+//! The `roadsense` binary driven as a user would: outputs, determinism, bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn roadsense(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_roadsense"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("the binary runs")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roadsense-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn help_lists_every_subcommand_and_unbuilt_ones_exit_2() {
+    let out = roadsense(&["--help"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    for cmd in [
+        "road",
+        "tire",
+        "simulate",
+        "dataset",
+        "train",
+        "infer",
+        "eval",
+        "search",
+        "export",
+        "reproduce",
+        "bench",
+    ] {
+        assert!(text.contains(&format!("  {cmd} ")), "--help lacks {cmd}");
+    }
+    let out = roadsense(&["search", "--config", "x.json"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("not built yet"));
+}
+
+#[test]
+fn simulate_writes_every_signal_deterministically_and_remakes_from_its_sidecar() {
+    let dir = scratch("sim");
+    let a = dir.join("a.csv");
+    let b = dir.join("b.csv");
+    for out in [&a, &b] {
+        let o = roadsense(&[
+            "simulate",
+            "--config",
+            "configs/sim/c60.json",
+            "--out",
+            s(out),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let bytes = std::fs::read(&a).unwrap();
+    assert_eq!(
+        bytes,
+        std::fs::read(&b).unwrap(),
+        "same config and seed, same bytes"
+    );
+    let table = roadsense::io::Table::read_csv(&a).unwrap();
+    assert_eq!(table.rows(), 9001);
+    let mut expected = vec!["t_s", "x_m", "v_mps", "ax_mps2"];
+    let wheels = ["lf", "lr", "rf", "rr"];
+    let per_wheel = |p: &str, u: &str| {
+        wheels
+            .iter()
+            .map(|w| format!("{p}_{w}_{u}"))
+            .collect::<Vec<_>>()
+    };
+    let mut names: Vec<String> = expected.drain(..).map(String::from).collect();
+    names.extend(per_wheel("road", "m"));
+    names.extend(per_wheel("fz", "n"));
+    for n in [
+        "zs_m",
+        "zs_dot_mps",
+        "zs_ddot_mps2",
+        "roll_rad",
+        "roll_rate_dps",
+        "roll_acc_dps2",
+        "pitch_rad",
+        "pitch_rate_dps",
+        "pitch_acc_dps2",
+    ] {
+        names.push(n.into());
+    }
+    names.extend(per_wheel("zu", "m"));
+    names.extend(per_wheel("zu_ddot", "mps2"));
+    for n in [
+        "meas_zs_m",
+        "meas_zs_dot_mps",
+        "meas_zs_ddot_mps2",
+        "meas_roll_rate_dps",
+        "meas_roll_acc_dps2",
+        "meas_pitch_rate_dps",
+        "meas_pitch_acc_dps2",
+    ] {
+        names.push(n.into());
+    }
+    names.extend(per_wheel("meas_zu_ddot", "mps2"));
+    assert_eq!(table.names(), names.as_slice());
+    // The sidecar holds the full config, the seed, version and revision; it makes the run again.
+    let sidecar: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("a.json")).unwrap()).unwrap();
+    assert_eq!(sidecar["seed"], 1);
+    assert!(sidecar["git_revision"].is_string() && sidecar["roadsense_version"].is_string());
+    assert_eq!(sidecar["config"]["vehicle"]["sprung_mass_kg"], 1370.0);
+    let again = dir.join("again.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        s(&dir.join("a.json")),
+        "--out",
+        s(&again),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(&again).unwrap(), bytes);
+    // Another seed, another road.
+    let c = dir.join("c.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--seed",
+        "2",
+        "--out",
+        s(&c),
+    ]);
+    assert!(o.status.success());
+    assert_ne!(std::fs::read(&c).unwrap(), bytes);
+    // Noise changes the measurements only.
+    let n = dir.join("n.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--noise",
+        "case1",
+        "--out",
+        s(&n),
+    ]);
+    assert!(o.status.success());
+    let noisy = roadsense::io::Table::read_csv(&n).unwrap();
+    assert_eq!(noisy.get("fz_lf_n"), table.get("fz_lf_n"));
+    assert_ne!(
+        noisy.get("meas_zs_ddot_mps2"),
+        table.get("meas_zs_ddot_mps2")
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_road_file_from_road_drives_the_same_as_the_synthesised_road() {
+    let dir = scratch("road");
+    let road = dir.join("road.csv");
+    let o = roadsense(&[
+        "road",
+        "--class",
+        "C",
+        "--length-m",
+        "200",
+        "--dx-m",
+        "0.05",
+        "--seed",
+        "7",
+        "--out",
+        s(&road),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(dir.join("road.json").exists());
+    let profile = roadsense::road::RoadProfile::read_csv(&road).unwrap();
+    assert_eq!(profile.len(), 4001);
+    let run = dir.join("run.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--road",
+        s(&road),
+        "--out",
+        s(&run),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = roadsense::io::Table::read_csv(&run).unwrap();
+    // At t = 0 the front-left wheel stands a wheelbase into the road.
+    let z0 = t.get("road_lf_m").unwrap()[0];
+    assert!((z0 - profile.height_m(roadsense::road::Track::Left, 2.78)).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn speed_profile_60_70_60_is_followed() {
+    let dir = scratch("speed");
+    let run = dir.join("run.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/speed_60_70_60.json",
+        "--out",
+        s(&run),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = roadsense::io::Table::read_csv(&run).unwrap();
+    let v = t.get("v_mps").unwrap();
+    assert!((v[500] - 60.0 / 3.6).abs() < 1e-9);
+    assert!((v[4500] - 70.0 / 3.6).abs() < 1e-9);
+    assert!((v[8500] - 60.0 / 3.6).abs() < 1e-9);
+    let x = t.get("x_m").unwrap();
+    // Distance = area under the speed profile.
+    let expected = (60.0 * 1.0 + 65.0 * 1.0 + 70.0 * 5.0 + 65.0 * 1.0 + 60.0 * 1.0) / 3.6;
+    assert!(
+        (x[9000] - expected).abs() < 1e-9,
+        "{} vs {expected}",
+        x[9000]
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Each bad input exits 1 with a message naming the file and field or line, writes nothing.
+#[test]
+fn bad_input_is_a_clear_error_and_writes_nothing() {
+    let dir = scratch("bad");
+    let out = dir.join("out.csv");
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let vehicle = std::fs::canonicalize("configs/vehicle/paper_sedan.json").unwrap();
+    let base = |extra: &str| {
+        format!(
+            "{{\"speed_kmh\": 60, \"vehicle\": \"{}\"{extra}}}",
+            vehicle.display()
+        )
+    };
+    let good_road = roadsense::road::RoadConfig::default()
+        .synthesize(200.0, 1)
+        .unwrap()
+        .to_table();
+    let road_csv = |mutate: &dyn Fn(&mut Vec<String>)| {
+        let text = String::from_utf8(good_road.to_csv_bytes()).unwrap();
+        let mut lines: Vec<String> = text.lines().map(String::from).collect();
+        mutate(&mut lines);
+        lines.join("\n") + "\n"
+    };
+    let cases: Vec<(&str, Vec<String>, Vec<&str>)> = vec![
+        (
+            "missing config",
+            vec!["--config".into(), s(&dir.join("nope.json")).into()],
+            vec!["nope.json"],
+        ),
+        (
+            "malformed json",
+            vec![
+                "--config".into(),
+                s(&write("m.json", "{\"speed_kmh\": 60,\n  oops}")).into(),
+            ],
+            vec!["m.json", "line 2"],
+        ),
+        (
+            "unknown field",
+            vec![
+                "--config".into(),
+                s(&write("u.json", &base(", \"durration_s\": 9"))).into(),
+            ],
+            vec!["u.json", "durration_s"],
+        ),
+        (
+            "negative duration",
+            vec![
+                "--config".into(),
+                s(&write("d.json", &base(", \"duration_s\": -1"))).into(),
+            ],
+            vec!["d.json", "duration_s"],
+        ),
+        (
+            "negative spacing",
+            vec![
+                "--config".into(),
+                s(&write("x.json", &base(", \"road\": {\"dx_m\": -0.05}"))).into(),
+            ],
+            vec!["x.json", "dx_m"],
+        ),
+        (
+            "negative mass",
+            vec![
+                "--config".into(),
+                s(&write(
+                    "v.json",
+                    "{\"speed_kmh\": 60, \"vehicle\": \"car.json\"}",
+                ))
+                .into(),
+            ],
+            vec!["car.json", "sprung_mass_kg"],
+        ),
+        (
+            "road wrong columns",
+            road_args(&write("r1.csv", "x_m,z_m\n0,0\n1,0\n")),
+            vec!["r1.csv", "x_m,z_left_m,z_right_m"],
+        ),
+        (
+            "road non-monotonic",
+            road_args(&write("r2.csv", &road_csv(&|l| l.swap(10, 11)))),
+            vec!["r2.csv", "line 12", "increase"],
+        ),
+        (
+            "road NaN",
+            road_args(&write(
+                "r3.csv",
+                &road_csv(&|l| l[20] = "0.95,NaN,0".into()),
+            )),
+            vec!["r3.csv", "line 21", "z_left_m"],
+        ),
+        (
+            "road too short",
+            road_args(&write(
+                "r4.csv",
+                "x_m,z_left_m,z_right_m\n0,0,0\n0.05,0,0\n0.1,0,0\n",
+            )),
+            vec!["r4.csv", "needs"],
+        ),
+    ];
+    let mut car: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&vehicle).unwrap()).unwrap();
+    car["sprung_mass_kg"] = serde_json::json!(-1370.0);
+    std::fs::write(dir.join("car.json"), car.to_string()).unwrap();
+    for (what, args, needles) in cases {
+        let mut full = vec!["simulate".to_string()];
+        full.extend(args);
+        if !full.contains(&"--config".to_string()) {
+            full.extend(["--config".into(), "configs/sim/c60.json".into()]);
+        }
+        full.extend(["--out".into(), s(&out).into()]);
+        let argv: Vec<&str> = full.iter().map(String::as_str).collect();
+        let o = roadsense(&argv);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{what}: exit code, stderr {err}");
+        for needle in needles {
+            assert!(err.contains(needle), "{what}: `{needle}` not in: {err}");
+        }
+        assert!(!err.contains("panicked"), "{what}: {err}");
+        assert!(!out.exists(), "{what}: output written");
+        assert!(!dir.join("out.json").exists(), "{what}: sidecar written");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn road_args(path: &Path) -> Vec<String> {
+    vec!["--road".into(), s(path).into()]
+}
+
+#[test]
+fn a_bad_flag_value_is_a_usage_error() {
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--noise",
+        "loud",
+        "--out",
+        "/tmp/x.csv",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
