@@ -18,11 +18,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense road --class C --length-m 1000 --dx-m 0.05 --seed 7 --out road.csv"
     )]
     Road(RoadArgs),
-    /// Evaluate the MF 5.2 tyre model at one operating point (not built yet).
+    /// Evaluate the MF 5.2 tyre model at one operating point; prints {"fx_n", "fy_n", "mz_nm"}.
     #[command(
-        after_help = "Example:\n  roadsense tire --tir tires/sedan.tir --fz-n 6000 --kappa 0.05 --alpha-rad 0"
+        after_help = "Example:\n  roadsense tire --tir configs/tires/sedan_245_40R18_pac2002.tir --fz-n 6000 --kappa 0.05 --alpha-rad 0\n  roadsense tire --tir configs/tires/mf52_235_85R16_example.tir --fz-n 6000 --sweep sweep.csv"
     )]
-    Tire(PendingArgs),
+    Tire(TireArgs),
     /// Drive the car over a road and write every signal (run CSV + JSON sidecar).
     #[command(
         after_help = "Example:\n  roadsense simulate --config configs/sim/c60.json --out runs/c60.csv"
@@ -129,4 +129,34 @@ pub struct BenchArgs {
     /// Few repeats: checks that the benchmarks run, for the test suite.
     #[arg(long)]
     pub quick: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct TireArgs {
+    /// Tyre property file (.tir, MF 5.2 / PAC2002, SI units).
+    #[arg(long)]
+    pub tir: PathBuf,
+    /// Vertical load, N.
+    #[arg(long = "fz-n")]
+    pub fz_n: f64,
+    /// Longitudinal slip κ (positive driving).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub kappa: f64,
+    /// Slip angle, rad (ISO-W: positive gives a negative side force).
+    #[arg(
+        long = "alpha-rad",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub alpha_rad: f64,
+    /// Camber (inclination) angle, rad.
+    #[arg(
+        long = "gamma-rad",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub gamma_rad: f64,
+    /// Also write a CSV of a κ sweep (at --alpha-rad) and an α sweep (at --kappa), ±0.5.
+    #[arg(long)]
+    pub sweep: Option<PathBuf>,
 }

@@ -3,6 +3,7 @@
 mod bench;
 mod road;
 mod simulate;
+mod tire;
 
 use crate::cli::Command;
 use std::process::ExitCode;
@@ -12,7 +13,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
         Command::Road(args) => road::run(args),
         Command::Simulate(args) => simulate::run(args),
-        Command::Tire(_) => not_built("tire", 3),
+        Command::Tire(args) => tire::run(args),
         Command::Dataset(_) => not_built("dataset", 4),
         Command::Train(_) => not_built("train", 5),
         Command::Export(_) => not_built("export", 5),
