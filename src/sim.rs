@@ -3,14 +3,14 @@
 
 use crate::error::{Error, Result};
 use crate::io::{self, Table};
-use crate::road::{RoadConfig, RoadProfile, Track};
+use crate::road::{RoadConfig, RoadProfile};
 use crate::sensors::{self, NoiseCase, SensorConfig, TrueSignals};
 use crate::units;
-use crate::vehicle::integrate::rk4_step;
+use crate::vehicle::VehicleParams;
 use crate::vehicle::linear::{PITCH, ROLL, ZS, zu_index};
-use crate::vehicle::{LinearFullCar, NQ, NX, VehicleParams};
+use crate::vehicle::plant::{LinearPlant, NonlinearPlant, Plant, PlantSample, RoadInput};
+use crate::vehicle::tire::Mf52Tire;
 use crate::wheel::{Wheel, wheel_column};
-use nalgebra::SVector;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -32,7 +32,7 @@ pub struct SpeedPoint {
 pub enum PlantKind {
     /// The linear 7-DOF model.
     Linear,
-    /// The nonlinear plant with MF 5.2 tyres (not built yet).
+    /// The nonlinear plant with MF 5.2 tyres (the default).
     Nonlinear,
 }
 
@@ -66,7 +66,7 @@ fn default_vehicle() -> VehicleSource {
     VehicleSource::Inline(Box::new(VehicleParams::paper_sedan()))
 }
 fn default_plant() -> PlantKind {
-    PlantKind::Linear
+    PlantKind::Nonlinear
 }
 
 /// A simulation config (`configs/sim/*.json`).
@@ -111,26 +111,44 @@ impl SimConfig {
     pub fn load(path: &Path) -> Result<SimConfig> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let value: serde_json::Value = io::parse_json(&text, path)?;
-        let mut config: SimConfig =
-            if value.get("roadsense_version").is_some() && value.get("config").is_some() {
-                let sidecar: RunSidecar = io::parse_json(&text, path)?;
-                sidecar.config
-            } else {
-                io::parse_json(&text, path)?
-            };
-        let base = path.parent().unwrap_or(Path::new("."));
-        config.resolve_vehicle(base)?;
+        let is_sidecar = value.get("roadsense_version").is_some() && value.get("config").is_some();
+        let mut config: SimConfig = if is_sidecar {
+            let sidecar: RunSidecar = io::parse_json(&text, path)?;
+            sidecar.config
+        } else {
+            io::parse_json(&text, path)?
+        };
+        // A sidecar's paths are already relative to the working directory.
+        if !is_sidecar {
+            config.resolve_vehicle(path.parent().unwrap_or(Path::new(".")))?;
+        }
         config.validate(&path.display().to_string())?;
         Ok(config)
     }
 
-    /// Replace a vehicle path by the parameters it names (relative paths from `base`).
+    /// Replace a vehicle path by the parameters it names (relative paths from `base`), and
+    /// make the tyre file's path relative to the working directory.
     pub fn resolve_vehicle(&mut self, base: &Path) -> Result<()> {
-        if let VehicleSource::Path(p) = &self.vehicle {
-            let path: PathBuf = base.join(p);
-            let params: VehicleParams = io::read_json(&path)?;
-            params.validate(&path.display().to_string())?;
-            self.vehicle = VehicleSource::Inline(Box::new(params));
+        match &mut self.vehicle {
+            VehicleSource::Path(p) => {
+                let path: PathBuf = io::normalize(&base.join(&*p));
+                let mut params: VehicleParams = io::read_json(&path)?;
+                let vehicle_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+                if let Some(n) = &mut params.nonlinear {
+                    n.tire_file = io::normalize(&vehicle_dir.join(&n.tire_file))
+                        .display()
+                        .to_string();
+                }
+                params.validate(&path.display().to_string())?;
+                self.vehicle = VehicleSource::Inline(Box::new(params));
+            }
+            VehicleSource::Inline(params) => {
+                if let Some(n) = &mut params.nonlinear {
+                    n.tire_file = io::normalize(&base.join(&n.tire_file))
+                        .display()
+                        .to_string();
+                }
+            }
         }
         Ok(())
     }
@@ -256,6 +274,14 @@ impl SpeedSchedule {
         last.1
     }
 
+    /// Lowest speed of the profile, m/s.
+    pub fn min_speed_mps(&self) -> f64 {
+        self.points
+            .iter()
+            .map(|p| p.1)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Forward acceleration at `t_s`, m/s².
     pub fn accel_mps2(&self, t_s: f64) -> f64 {
         for pair in self.points.windows(2) {
@@ -287,39 +313,6 @@ impl SpeedSchedule {
     }
 }
 
-/// Where each wheel is on the road: the rear axle starts at the road's first sample, the
-/// front axle a wheelbase ahead; the rear wheels meet the front profile (a1 + a2) later.
-#[derive(Debug, Clone)]
-pub struct RoadUnderCar<'a> {
-    pub road: &'a RoadProfile,
-    pub wheelbase_m: f64,
-    pub schedule: SpeedSchedule,
-}
-
-impl RoadUnderCar<'_> {
-    /// Road height under each wheel at time `t_s`, wheel order.
-    pub fn heights_m(&self, t_s: f64) -> SVector<f64, 4> {
-        let rear = self.road.x0_m + self.schedule.distance_m(t_s);
-        let front = rear + self.wheelbase_m;
-        let mut r = SVector::<f64, 4>::zeros();
-        for w in Wheel::ALL {
-            let x = if w.is_front() { front } else { rear };
-            let track = if w.is_left() {
-                Track::Left
-            } else {
-                Track::Right
-            };
-            r[w.index()] = self.road.height_m(track, x);
-        }
-        r
-    }
-
-    /// Road length needed for a run of `duration_s`, from the first sample, m.
-    pub fn required_length_m(&self, duration_s: f64) -> f64 {
-        self.wheelbase_m + self.schedule.distance_m(duration_s)
-    }
-}
-
 /// The road a config drives over: from a file, or synthesised with the config's seed.
 pub fn road_for(config: &SimConfig, road_file: Option<&Path>) -> Result<RoadProfile> {
     let params = config.vehicle_params()?;
@@ -344,40 +337,58 @@ pub fn road_for(config: &SimConfig, road_file: Option<&Path>) -> Result<RoadProf
 /// Simulate a run; returns the table of every signal (CONVENTIONS.md column names).
 pub fn simulate(config: &SimConfig, road: &RoadProfile) -> Result<Table> {
     let params = config.vehicle_params()?;
-    if config.plant == PlantKind::Nonlinear {
-        return Err(Error::Invalid(
-            "the nonlinear plant is not built yet; use --plant linear (or \"plant\": \"linear\")"
-                .into(),
-        ));
-    }
-    let car = LinearFullCar::new(params);
-    let under = RoadUnderCar {
-        road,
-        wheelbase_m: params.wheelbase_m(),
-        schedule: SpeedSchedule::new(&config.speed_points()),
-    };
-    let needed = under.required_length_m(config.duration_s);
+    let schedule = SpeedSchedule::new(&config.speed_points());
+    let needed = params.wheelbase_m() + schedule.distance_m(config.duration_s);
     if road.x_end_m() - road.x0_m + 1e-9 < needed {
         return Err(Error::Invalid(format!(
             "the road is {:.3} m long but the run needs {needed:.3} m",
             road.x_end_m() - road.x0_m
         )));
     }
+    let input = RoadInput {
+        road,
+        wheelbase_m: params.wheelbase_m(),
+    };
+    let dt = 1.0 / config.sample_rate_hz;
+    match config.plant {
+        PlantKind::Linear => run_plant(config, LinearPlant::new(params, input, schedule)),
+        PlantKind::Nonlinear => {
+            let tire = tire_of(params)?;
+            run_plant(
+                config,
+                NonlinearPlant::new(params, tire, input, schedule, dt)?,
+            )
+        }
+    }
+}
+
+/// The MF 5.2 tyre named by the vehicle's `nonlinear.tire_file`.
+pub fn tire_of(params: &VehicleParams) -> Result<Mf52Tire> {
+    let n = params.nonlinear.as_ref().ok_or_else(|| {
+        Error::Invalid(format!(
+            "vehicle `{}` has no `nonlinear` section: the nonlinear plant needs one (or use --plant linear)",
+            params.name
+        ))
+    })?;
+    Mf52Tire::from_file(Path::new(&n.tire_file))
+}
+
+fn run_plant(config: &SimConfig, mut plant: impl Plant) -> Result<Table> {
     let n = config.samples();
     let dt = 1.0 / config.sample_rate_hz;
     let mut rec = Recorder::with_capacity(n);
-    let mut x = car.settled_state(&under.heights_m(0.0));
     for k in 0..n {
-        let t = k as f64 * dt;
         if k > 0 {
-            x = rk4_step((k - 1) as f64 * dt, &x, dt, |t, s| {
-                car.derivative(s, &under.heights_m(t))
-            });
+            plant.advance(dt);
         }
-        let r = under.heights_m(t);
-        let qdd = car.accelerations(&x, &r);
-        let fz = car.tire_forces_n(&x, &r);
-        rec.push(t, &under, &x, &qdd, &r, fz.0);
+        let sample = plant.sample();
+        if sample.fz_n.iter().chain(&sample.q).any(|v| !v.is_finite()) {
+            return Err(Error::Invalid(format!(
+                "the simulation diverged at t = {:.3} s",
+                k as f64 * dt
+            )));
+        }
+        rec.push(k as f64 * dt, &sample);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     rng.set_stream(3);
@@ -434,39 +445,31 @@ impl Recorder {
         }
     }
 
-    fn push(
-        &mut self,
-        t: f64,
-        under: &RoadUnderCar,
-        x: &SVector<f64, NX>,
-        qdd: &SVector<f64, NQ>,
-        r: &SVector<f64, 4>,
-        fz: [f64; 4],
-    ) {
+    fn push(&mut self, t: f64, s: &PlantSample) {
         self.t_s.push(t);
-        self.x_m.push(under.schedule.distance_m(t));
-        self.v_mps.push(under.schedule.speed_mps(t));
-        self.ax_mps2.push(under.schedule.accel_mps2(t));
+        self.x_m.push(s.x_m);
+        self.v_mps.push(s.v_mps);
+        self.ax_mps2.push(s.ax_mps2);
         for w in Wheel::ALL {
             let i = w.index();
-            self.road_m[i].push(r[i]);
-            self.fz_n[i].push(fz[i]);
-            self.zu_m[i].push(x[zu_index(w)]);
-            self.truth.zu_ddot_mps2[i].push(qdd[zu_index(w)]);
+            self.road_m[i].push(s.road_m[i]);
+            self.fz_n[i].push(s.fz_n[i]);
+            self.zu_m[i].push(s.q[zu_index(w)]);
+            self.truth.zu_ddot_mps2[i].push(s.qdd[zu_index(w)]);
         }
-        self.truth.zs_m.push(x[ZS]);
-        self.zs_dot_mps.push(x[NQ + ZS]);
-        self.truth.zs_ddot_mps2.push(qdd[ZS]);
-        self.roll_rad.push(x[ROLL]);
+        self.truth.zs_m.push(s.q[ZS]);
+        self.zs_dot_mps.push(s.qd[ZS]);
+        self.truth.zs_ddot_mps2.push(s.qdd[ZS]);
+        self.roll_rad.push(s.q[ROLL]);
         self.truth
             .roll_rate_dps
-            .push(units::deg_from_rad(x[NQ + ROLL]));
-        self.roll_acc_dps2.push(units::deg_from_rad(qdd[ROLL]));
-        self.pitch_rad.push(x[PITCH]);
+            .push(units::deg_from_rad(s.qd[ROLL]));
+        self.roll_acc_dps2.push(units::deg_from_rad(s.qdd[ROLL]));
+        self.pitch_rad.push(s.q[PITCH]);
         self.truth
             .pitch_rate_dps
-            .push(units::deg_from_rad(x[NQ + PITCH]));
-        self.pitch_acc_dps2.push(units::deg_from_rad(qdd[PITCH]));
+            .push(units::deg_from_rad(s.qd[PITCH]));
+        self.pitch_acc_dps2.push(units::deg_from_rad(s.qdd[PITCH]));
     }
 
     fn into_table(self, meas: sensors::Measurements) -> Table {

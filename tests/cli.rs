@@ -216,17 +216,33 @@ fn speed_profile_60_70_60_is_followed() {
     assert!(o.status.success(), "{}", stderr(&o));
     let t = roadsense::io::Table::read_csv(&run).unwrap();
     let v = t.get("v_mps").unwrap();
-    assert!((v[500] - 60.0 / 3.6).abs() < 1e-9);
-    assert!((v[4500] - 70.0 / 3.6).abs() < 1e-9);
-    assert!((v[8500] - 60.0 / 3.6).abs() < 1e-9);
+    // The nonlinear plant's speed controller follows the profile closely.
+    assert!((v[500] - 60.0 / 3.6).abs() < 0.05, "{}", v[500]);
+    assert!((v[4500] - 70.0 / 3.6).abs() < 0.05, "{}", v[4500]);
+    assert!((v[8900] - 60.0 / 3.6).abs() < 0.05, "{}", v[8900]);
     let x = t.get("x_m").unwrap();
     // Distance = area under the speed profile.
     let expected = (60.0 * 1.0 + 65.0 * 1.0 + 70.0 * 5.0 + 65.0 * 1.0 + 60.0 * 1.0) / 3.6;
     assert!(
-        (x[9000] - expected).abs() < 1e-9,
+        (x[9000] - expected).abs() < 0.1,
         "{} vs {expected}",
         x[9000]
     );
+    // The linear plant follows it exactly.
+    let lin = dir.join("lin.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/speed_60_70_60.json",
+        "--plant",
+        "linear",
+        "--out",
+        s(&lin),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let t = roadsense::io::Table::read_csv(&lin).unwrap();
+    assert!((t.get("v_mps").unwrap()[4500] - 70.0 / 3.6).abs() < 1e-9);
+    assert!((t.get("x_m").unwrap()[9000] - expected).abs() < 1e-9);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -375,4 +391,101 @@ fn a_bad_flag_value_is_a_usage_error() {
         "/tmp/x.csv",
     ]);
     assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn tire_prints_one_json_object_and_rejects_bad_files() {
+    let o = roadsense(&[
+        "tire",
+        "--tir",
+        "configs/tires/sedan_245_40R18_pac2002.tir",
+        "--fz-n",
+        "4850",
+        "--kappa",
+        "0.05",
+        "--alpha-rad",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // Reference value (configs/tires/README.md): Fz 4850, κ 0.05 → Fx0 4311.91 N.
+    assert!((v["fx_n"].as_f64().unwrap() - 4311.91).abs() < 0.006);
+    assert!(v["fy_n"].is_number() && v["mz_nm"].is_number());
+    let dir = scratch("tire");
+    let sweep = dir.join("sweep.csv");
+    let o = roadsense(&[
+        "tire",
+        "--tir",
+        "configs/tires/mf52_235_85R16_example.tir",
+        "--fz-n",
+        "6000",
+        "--sweep",
+        s(&sweep),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(roadsense::io::Table::read_csv(&sweep).unwrap().rows(), 402);
+    let good = std::fs::read_to_string("configs/tires/sedan_245_40R18_pac2002.tir").unwrap();
+    let cases = [
+        (
+            "nosection.tir",
+            good.replace("[VERTICAL]", "[VERTICALS]"),
+            "missing section [VERTICAL]",
+        ),
+        (
+            "number.tir",
+            good.replace(
+                "PDX1                     = 1.1739",
+                "PDX1                     = 1,17",
+            ),
+            "PDX1",
+        ),
+        (
+            "unit.tir",
+            good.replace(
+                "LENGTH                   ='meter'",
+                "LENGTH                   ='inch'",
+            ),
+            "SI",
+        ),
+    ];
+    for (name, text, needle) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        let o = roadsense(&["tire", "--tir", s(&path), "--fz-n", "4000"]);
+        assert_eq!(o.status.code(), Some(1), "{name}");
+        let err = stderr(&o);
+        assert!(err.contains(name) && err.contains(needle), "{name}: {err}");
+        assert!(o.stdout.is_empty());
+    }
+    // A non-number names its line.
+    let err = stderr(&roadsense(&[
+        "tire",
+        "--tir",
+        s(&dir.join("number.tir")),
+        "--fz-n",
+        "4000",
+    ]));
+    let line = good.lines().position(|l| l.starts_with("PDX1")).unwrap() + 1;
+    assert!(err.contains(&format!("line {line}")), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bench_quick_writes_a_well_formed_file() {
+    let dir = scratch("bench");
+    let out = dir.join("B.md");
+    std::fs::write(&out, "# notes kept\n\nhand-written text\n").unwrap();
+    let o = roadsense(&["bench", "--quick", "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        text.starts_with("# notes kept\n\nhand-written text\n"),
+        "hand-written notes are kept"
+    );
+    assert!(text.contains("nonlinear plant") && text.contains("| benchmark | median |"));
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("B.json")).unwrap()).unwrap();
+    assert!(json["timings"].as_array().unwrap().len() >= 4);
+    assert!(json["machine"]["cores"].as_u64().unwrap() >= 1);
+    std::fs::remove_dir_all(&dir).unwrap();
 }

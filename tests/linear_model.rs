@@ -171,6 +171,7 @@ fn run_over(
         duration_s,
         speed_kmh: Some(60.0),
         vehicle: VehicleSource::Inline(Box::new(p)),
+        plant: sim::PlantKind::Linear,
         ..serde_json::from_str("{\"speed_kmh\": 60}").unwrap()
     };
     let road = RoadProfile {

@@ -77,6 +77,21 @@ fn sedan_pac2002_matches_the_reference_values() {
 }
 
 #[test]
+fn the_plants_fast_path_is_the_full_model_at_zero_slip_angle() {
+    for t in [sedan(), example()] {
+        for i in -50..=50 {
+            let kappa = i as f64 * 0.01;
+            for fz in [500.0, 3000.0, 7000.0] {
+                let full = t.forces(fz, kappa, 0.0, 0.0).fx_n;
+                assert!(
+                    (t.longitudinal_force_n(fz, kappa) - full).abs() < 1e-9 * full.abs().max(1.0)
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn mf52_example_matches_the_reference_values() {
     let t = example();
     let tol = 0.006;

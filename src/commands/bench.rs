@@ -34,7 +34,8 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         Some(0.010),
         || road_config.synthesize(1000.0, 7).expect("valid road"),
     ));
-    let config: SimConfig = serde_json::from_str("{\"speed_kmh\": 60, \"seed\": 1}")?;
+    let mut config: SimConfig =
+        serde_json::from_str("{\"speed_kmh\": 60, \"seed\": 1, \"plant\": \"linear\"}")?;
     config.validate("built-in c60 scenario")?;
     let road = sim::road_for(&config, None)?;
     timings.push(bench::time(
@@ -43,6 +44,30 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         repeats,
         Some(0.009),
         || sim::simulate(&config, &road).expect("valid run"),
+    ));
+    config.plant = sim::PlantKind::Nonlinear;
+    timings.push(bench::time(
+        "nonlinear plant (MF 5.2): 9 s at 1 kHz (RK4), sensors included",
+        warmup,
+        repeats.min(21),
+        Some(0.050),
+        || sim::simulate(&config, &road).expect("valid run"),
+    ));
+    let tire = sim::tire_of(config.vehicle_params()?)?;
+    timings.push(bench::time(
+        "MF 5.2: 1000 combined-slip evaluations (Fx, Fy, Mz)",
+        warmup,
+        repeats,
+        Some(0.001),
+        || {
+            let mut sum = 0.0;
+            for i in 0..1000 {
+                let s = i as f64 * 1e-4;
+                let f = tire.forces(std::hint::black_box(4000.0 + s), s, 0.5 * s, 0.0);
+                sum += f.fx_n + f.fy_n + f.mz_nm;
+            }
+            sum
+        },
     ));
     let table = sim::simulate(&config, &road)?;
     timings.push(bench::time(

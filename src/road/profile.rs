@@ -288,6 +288,23 @@ impl RoadProfile {
         z[i] + (z[i + 1] - z[i]) * frac
     }
 
+    /// Slope dz/dx of `track` at `x_m` (of the linear interpolation; 0 beyond the ends).
+    pub fn slope(&self, track: Track, x_m: f64) -> f64 {
+        let z = match track {
+            Track::Left => &self.left_m,
+            Track::Right => &self.right_m,
+        };
+        let u = (x_m - self.x0_m) / self.dx_m;
+        if u < 0.0 || z.len() < 2 {
+            return 0.0;
+        }
+        let i = u.floor() as usize;
+        if i + 1 >= z.len() {
+            return 0.0;
+        }
+        (z[i + 1] - z[i]) / self.dx_m
+    }
+
     /// The profile as a table `x_m, z_left_m, z_right_m`.
     pub fn to_table(&self) -> Table {
         let mut t = Table::new();

@@ -419,6 +419,27 @@ impl Mf52Tire {
         }
     }
 
+    /// Longitudinal force at zero slip angle and camber, N: Fx0(κ), the combined-slip
+    /// weighting Gxa being 1 at α = 0. The plant's fast path for straight driving.
+    pub fn longitudinal_force_n(&self, fz_n: f64, kappa: f64) -> f64 {
+        if fz_n <= 0.0 {
+            return 0.0;
+        }
+        let c = &self.c;
+        let fz0 = self.fz0_scaled_n();
+        let dfz = (fz_n - fz0) / fz0;
+        let kappa_x = kappa + (c.PHX1 + c.PHX2 * dfz) * c.LHX;
+        let cx = c.PCX1 * c.LCX;
+        let dx = (c.PDX1 + c.PDX2 * dfz) * c.LMUX * fz_n;
+        let ex = ((c.PEX1 + c.PEX2 * dfz + c.PEX3 * dfz * dfz)
+            * (1.0 - c.PEX4 * kappa_x.signum())
+            * c.LEX)
+            .min(1.0);
+        let kx = fz_n * (c.PKX1 + c.PKX2 * dfz) * (c.PKX3 * dfz).exp() * c.LKX;
+        let bx = kx / (cx * dx + 1e-12_f64.copysign(cx * dx));
+        magic(bx, cx, dx, ex, kappa_x) + fz_n * (c.PVX1 + c.PVX2 * dfz) * c.LVX * c.LMUX
+    }
+
     /// Pure-slip forces (Fx0 from κ alone, Fy0 from α alone), N.
     pub fn pure_forces(&self, fz_n: f64, kappa: f64, alpha_rad: f64, gamma_rad: f64) -> (f64, f64) {
         if fz_n <= 0.0 {

@@ -1,0 +1,343 @@
+//! The nonlinear plant (the ground truth) checked against physics.
+
+use roadsense::io::Table;
+use roadsense::road::{RoadConfig, RoadProfile};
+use roadsense::sim::{self, PlantKind, SimConfig, SpeedPoint, VehicleSource};
+use roadsense::vehicle::VehicleParams;
+use roadsense::vehicle::params::NonlinearParams;
+
+fn config(
+    vehicle: VehicleParams,
+    plant: PlantKind,
+    duration_s: f64,
+    speed: Vec<(f64, f64)>,
+) -> SimConfig {
+    let mut c: SimConfig = serde_json::from_str("{\"speed_kmh\": 60}").unwrap();
+    c.duration_s = duration_s;
+    c.plant = plant;
+    c.vehicle = VehicleSource::Inline(Box::new(vehicle));
+    if speed.len() > 1 || speed[0].0 != 0.0 {
+        c.speed_kmh = None;
+        c.speed_profile = Some(
+            speed
+                .into_iter()
+                .map(|(t_s, speed_kmh)| SpeedPoint { t_s, speed_kmh })
+                .collect(),
+        );
+    } else {
+        c.speed_kmh = Some(speed[0].1);
+    }
+    c.validate("test").unwrap();
+    c
+}
+
+fn flat(length_m: f64) -> RoadProfile {
+    let n = (length_m / 0.05) as usize + 1;
+    RoadProfile {
+        x0_m: 0.0,
+        dx_m: 0.05,
+        left_m: vec![0.0; n],
+        right_m: vec![0.0; n],
+    }
+}
+
+fn col<'a>(t: &'a Table, name: &str) -> &'a [f64] {
+    t.get(name).unwrap()
+}
+
+fn linear_preset() -> VehicleParams {
+    let mut p = VehicleParams::paper_sedan();
+    let tire = p.nonlinear.as_ref().unwrap().tire_file.clone();
+    p.nonlinear = Some(NonlinearParams::linear_preset(tire));
+    p
+}
+
+#[test]
+fn the_linear_preset_reproduces_the_linear_model() {
+    let road = RoadConfig::default().synthesize(200.0, 3).unwrap();
+    let lin = sim::simulate(
+        &config(linear_preset(), PlantKind::Linear, 9.0, vec![(0.0, 60.0)]),
+        &road,
+    )
+    .unwrap();
+    let non = sim::simulate(
+        &config(
+            linear_preset(),
+            PlantKind::Nonlinear,
+            9.0,
+            vec![(0.0, 60.0)],
+        ),
+        &road,
+    )
+    .unwrap();
+    assert_eq!(lin.names(), non.names());
+    for name in lin.names() {
+        let (a, b) = (col(&lin, name), col(&non, name));
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-9, "{name}: max difference {worst}");
+    }
+}
+
+#[test]
+fn a_settled_car_on_a_flat_road_carries_its_weight() {
+    // Longitudinal dynamics off: pure statics.
+    let mut p = VehicleParams::paper_sedan();
+    p.nonlinear.as_mut().unwrap().longitudinal = None;
+    let t = sim::simulate(
+        &config(p.clone(), PlantKind::Nonlinear, 1.0, vec![(0.0, 60.0)]),
+        &flat(30.0),
+    )
+    .unwrap();
+    let static_fz = p.static_tire_force_n();
+    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
+        let fz = col(&t, &format!("fz_{w}_n"));
+        assert!(
+            fz.iter().all(|f| (f - static_fz.0[i]).abs() < 1e-6),
+            "{w} at rest"
+        );
+    }
+    assert!(col(&t, "zs_m").iter().all(|z| z.abs() < 1e-9));
+    // A heavier car (+15 % sprung mass, springs designed for the nominal one) sits lower and
+    // its tyres carry the new weight: the equilibrium is computed, not assumed.
+    let mut heavy = p.clone();
+    heavy.sprung_mass_kg *= 1.15;
+    heavy.nonlinear.as_mut().unwrap().design_sprung_mass_kg = Some(p.sprung_mass_kg);
+    let t = sim::simulate(
+        &config(heavy.clone(), PlantKind::Nonlinear, 1.0, vec![(0.0, 60.0)]),
+        &flat(30.0),
+    )
+    .unwrap();
+    let total: f64 = ["lf", "lr", "rf", "rr"]
+        .iter()
+        .map(|w| col(&t, &format!("fz_{w}_n"))[500])
+        .sum();
+    assert!(
+        (total - heavy.total_mass_kg() * 9.81).abs() < 1e-6,
+        "total {total}"
+    );
+    // Linear springs in series with the tyres (k = ks·kt/(ks+kt) per corner): each corner
+    // sinks by its share of the extra weight over k (lever rule), and the centre of gravity
+    // by the lever-weighted mean of front and rear: zs = −(a2·d_f + a1·d_r)/L.
+    let k = 30_000.0 * 240_000.0 / 270_000.0;
+    let extra = 0.15 * 1370.0 * 9.81;
+    let (d_f, d_r) = (extra * 1.67 / 2.78 / 2.0 / k, extra * 1.11 / 2.78 / 2.0 / k);
+    let drop = (1.67 * d_f + 1.11 * d_r) / 2.78;
+    assert!(
+        (col(&t, "zs_m")[500] + drop).abs() < 1e-6,
+        "zs {} vs −{drop}",
+        col(&t, "zs_m")[500]
+    );
+}
+
+#[test]
+fn left_right_symmetric_road_gives_a_symmetric_response() {
+    let road = RoadConfig::default().synthesize(200.0, 8).unwrap();
+    let same = RoadProfile {
+        right_m: road.left_m.clone(),
+        ..road
+    };
+    let t = sim::simulate(
+        &config(
+            VehicleParams::paper_sedan(),
+            PlantKind::Nonlinear,
+            9.0,
+            vec![(0.0, 60.0)],
+        ),
+        &same,
+    )
+    .unwrap();
+    assert!(col(&t, "roll_rad").iter().all(|r| r.abs() < 1e-12));
+    for (l, r) in [("lf", "rf"), ("lr", "rr")] {
+        let (a, b) = (col(&t, &format!("fz_{l}_n")), col(&t, &format!("fz_{r}_n")));
+        assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6));
+    }
+}
+
+#[test]
+fn a_large_bump_lifts_a_wheel_off_and_it_lands_again() {
+    // A 12 cm, 1 m long ridge under the left track at 60 km/h.
+    let mut road = flat(200.0);
+    for (i, z) in road.left_m.iter_mut().enumerate() {
+        let x = i as f64 * 0.05;
+        if (20.0..21.0).contains(&x) {
+            *z = 0.06 * (1.0 - (std::f64::consts::TAU * (x - 20.0)).cos());
+        }
+    }
+    let t = sim::simulate(
+        &config(
+            VehicleParams::paper_sedan(),
+            PlantKind::Nonlinear,
+            3.0,
+            vec![(0.0, 60.0)],
+        ),
+        &road,
+    )
+    .unwrap();
+    let fz = col(&t, "fz_lf_n");
+    assert!(fz.iter().all(|f| *f >= 0.0), "fz never negative");
+    let airborne = fz.iter().filter(|f| **f == 0.0).count();
+    assert!(
+        airborne > 5,
+        "the wheel leaves the road ({airborne} samples at fz = 0)"
+    );
+    assert!(fz[2900] > 1000.0, "and lands again");
+    // The linear model over the same bump would ask for negative (pulling) tyre force.
+    let lin = sim::simulate(
+        &config(
+            VehicleParams::paper_sedan(),
+            PlantKind::Linear,
+            3.0,
+            vec![(0.0, 60.0)],
+        ),
+        &road,
+    )
+    .unwrap();
+    assert!(col(&lin, "fz_lf_n").iter().any(|f| *f < 0.0));
+}
+
+#[test]
+fn the_speed_controller_tracks_60_70_60() {
+    let profile = vec![
+        (0.0, 60.0),
+        (1.0, 60.0),
+        (2.0, 70.0),
+        (7.0, 70.0),
+        (8.0, 60.0),
+    ];
+    let road = RoadConfig::default().synthesize(250.0, 1).unwrap();
+    let t = sim::simulate(
+        &config(
+            VehicleParams::paper_sedan(),
+            PlantKind::Nonlinear,
+            9.0,
+            profile.clone(),
+        ),
+        &road,
+    )
+    .unwrap();
+    let schedule = sim::SpeedSchedule::new(
+        &profile
+            .iter()
+            .map(|&(t_s, speed_kmh)| SpeedPoint { t_s, speed_kmh })
+            .collect::<Vec<_>>(),
+    );
+    let v = col(&t, "v_mps");
+    let worst = (0..v.len())
+        .map(|k| (v[k] - schedule.speed_mps(k as f64 * 0.001)).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.15, "worst speed error {worst} m/s");
+    assert!((v[9000] - 60.0 / 3.6).abs() < 0.02);
+}
+
+#[test]
+fn steady_acceleration_transfers_m_a_h_over_l_to_the_rear() {
+    // Flat road, constant 1.39 m/s² (40 → 80 km/h in 8 s).
+    let p = VehicleParams::paper_sedan();
+    let t = sim::simulate(
+        &config(
+            p.clone(),
+            PlantKind::Nonlinear,
+            7.0,
+            vec![(0.0, 40.0), (1.0, 40.0), (9.0, 80.0)],
+        ),
+        &flat(300.0),
+    )
+    .unwrap();
+    let h = p
+        .nonlinear
+        .as_ref()
+        .unwrap()
+        .longitudinal
+        .as_ref()
+        .unwrap()
+        .cg_height_m;
+    let static_fz = p.static_tire_force_n();
+    let k = 6000; // 5 s into the ramp: transients have decayed
+    let a = col(&t, "ax_mps2")[k];
+    assert!((a - 40.0 / 3.6 / 8.0).abs() < 0.02, "a = {a}");
+    let front = col(&t, "fz_lf_n")[k] + col(&t, "fz_rf_n")[k];
+    let transfer = static_fz.0[0] + static_fz.0[2] - front;
+    let expected = p.total_mass_kg() * a * h / p.wheelbase_m();
+    assert!(
+        (transfer / expected - 1.0).abs() < 0.02,
+        "transfer {transfer} N vs m·a·h/L {expected} N"
+    );
+    // Squat: the nose rises (pitch negative) under acceleration.
+    assert!(col(&t, "pitch_rad")[k] < 0.0);
+}
+
+#[test]
+fn without_damping_the_energy_of_free_vibration_is_conserved() {
+    // A small bump, then a flat road; no dampers, no tyre damping, no longitudinal
+    // dynamics (no drive losses), no bump stops: springs, ARBs and masses only.
+    let mut p = VehicleParams::paper_sedan();
+    p.front.damping_nspm = 0.0;
+    p.rear.damping_nspm = 0.0;
+    {
+        let n = p.nonlinear.as_mut().unwrap();
+        n.front_damper = None;
+        n.rear_damper = None;
+        n.tire_damping = false;
+        n.longitudinal = None;
+        n.bump_stops = None; // undamped, the body resonates: keep the stops out of play
+    }
+    let mut road = flat(100.0);
+    for (i, z) in road.left_m.iter_mut().enumerate() {
+        let x = i as f64 * 0.05;
+        if (5.0..6.0).contains(&x) {
+            *z = 0.005 * (1.0 - (std::f64::consts::TAU * (x - 5.0)).cos());
+        }
+    }
+    let t = sim::simulate(
+        &config(p.clone(), PlantKind::Nonlinear, 4.0, vec![(0.0, 60.0)]),
+        &road,
+    )
+    .unwrap();
+    let n = p.nonlinear.as_ref().unwrap();
+    let (ks, kt) = (30_000.0, 240_000.0);
+    let energy = |k: usize| {
+        let g = |name: &str| col(&t, name)[k];
+        let (zs, roll, pitch) = (g("zs_m"), g("roll_rad"), g("pitch_rad"));
+        let rate = |name: &str| {
+            // central difference of the recorded positions at 1 kHz
+            (col(&t, name)[k + 1] - col(&t, name)[k - 1]) / 0.002
+        };
+        let mut e = 0.5 * 1370.0 * rate("zs_m").powi(2)
+            + 0.5 * 671.3 * rate("roll_rad").powi(2)
+            + 0.5 * 1972.8 * rate("pitch_rad").powi(2);
+        let mut travel = [0.0; 4];
+        for (i, (w, x, y)) in [
+            ("lf", 1.11, 0.775),
+            ("lr", -1.67, 0.775),
+            ("rf", 1.11, -0.775),
+            ("rr", -1.67, -0.775),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let zu = g(&format!("zu_{w}_m"));
+            e += 0.5 * 40.0 * rate(&format!("zu_{w}_m")).powi(2);
+            travel[i] = zu - (zs + y * roll - x * pitch);
+            e += 0.5 * ks * travel[i].powi(2) + 0.5 * kt * (g(&format!("road_{w}_m")) - zu).powi(2);
+        }
+        e + 0.5 * n.anti_roll_front_npm * (travel[0] - travel[2]).powi(2)
+            + 0.5 * n.anti_roll_rear_npm * (travel[1] - travel[3]).powi(2)
+    };
+    // Both axles are past the bump after (6 + 2.78) m / 16.67 m/s = 0.53 s.
+    let e0 = energy(700);
+    assert!(e0 > 1.0, "the bump must put energy in: {e0} J");
+    for k in (800..3900).step_by(100) {
+        // Central differences of a 13 Hz wheel hop at 1 kHz under-read kinetic energy by
+        // ≈ (ωh)²/3 ≈ 0.2 %; allow 1 %.
+        assert!(
+            (energy(k) / e0 - 1.0).abs() < 0.01,
+            "t = {} s: energy {} vs {e0}",
+            k as f64 / 1000.0,
+            energy(k)
+        );
+    }
+}
