@@ -5,6 +5,8 @@
 
 pub mod bench;
 pub mod error;
+pub mod estimators;
+pub mod eval;
 pub mod io;
 pub mod road;
 pub mod sensors;

@@ -1,0 +1,539 @@
+//! DKF-UI: the paper's discrete Kalman filter with unknown-input estimation (Section III-A,
+//! Eqs. 14–19, Tables 3–4), built on the recursive filter of Gillijns & De Moor,
+//! "Unbiased minimum-variance input and state estimation for linear discrete-time systems
+//! with direct feedthrough", Automatica 43 (2007) 934–937.
+//!
+//! Model: the linear 7-DOF car of [`crate::vehicle::LinearFullCar`], road heights as the
+//! unknown input `d`, discretised exactly (ZOH or FOH). Measurements (paper Table 3) are
+//! `y = C x + H d + v`; the accelerations depend on the road through the tyre stiffness,
+//! so H has full column rank.
+//!
+//! Numerics, in a projected square-root form that never inverts an ill-conditioned
+//! matrix (with the paper's R = 1e-28·I the innovation covariance of the textbook form
+//! reaches a condition number near 1e20):
+//! 1. whiten the measurements with R^(-1/2) and split them by an orthogonal transform into
+//!    `z1` (which sees the input, `z1 = C1 x + T d + e1`, T 4×4 triangular) and `z2` (which
+//!    does not, `z2 = C2 x + e2`), with e1, e2 independent and of unit covariance;
+//! 2. update the state with `z2` by Potter's square-root scalar updates (each divides only
+//!    by a scalar ≥ 1);
+//! 3. estimate the input from `z1` and the updated state, `d̂ = T⁻¹(z1 − C1 x̂)`;
+//! 4. propagate the covariance square root by a QR factorisation of
+//!    `[(Φ − G T⁻¹C1) S | −G T⁻¹ | Q^½]ᵀ`.
+//!
+//! When H has full column rank this gives the same estimates as the recursion of Gillijns
+//! & De Moor (a test checks it against a textbook implementation).
+//!
+//! What cannot be seen: roll, pitch and warp offsets of the road with the wheels following
+//! produce no output (invariant zeros at s = 0), so the road estimate drifts at low
+//! frequency and depends on the initial state; reports give band-limited road errors.
+
+use super::{Estimates, Estimator, sample_time_s};
+use crate::error::{Error, Result};
+use crate::io::Table;
+use crate::sensors::NoiseCase;
+use crate::units;
+use crate::vehicle::VehicleParams;
+use crate::vehicle::linear::{Hold, LinearFullCar, NQ, NX, PITCH, ROLL, ZS, zu_index};
+use crate::wheel::{Wheel, wheel_column};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// How the filter turns states and road estimates into normal forces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForceFormula {
+    /// Static share + k_t·(ẑ_r − ẑ_u): what the plant's tyre carries (the default).
+    #[default]
+    Consistent,
+    /// The paper's Eqs. 30–33 as printed: m_u g + c_s(ẑ_c − ẑ_u) + k_s(ẑ_c − ẑ_u) − k_t(ẑ_u − ẑ_r) + N.
+    PaperPrinted,
+}
+
+/// The filter's initial state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialState {
+    /// All zero (the paper's Table 4).
+    #[default]
+    Zero,
+    /// The run's own first sample (positions, body rates and road heights; the run starts
+    /// settled, so wheel rates are zero): consistent with the run.
+    FromRun,
+}
+
+/// Measurement-noise covariance R.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum NoiseSpec {
+    /// R = r·I in SI units squared (the paper: 1e-28).
+    Scalar(f64),
+    /// `"from-noise"`: each measurement's variance from the run's noise case (its sidecar),
+    /// converted to SI, floored at `r_floor_si`.
+    Named(String),
+}
+
+fn default_p0() -> f64 {
+    1.0
+}
+fn default_q() -> f64 {
+    1e-14
+}
+fn default_r() -> NoiseSpec {
+    NoiseSpec::Scalar(1e-28)
+}
+fn default_r_floor() -> f64 {
+    1e-10
+}
+fn default_hold() -> HoldName {
+    HoldName::Zoh
+}
+
+/// Hold of the road input between samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HoldName {
+    Zoh,
+    Foh,
+}
+
+/// The paper's Table 3 measurements.
+pub fn paper_measurements() -> Vec<String> {
+    let mut m: Vec<String> = [
+        "meas_zs_m",
+        "meas_zs_ddot_mps2",
+        "meas_roll_acc_dps2",
+        "meas_pitch_acc_dps2",
+    ]
+    .map(String::from)
+    .to_vec();
+    m.extend(Wheel::ALL.map(|w| wheel_column("meas_zu_ddot", w, "mps2")));
+    m
+}
+
+/// A DKF-UI config (`configs/dkfui/*.json`). Covariances are in SI units squared of the
+/// state or measurement they belong to (m², rad², (m/s)², …), as the paper's Table 4.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DkfUiConfig {
+    /// Exact discretisation: `zoh` (the paper) or `foh`; default zoh.
+    #[serde(default = "default_hold")]
+    pub hold: HoldName,
+    /// Initial state: `zero` (Table 4) or `from-run`; default zero.
+    #[serde(default)]
+    pub x0: InitialState,
+    /// P0 = p0·I, SI²; default 1 (Table 4).
+    #[serde(default = "default_p0")]
+    pub p0_si: f64,
+    /// Process noise on the displacement states (z_s, φ, θ, z_u), SI² per step; default 1e-14.
+    #[serde(default = "default_q")]
+    pub q_displacement_si: f64,
+    /// Process noise on the rate states, SI² per step; default 1e-14.
+    #[serde(default = "default_q")]
+    pub q_rate_si: f64,
+    /// Measurement noise: a number (R = r·I, SI²) or `"from-noise"`; default 1e-28 (Table 4).
+    #[serde(default = "default_r")]
+    pub r_si: NoiseSpec,
+    /// Floor of the variances taken from the noise case, SI²; default 1e-10.
+    #[serde(default = "default_r_floor")]
+    pub r_floor_si: f64,
+    /// Normal-force formula; default consistent.
+    #[serde(default)]
+    pub force_formula: ForceFormula,
+    /// Measurement columns; default the paper's Table 3.
+    #[serde(default = "paper_measurements")]
+    pub measurements: Vec<String>,
+}
+
+impl Default for DkfUiConfig {
+    fn default() -> Self {
+        serde_json::from_str("{}").expect("all fields have defaults")
+    }
+}
+
+impl DkfUiConfig {
+    /// Check the fields; `place` names the file.
+    pub fn validate(&self, place: &str) -> Result<()> {
+        for (name, v) in [
+            ("p0_si", self.p0_si),
+            ("q_displacement_si", self.q_displacement_si),
+            ("q_rate_si", self.q_rate_si),
+            ("r_floor_si", self.r_floor_si),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::field(
+                    format!("{place}: field {name}"),
+                    format!("must be positive, got {v}"),
+                ));
+            }
+        }
+        match &self.r_si {
+            NoiseSpec::Scalar(r) if !(r.is_finite() && *r > 0.0) => {
+                return Err(Error::field(
+                    format!("{place}: field r_si"),
+                    format!("must be positive, got {r}"),
+                ));
+            }
+            NoiseSpec::Named(n) if n != "from-noise" => {
+                return Err(Error::field(
+                    format!("{place}: field r_si"),
+                    format!("must be a number or \"from-noise\", got \"{n}\""),
+                ));
+            }
+            _ => {}
+        }
+        for m in &self.measurements {
+            if measurement_row(m).is_none() {
+                return Err(Error::field(
+                    format!("{place}: field measurements"),
+                    format!("unknown measurement `{m}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a measurement observes: a state (index) or an acceleration (row of q̈), and the
+/// factor that converts its column to SI.
+#[derive(Debug, Clone, Copy)]
+enum Observed {
+    State(usize),
+    Acceleration(usize),
+}
+
+/// A measurement column: a `meas_*` column (what the sensors deliver, the default) or the
+/// run's true signal of the same name without the prefix (an ideal sensor, for studies).
+fn measurement_row(name: &str) -> Option<(Observed, f64)> {
+    let deg = units::rad_from_deg(1.0);
+    let name = name.strip_prefix("meas_").unwrap_or(name);
+    let name = &format!("meas_{name}");
+    Some(match name.as_str() {
+        "meas_zs_m" => (Observed::State(ZS), 1.0),
+        "meas_zs_dot_mps" => (Observed::State(NQ + ZS), 1.0),
+        "meas_roll_rate_dps" => (Observed::State(NQ + ROLL), deg),
+        "meas_pitch_rate_dps" => (Observed::State(NQ + PITCH), deg),
+        "meas_zs_ddot_mps2" => (Observed::Acceleration(ZS), 1.0),
+        "meas_roll_acc_dps2" => (Observed::Acceleration(ROLL), deg),
+        "meas_pitch_acc_dps2" => (Observed::Acceleration(PITCH), deg),
+        _ => {
+            let w = Wheel::ALL
+                .into_iter()
+                .find(|w| *name == wheel_column("meas_zu_ddot", *w, "mps2"))?;
+            (Observed::Acceleration(zu_index(w)), 1.0)
+        }
+    })
+}
+
+/// Noise variance (SI²) of a measurement under a noise case.
+fn noise_variance_si(name: &str, case: NoiseCase) -> f64 {
+    if !name.starts_with("meas_") {
+        return 0.0; // a true signal carries no noise
+    }
+    let v = case.variances();
+    let deg2 = units::rad_from_deg(1.0).powi(2);
+    match name {
+        "meas_zs_m" => v.zs_m2,
+        "meas_zs_dot_mps" => v.zs_dot_m2ps2,
+        "meas_roll_rate_dps" => v.roll_rate_d2ps2 * deg2,
+        "meas_pitch_rate_dps" => v.pitch_rate_d2ps2 * deg2,
+        "meas_zs_ddot_mps2" => v.zs_ddot_m2ps4,
+        "meas_roll_acc_dps2" => v.roll_acc_d2ps4 * deg2,
+        "meas_pitch_acc_dps2" => v.pitch_acc_d2ps4 * deg2,
+        _ => v.zu_ddot_m2ps4,
+    }
+}
+
+/// A linear discrete system with unknown input and direct feedthrough:
+/// `x_{k+1} = A x_k + G d_k + w_k`, `y_k = C x_k + H d_k + v_k`,
+/// `w ~ N(0, diag(q))`, `v ~ N(0, diag(r))`.
+#[derive(Debug, Clone)]
+pub struct UnknownInputSystem {
+    pub a: SMatrix<f64, NX, NX>,
+    pub g: SMatrix<f64, NX, 4>,
+    pub c: DMatrix<f64>,
+    pub h: DMatrix<f64>,
+    pub q: SVector<f64, NX>,
+    pub r: DVector<f64>,
+}
+
+/// The projected square-root Gillijns–De Moor filter on an [`UnknownInputSystem`].
+#[derive(Debug, Clone)]
+pub struct SquareRootGdm {
+    w1: DMatrix<f64>,
+    w2: DMatrix<f64>,
+    c1: DMatrix<f64>,
+    c2: DMatrix<f64>,
+    t_inv: SMatrix<f64, 4, 4>,
+    a_bar: SMatrix<f64, NX, NX>,
+    b_bar: SMatrix<f64, NX, 4>,
+    q_sqrt: SMatrix<f64, NX, NX>,
+    g_t_inv: SMatrix<f64, NX, 4>,
+    /// Prior state estimate and covariance square root (P = S·Sᵀ).
+    pub x: SVector<f64, NX>,
+    pub s: SMatrix<f64, NX, NX>,
+}
+
+/// One step's estimates with their error covariances.
+#[derive(Debug, Clone)]
+pub struct GdmStep {
+    /// Filtered state x̂_{k|k}.
+    pub x: SVector<f64, NX>,
+    /// Input estimate d̂_k.
+    pub d: SVector<f64, 4>,
+    /// Covariance of x − x̂_{k|k}.
+    pub p_x: SMatrix<f64, NX, NX>,
+    /// Covariance of d − d̂_k.
+    pub p_d: SMatrix<f64, 4, 4>,
+}
+
+impl SquareRootGdm {
+    /// Set up the filter; fails when the measurements cannot reconstruct the inputs
+    /// (H without full column rank).
+    pub fn new(sys: &UnknownInputSystem, x0: SVector<f64, NX>, p0: f64) -> Result<Self> {
+        let p = sys.c.nrows();
+        if p < 4 {
+            return Err(Error::Invalid(format!(
+                "DKF-UI: {p} measurements cannot reconstruct 4 unknown road inputs (need at least 4)"
+            )));
+        }
+        let l_inv = DMatrix::from_diagonal(&sys.r.map(|r| 1.0 / r.sqrt()));
+        let h_bar = &l_inv * &sys.h;
+        let sv = h_bar.clone().svd(false, false).singular_values;
+        let (smax, smin) = (sv.max(), sv.min());
+        if !(smin > 1e-10 * smax) {
+            let rank = sv.iter().filter(|s| **s > 1e-10 * smax).count();
+            return Err(Error::Invalid(format!(
+                "DKF-UI: the measurements cannot reconstruct the road inputs: the feedthrough matrix H has rank {rank} < 4 \
+                 (each wheel's road must reach a measurement, e.g. its wheel accelerometer meas_zu_ddot_*)"
+            )));
+        }
+        // Full orthogonal basis [U1 U2] with range(U1) = range(H̄): thin QR of [H̄ | I].
+        let mut stacked = DMatrix::<f64>::zeros(p, 4 + p);
+        stacked.view_mut((0, 0), (p, 4)).copy_from(&h_bar);
+        stacked.view_mut((0, 4), (p, p)).fill_with_identity();
+        let qr = stacked.qr();
+        let u = qr.q();
+        let r = qr.r();
+        let t = SMatrix::<f64, 4, 4>::from_fn(|i, j| r[(i, j)]);
+        let t_inv = t.try_inverse().expect("H̄ has full column rank");
+        let w1 = u.columns(0, 4).transpose() * &l_inv;
+        let w2 = u.columns(4, p - 4).transpose() * &l_inv;
+        let c1 = &w1 * &sys.c;
+        let c2 = &w2 * &sys.c;
+        let c1s = SMatrix::<f64, 4, NX>::from_fn(|i, j| c1[(i, j)]);
+        let g_t_inv = sys.g * t_inv;
+        Ok(SquareRootGdm {
+            a_bar: sys.a - g_t_inv * c1s,
+            b_bar: -g_t_inv,
+            q_sqrt: SMatrix::from_diagonal(&sys.q.map(f64::sqrt)),
+            g_t_inv,
+            w1,
+            w2,
+            c1,
+            c2,
+            t_inv,
+            x: x0,
+            s: SMatrix::<f64, NX, NX>::identity() * p0.sqrt(),
+        })
+    }
+
+    /// Process measurement `y` (SI); returns the estimates and advances to the next prior.
+    pub fn step(&mut self, y: &DVector<f64>) -> GdmStep {
+        let z1 = &self.w1 * y;
+        let z2 = &self.w2 * y;
+        // Potter's square-root update with each d-free, whitened scalar measurement.
+        for j in 0..self.c2.nrows() {
+            let c = SVector::<f64, NX>::from_fn(|i, _| self.c2[(j, i)]);
+            let innovation = z2[j] - c.dot(&self.x);
+            let phi = self.s.transpose() * c;
+            let alpha = phi.norm_squared() + 1.0;
+            let s_phi = self.s * phi;
+            self.x += s_phi * (innovation / alpha);
+            self.s -= s_phi * phi.transpose() * (1.0 / (alpha + alpha.sqrt()));
+        }
+        let c1x = SVector::<f64, 4>::from_fn(|i, _| {
+            (0..NX).map(|j| self.c1[(i, j)] * self.x[j]).sum::<f64>()
+        });
+        let z1v = SVector::<f64, 4>::from_fn(|i, _| z1[i]);
+        let d = self.t_inv * (z1v - c1x);
+        let p_x = self.s * self.s.transpose();
+        let c1s = SMatrix::<f64, 4, NX>::from_fn(|i, j| self.c1[(i, j)]);
+        let p_d = self.t_inv
+            * (c1s * p_x * c1s.transpose() + SMatrix::<f64, 4, 4>::identity())
+            * self.t_inv.transpose();
+        let out = GdmStep {
+            x: self.x,
+            d,
+            p_x,
+            p_d,
+        };
+        // Time update: x⁻ = Φ x̂ + G d̂; S⁻ from the QR of [(Φ − G T⁻¹C1) S | −G T⁻¹ | Q^½]ᵀ.
+        self.x = self.a_bar * self.x + self.g_t_inv * z1v;
+        let mut f = SMatrix::<f64, { NX + 4 + NX }, NX>::zeros();
+        f.fixed_view_mut::<NX, NX>(0, 0)
+            .copy_from(&(self.a_bar * self.s).transpose());
+        f.fixed_view_mut::<4, NX>(NX, 0)
+            .copy_from(&self.b_bar.transpose());
+        f.fixed_view_mut::<NX, NX>(NX + 4, 0)
+            .copy_from(&self.q_sqrt);
+        let r = f.qr().r();
+        self.s = r.transpose();
+        out
+    }
+}
+
+/// DKF-UI as an [`Estimator`]: the config, the car it models, and the run's noise case.
+#[derive(Debug, Clone)]
+pub struct DkfUi {
+    pub config: DkfUiConfig,
+    pub vehicle: VehicleParams,
+    /// The run's noise case (for `r_si: "from-noise"`).
+    pub noise: NoiseCase,
+}
+
+impl DkfUi {
+    /// The filter's system for sample time `dt_s`; for FOH also Γ1 (x = ξ + Γ1 d).
+    pub fn system(&self, dt_s: f64) -> (UnknownInputSystem, SMatrix<f64, NX, 4>) {
+        let car = LinearFullCar::new(&self.vehicle);
+        let hold = match self.config.hold {
+            HoldName::Zoh => Hold::Zoh,
+            HoldName::Foh => Hold::Foh,
+        };
+        let dm = car.discretize(dt_s, hold);
+        let p = self.config.measurements.len();
+        let mut c = DMatrix::<f64>::zeros(p, NX);
+        let mut h = DMatrix::<f64>::zeros(p, 4);
+        let mut r = DVector::<f64>::zeros(p);
+        for (i, name) in self.config.measurements.iter().enumerate() {
+            let (observed, _) = measurement_row(name).expect("validated");
+            match observed {
+                Observed::State(j) => c[(i, j)] = 1.0,
+                Observed::Acceleration(row) => {
+                    for j in 0..NX {
+                        c[(i, j)] = car.a[(NQ + row, j)];
+                    }
+                    for j in 0..4 {
+                        h[(i, j)] = car.b[(NQ + row, j)];
+                    }
+                }
+            }
+            r[i] = match &self.config.r_si {
+                NoiseSpec::Scalar(v) => *v,
+                NoiseSpec::Named(_) => {
+                    noise_variance_si(name, self.noise).max(self.config.r_floor_si)
+                }
+            };
+        }
+        // FOH, x_{k+1} = Φx + Γ0 d_k + Γ1 d_{k+1}: with ξ = x − Γ1 d the system takes the
+        // standard form ξ_{k+1} = Φξ + (ΦΓ1 + Γ0) d_k, y = Cξ + (CΓ1 + H) d.
+        let gamma1 = dm.gamma1;
+        let g = dm.phi * gamma1 + dm.gamma0;
+        let c_g1 = &c * DMatrix::from_fn(NX, 4, |i, j| gamma1[(i, j)]);
+        let h = h + c_g1;
+        let q = SVector::<f64, NX>::from_fn(|i, _| {
+            if i < NQ {
+                self.config.q_displacement_si
+            } else {
+                self.config.q_rate_si
+            }
+        });
+        (
+            UnknownInputSystem {
+                a: dm.phi,
+                g,
+                c,
+                h,
+                q,
+                r,
+            },
+            gamma1,
+        )
+    }
+}
+
+impl Estimator for DkfUi {
+    fn label(&self) -> String {
+        format!(
+            "DKF-UI ({}, {:?} forces)",
+            match self.config.hold {
+                HoldName::Zoh => "ZOH",
+                HoldName::Foh => "FOH",
+            },
+            self.config.force_formula
+        )
+    }
+
+    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+        let dt = sample_time_s(run, source)?;
+        let columns: Vec<(&[f64], f64)> = self
+            .config
+            .measurements
+            .iter()
+            .map(|name| {
+                Ok((
+                    run.column(name, source)?,
+                    measurement_row(name).expect("validated").1,
+                ))
+            })
+            .collect::<Result<_>>()?;
+        let (sys, gamma1) = self.system(dt);
+        let mut x0 = SVector::<f64, NX>::zeros();
+        let mut d0 = SVector::<f64, 4>::zeros();
+        if self.config.x0 == InitialState::FromRun {
+            let first = |name: &str| -> Result<f64> { Ok(run.column(name, source)?[0]) };
+            x0[ZS] = first("zs_m")?;
+            x0[ROLL] = first("roll_rad")?;
+            x0[PITCH] = first("pitch_rad")?;
+            x0[NQ + ZS] = first("zs_dot_mps")?;
+            x0[NQ + ROLL] = units::rad_from_deg(first("roll_rate_dps")?);
+            x0[NQ + PITCH] = units::rad_from_deg(first("pitch_rate_dps")?);
+            for w in Wheel::ALL {
+                x0[zu_index(w)] = first(&wheel_column("zu", w, "m"))?;
+                d0[w.index()] = first(&wheel_column("road", w, "m"))?;
+            }
+        }
+        let mut filter = SquareRootGdm::new(&sys, x0 - gamma1 * d0, self.config.p0_si)?;
+        let car = LinearFullCar::new(&self.vehicle);
+        let n = run.rows();
+        let mut out = Estimates::default();
+        let mut y = DVector::<f64>::zeros(columns.len());
+        let g = self.vehicle.gravity_mps2;
+        let l = self.vehicle.wheelbase_m();
+        for k in 0..n {
+            for (i, (col, scale)) in columns.iter().enumerate() {
+                y[i] = col[k] * scale;
+            }
+            let step = filter.step(&y);
+            let x = step.x + gamma1 * step.d;
+            for w in Wheel::ALL {
+                let i = w.index();
+                let (zu, road) = (x[zu_index(w)], step.d[i]);
+                let axle = self.vehicle.axle(w);
+                let fz = match self.config.force_formula {
+                    ForceFormula::Consistent => {
+                        car.static_force_n[w] + axle.tire_stiffness_npm * (road - zu)
+                    }
+                    ForceFormula::PaperPrinted => {
+                        let zc = x[ZS] + self.vehicle.corner_y_m(w) * x[ROLL]
+                            - self.vehicle.corner_x_m(w) * x[PITCH];
+                        // Eq. 21: N = (l_r/l)·m·g/2 at the front, (l_f/l)·m·g/2 at the rear.
+                        let lever = if w.is_front() {
+                            self.vehicle.a2_m
+                        } else {
+                            self.vehicle.a1_m
+                        };
+                        let n_static = lever / l * self.vehicle.sprung_mass_kg * g / 2.0;
+                        axle.unsprung_mass_kg * g
+                            + axle.damping_nspm * (zc - zu)
+                            + axle.spring_stiffness_npm * (zc - zu)
+                            - axle.tire_stiffness_npm * (zu - road)
+                            + n_static
+                    }
+                };
+                out.fz_n[i].push(fz);
+                out.road_m[i].push(road);
+            }
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,66 @@
+//! Estimators of road heights and tyre normal forces from a run's measurements.
+
+pub mod dkf_ui;
+
+use crate::error::{Error, Result};
+use crate::io::Table;
+use crate::wheel::{Wheel, wheel_column};
+
+/// Per-sample estimates of the four normal forces and four road heights.
+#[derive(Debug, Clone, Default)]
+pub struct Estimates {
+    /// Estimated total tyre normal force per wheel (order lf, lr, rf, rr), N.
+    pub fz_n: [Vec<f64>; 4],
+    /// Estimated road height under each wheel, m.
+    pub road_m: [Vec<f64>; 4],
+}
+
+impl Estimates {
+    /// The `t_s` + `est_*` table `infer` writes.
+    pub fn to_table(&self, t_s: &[f64]) -> Table {
+        let mut t = Table::new();
+        t.push("t_s", t_s.to_vec());
+        for w in Wheel::ALL {
+            t.push(wheel_column("est_fz", w, "n"), self.fz_n[w.index()].clone());
+        }
+        for w in Wheel::ALL {
+            t.push(
+                wheel_column("est_road", w, "m"),
+                self.road_m[w.index()].clone(),
+            );
+        }
+        t
+    }
+}
+
+/// Something that turns a run's measurement columns into estimates, sample by sample.
+pub trait Estimator {
+    /// A short label for reports.
+    fn label(&self) -> String;
+    /// Estimate over a whole run (the `meas_*` columns and `t_s` of a run table).
+    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates>;
+}
+
+/// The run's sample time, checked to be even, s.
+pub fn sample_time_s(run: &Table, source: &str) -> Result<f64> {
+    let t = run.column("t_s", source)?;
+    if t.len() < 2 {
+        return Err(Error::Invalid(format!(
+            "{source}: a run needs at least two samples"
+        )));
+    }
+    let dt = t[1] - t[0];
+    for (i, w) in t.windows(2).enumerate() {
+        if !(dt > 0.0 && ((w[1] - w[0]) - dt).abs() <= 1e-6 * dt) {
+            return Err(Error::line(
+                std::path::Path::new(source),
+                i + 3,
+                format!(
+                    "t_s must be evenly spaced: step {} differs from {dt}",
+                    w[1] - w[0]
+                ),
+            ));
+        }
+    }
+    Ok(dt)
+}

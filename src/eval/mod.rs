@@ -1,0 +1,3 @@
+//! Evaluation: the paper's metrics, and (later) the scenarios and tables.
+
+pub mod metrics;

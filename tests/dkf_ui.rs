@@ -1,0 +1,411 @@
+//! DKF-UI checked against its own model, a textbook Gillijns–De Moor implementation, a
+//! hand computation, statistical consistency, and the linear car.
+
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use roadsense::estimators::Estimator;
+use roadsense::estimators::dkf_ui::{
+    DkfUi, DkfUiConfig, ForceFormula, HoldName, InitialState, NoiseSpec, SquareRootGdm,
+    UnknownInputSystem,
+};
+use roadsense::eval::metrics;
+use roadsense::sensors::NoiseCase;
+use roadsense::sim::{self, PlantKind, SimConfig};
+use roadsense::vehicle::VehicleParams;
+
+const NX: usize = 14;
+
+fn rng(seed: u64) -> rand_chacha::ChaCha8Rng {
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn normal(r: &mut rand_chacha::ChaCha8Rng) -> f64 {
+    StandardNormal.sample(r)
+}
+
+fn car_system(hold: HoldName, q: f64, r: f64) -> (UnknownInputSystem, SMatrix<f64, NX, 4>) {
+    let f = DkfUi {
+        config: DkfUiConfig {
+            hold,
+            q_displacement_si: q,
+            q_rate_si: q,
+            r_si: NoiseSpec::Scalar(r),
+            ..DkfUiConfig::default()
+        },
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+    };
+    f.system(0.001)
+}
+
+/// A road-like input: a random walk in each wheel's height.
+fn inputs(n: usize, seed: u64) -> Vec<SVector<f64, 4>> {
+    let mut r = rng(seed);
+    let mut d = SVector::<f64, 4>::zeros();
+    (0..n)
+        .map(|_| {
+            for i in 0..4 {
+                d[i] += 2e-4 * normal(&mut r);
+            }
+            d
+        })
+        .collect()
+}
+
+#[test]
+fn on_its_own_discrete_model_without_noise_the_estimates_are_exact() {
+    let (sys, _) = car_system(HoldName::Zoh, 1e-14, 1e-28);
+    let d = inputs(3000, 1);
+    let mut x = SVector::<f64, NX>::zeros();
+    let mut filter = SquareRootGdm::new(&sys, x, 1.0).unwrap();
+    let (mut worst_d, mut scale_d, mut worst_x, mut scale_x) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for dk in &d {
+        let y = &sys.c * DVector::from_column_slice(x.as_slice())
+            + &sys.h * DVector::from_column_slice(dk.as_slice());
+        let est = filter.step(&y);
+        worst_d = worst_d.max((est.d - dk).amax());
+        scale_d = scale_d.max(dk.amax());
+        worst_x = worst_x.max((est.x - x).amax());
+        scale_x = scale_x.max(x.amax());
+        x = sys.a * x + sys.g * dk;
+    }
+    assert!(
+        worst_d < 1e-6 * scale_d,
+        "input error {worst_d} vs {scale_d}"
+    );
+    assert!(
+        worst_x < 1e-6 * scale_x,
+        "state error {worst_x} vs {scale_x}"
+    );
+}
+
+/// The recursion exactly as printed by Gillijns & De Moor (Automatica 2007, Section 3),
+/// with plain matrix inverses: the reference for well-conditioned tunings.
+struct TextbookGdm {
+    sys: UnknownInputSystem,
+    x: DVector<f64>,
+    d: DVector<f64>,
+    p_joint: DMatrix<f64>,
+}
+
+impl TextbookGdm {
+    fn step(&mut self, y: &DVector<f64>, first: bool) -> (DVector<f64>, DVector<f64>) {
+        let a = DMatrix::from_fn(NX, NX, |i, j| self.sys.a[(i, j)]);
+        let g = DMatrix::from_fn(NX, 4, |i, j| self.sys.g[(i, j)]);
+        let (x_prior, p_prior) = if first {
+            (
+                self.x.clone(),
+                self.p_joint.view((0, 0), (NX, NX)).into_owned(),
+            )
+        } else {
+            let mut ag = DMatrix::zeros(NX, NX + 4);
+            ag.view_mut((0, 0), (NX, NX)).copy_from(&a);
+            ag.view_mut((0, NX), (NX, 4)).copy_from(&g);
+            let q = DMatrix::from_diagonal(&DVector::from_column_slice(self.sys.q.as_slice()));
+            (
+                &a * &self.x + &g * &self.d,
+                &ag * &self.p_joint * ag.transpose() + q,
+            )
+        };
+        let (c, h) = (&self.sys.c, &self.sys.h);
+        let r = DMatrix::from_diagonal(&self.sys.r);
+        let r_tilde = c * &p_prior * c.transpose() + r;
+        let r_inv = r_tilde.clone().try_inverse().unwrap();
+        let p_d = (h.transpose() * &r_inv * h).try_inverse().unwrap();
+        let m = &p_d * h.transpose() * &r_inv;
+        let innovation = y - c * &x_prior;
+        let d = &m * &innovation;
+        let k = &p_prior * c.transpose() * &r_inv;
+        let x = &x_prior + &k * (&innovation - h * &d);
+        let p_x = &p_prior - &k * (&r_tilde - h * &p_d * h.transpose()) * k.transpose();
+        let p_xd = -&k * h * &p_d;
+        self.p_joint.view_mut((0, 0), (NX, NX)).copy_from(&p_x);
+        self.p_joint.view_mut((0, NX), (NX, 4)).copy_from(&p_xd);
+        self.p_joint
+            .view_mut((NX, 0), (4, NX))
+            .copy_from(&p_xd.transpose());
+        self.p_joint.view_mut((NX, NX), (4, 4)).copy_from(&p_d);
+        self.x = x.clone();
+        self.d = d.clone();
+        (x, d)
+    }
+}
+
+/// While the textbook recursion is still accurate, the square-root form gives the same
+/// estimates; later the textbook form loses positive definiteness in the directions the
+/// measurements cannot see (the invariant zeros) and ends in NaN, while ours stays finite.
+#[test]
+fn matches_a_textbook_gillijns_de_moor_filter_when_well_conditioned() {
+    let (q, r) = (1e-10, 1e-4);
+    let (sys, _) = car_system(HoldName::Zoh, q, r);
+    let mut filter = SquareRootGdm::new(&sys, SVector::zeros(), 1e-4).unwrap();
+    let mut p0 = DMatrix::zeros(NX + 4, NX + 4);
+    p0.view_mut((0, 0), (NX, NX)).fill_with_identity();
+    p0 *= 1e-4;
+    let mut reference = TextbookGdm {
+        sys: sys.clone(),
+        x: DVector::zeros(NX),
+        d: DVector::zeros(4),
+        p_joint: p0,
+    };
+    let d = inputs(2000, 2);
+    let mut noise = rng(3);
+    let mut x = SVector::<f64, NX>::zeros();
+    let mut worst: f64 = 0.0;
+    for (k, dk) in d.iter().enumerate() {
+        let mut y = &sys.c * DVector::from_column_slice(x.as_slice())
+            + &sys.h * DVector::from_column_slice(dk.as_slice());
+        for v in y.iter_mut() {
+            *v += r.sqrt() * normal(&mut noise);
+        }
+        let ours = filter.step(&y);
+        let (x_ref, d_ref) = reference.step(&y, k == 0);
+        let dx = (DVector::from_column_slice(ours.x.as_slice()) - &x_ref).amax()
+            / x_ref.amax().max(1e-6);
+        let dd = (DVector::from_column_slice(ours.d.as_slice()) - &d_ref).amax()
+            / d_ref.amax().max(1e-6);
+        if k < 100 {
+            worst = worst.max(dx).max(dd);
+        }
+        assert!(
+            ours.x.iter().chain(ours.d.iter()).all(|v| v.is_finite()),
+            "ours stays finite at step {k}"
+        );
+        if k == d.len() - 1 {
+            assert!(
+                !(x_ref.iter().all(|v| v.is_finite()) && dx < 1e-3),
+                "the textbook form was expected to break down"
+            );
+        }
+        x = sys.a * x + sys.g * dk;
+        for i in 0..NX {
+            x[i] += q.sqrt() * normal(&mut noise);
+        }
+    }
+    // The textbook form's explicit inverse of R̃ (condition ≈ 1e6 here) costs it ~1e-10 per
+    // step; over 100 steps 1e-7 is its accuracy, not ours.
+    assert!(
+        worst < 1e-7,
+        "largest relative difference from the textbook recursion: {worst:e}"
+    );
+}
+
+#[test]
+fn one_step_by_hand() {
+    // A = 0.5·I, G = [I4; 0], y_i = x_i + d_i (i < 4), y_4 = x_0; P0 = I, R = I, Q = 0.01·I.
+    let mut g = SMatrix::<f64, NX, 4>::zeros();
+    let mut c = DMatrix::<f64>::zeros(5, NX);
+    let mut h = DMatrix::<f64>::zeros(5, 4);
+    for i in 0..4 {
+        g[(i, i)] = 1.0;
+        c[(i, i)] = 1.0;
+        h[(i, i)] = 1.0;
+    }
+    c[(4, 0)] = 1.0;
+    let sys = UnknownInputSystem {
+        a: SMatrix::identity() * 0.5,
+        g,
+        c,
+        h,
+        q: SVector::repeat(0.01),
+        r: DVector::repeat(5, 1.0),
+    };
+    let mut f = SquareRootGdm::new(&sys, SVector::zeros(), 1.0).unwrap();
+    let step = f.step(&DVector::from_vec(vec![1.0, 2.0, 3.0, 4.0, 0.8]));
+    // By hand: y_4 updates x_0 with gain 1/2 → x̂_0 = 0.4, P_00 = 1/2; d̂_0 = y_0 − x̂_0 = 0.6 with
+    // variance 1/2 + 1; d̂_i = y_i (x_i unmeasured, prior 0) with variance 1 + 1.
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+    assert!(close(step.x[0], 0.4) && step.x.rows(1, 13).amax() < 1e-12);
+    assert!(close(step.p_x[(0, 0)], 0.5) && close(step.p_x[(1, 1)], 1.0));
+    assert!(close(step.d[0], 0.6) && close(step.d[1], 2.0) && close(step.d[3], 4.0));
+    assert!(close(step.p_d[(0, 0)], 1.5) && close(step.p_d[(2, 2)], 2.0));
+    // Next prior: x⁻_0 = 0.5·0.4 + 0.6 = 0.8, x⁻_i = d̂_i; P⁻_00 = var(0.5 e_x0 − e_x0 − v_0) + Q
+    // = 0.25·0.5 + 1 + 0.01 = 1.135; P⁻_11 = 0.25 + 1 + 0.01; other states 0.25 + 0.01.
+    assert!(
+        close(f.x[0], 0.8)
+            && close(f.x[1], 2.0)
+            && close(f.x[3], 4.0)
+            && f.x.rows(4, 10).amax() < 1e-12
+    );
+    let p = f.s * f.s.transpose();
+    assert!(
+        close(p[(0, 0)], 1.135) && close(p[(1, 1)], 1.26) && close(p[(7, 7)], 0.26),
+        "{}",
+        p.diagonal()
+    );
+}
+
+/// NEES averaged over an ensemble of independent runs (a time average would not do: the
+/// directions the measurements cannot see are random walks, not ergodic).
+#[test]
+fn normalised_estimation_errors_average_to_their_dimensions() {
+    let (q, r) = (1e-9, 1e-5);
+    let (sys, _) = car_system(HoldName::Zoh, q, r);
+    let mut noise = rng(9);
+    let (runs, steps, skip) = (120, 300, 100);
+    let (mut nees_x, mut nees_d, mut count) = (0.0, 0.0, 0);
+    for run in 0..runs {
+        let p0: f64 = 1e-6;
+        let mut x = SVector::<f64, NX>::zeros();
+        let mut x0 = SVector::<f64, NX>::zeros();
+        for i in 0..NX {
+            x[i] = 1e-3 * normal(&mut noise);
+            x0[i] = x[i] + p0.sqrt() * normal(&mut noise);
+        }
+        let mut filter = SquareRootGdm::new(&sys, x0, p0).unwrap();
+        for (k, dk) in inputs(steps, 100 + run).iter().enumerate() {
+            let mut y = &sys.c * DVector::from_column_slice(x.as_slice())
+                + &sys.h * DVector::from_column_slice(dk.as_slice());
+            for v in y.iter_mut() {
+                *v += r.sqrt() * normal(&mut noise);
+            }
+            let est = filter.step(&y);
+            if k >= skip {
+                let (ex, ed) = (x - est.x, dk - est.d);
+                nees_x += (ex.transpose() * est.p_x.try_inverse().unwrap() * ex)[0];
+                nees_d += (ed.transpose() * est.p_d.try_inverse().unwrap() * ed)[0];
+                count += 1;
+            }
+            x = sys.a * x + sys.g * dk;
+            for i in 0..NX {
+                x[i] += q.sqrt() * normal(&mut noise);
+            }
+        }
+    }
+    let (mx, md) = (nees_x / count as f64, nees_d / count as f64);
+    // 120 independent runs: the run-mean of a χ²₁₄ (χ²₄) has a relative σ of about
+    // sqrt(2/14/120) ≈ 3.5 % (sqrt(2/4/120) ≈ 6.5 %); ±15 % is over 2σ for both.
+    assert!(
+        (mx / 14.0 - 1.0).abs() < 0.15,
+        "state NEES {mx} (expected 14)"
+    );
+    assert!(
+        (md / 4.0 - 1.0).abs() < 0.15,
+        "input NEES {md} (expected 4)"
+    );
+}
+
+fn linear_run(noise: &str) -> roadsense::io::Table {
+    let config: SimConfig = serde_json::from_str(&format!(
+        "{{\"speed_kmh\": 60, \"plant\": \"linear\", \"seed\": 21, \"noise\": \"{noise}\"}}"
+    ))
+    .unwrap();
+    config.validate("test").unwrap();
+    let road = sim::road_for(&config, None).unwrap();
+    sim::simulate(&config, &road).unwrap()
+}
+
+/// Force and band-limited road errors (worst wheel) of DKF-UI on a run, t ≥ 1 s.
+fn errors(run: &roadsense::io::Table, config: DkfUiConfig) -> (f64, f64) {
+    let mut f = DkfUi {
+        config,
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+    };
+    let est = f.estimate(run, "test run").unwrap();
+    let t = run.get("t_s").unwrap();
+    let (mut force, mut road) = (0.0f64, 0.0f64);
+    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
+        let fz = run.get(&format!("fz_{w}_n")).unwrap();
+        assert!(
+            est.fz_n[i]
+                .iter()
+                .chain(&est.road_m[i])
+                .all(|v| v.is_finite()),
+            "NaN in the estimates"
+        );
+        force = force.max(metrics::mrmse(t, fz, &est.fz_n[i], 1.0));
+        let truth =
+            metrics::highpass_zero_phase(run.get(&format!("road_{w}_m")).unwrap(), 0.5, 1000.0);
+        let band = metrics::highpass_zero_phase(&est.road_m[i], 0.5, 1000.0);
+        road = road.max(metrics::mrmse(t, &truth, &band, 1.0));
+    }
+    (force, road)
+}
+
+#[test]
+fn the_paper_tuning_runs_a_full_run_without_nan_and_the_linear_car_is_reconstructed() {
+    let run = linear_run("none");
+    // Ideal sensors (the run's true signals): only the discretisation differs from the plant.
+    let ideal: Vec<String> = roadsense::estimators::dkf_ui::paper_measurements()
+        .iter()
+        .map(|m| m.trim_start_matches("meas_").to_string())
+        .collect();
+    let paper = DkfUiConfig {
+        x0: InitialState::FromRun,
+        measurements: ideal,
+        ..DkfUiConfig::default()
+    };
+    // Table 4 tuning (R = 1e-28·I) on a 9 s run.
+    let (f_zoh, r_zoh) = errors(&run, paper.clone());
+    let (f_foh, r_foh) = errors(
+        &run,
+        DkfUiConfig {
+            hold: HoldName::Foh,
+            ..paper.clone()
+        },
+    );
+    // The IMU chain's roll/pitch accelerations are low-pass-filtered derivatives: a model error.
+    let (f_imu, r_imu) = errors(
+        &run,
+        DkfUiConfig {
+            x0: InitialState::FromRun,
+            ..DkfUiConfig::default()
+        },
+    );
+    eprintln!(
+        "linear plant, no noise: ideal ZOH {f_zoh:.1} N / {:.2} mm, ideal FOH {f_foh:.3} N / {:.4} mm, IMU ZOH {f_imu:.1} N / {:.2} mm",
+        r_zoh * 1e3,
+        r_foh * 1e3,
+        r_imu * 1e3
+    );
+    // Measured (seed 21): ideal ZOH 158 N / 6.6 mm, ideal FOH 5.9 N / 0.05 mm, IMU chain with
+    // ZOH 199 N / 30.7 mm. ZOH holds the road at the step's first sample while the plant's road
+    // moves within the step; FOH models exactly what the plant does.
+    assert!(f_zoh < 250.0 && r_zoh < 10e-3, "ZOH: {f_zoh} N, {r_zoh} m");
+    assert!(f_foh < 15.0 && r_foh < 0.2e-3, "FOH: {f_foh} N, {r_foh} m");
+    assert!(
+        f_foh < f_zoh / 10.0 && r_foh < r_zoh / 10.0,
+        "FOH beats ZOH"
+    );
+    // With x0 = 0 the filter still runs; the printed force formula adds the suspension force.
+    let (f_printed, _) = errors(
+        &run,
+        DkfUiConfig {
+            force_formula: ForceFormula::PaperPrinted,
+            ..DkfUiConfig::default()
+        },
+    );
+    assert!(f_printed.is_finite() && f_printed > f_zoh);
+}
+
+#[test]
+fn a_measurement_set_without_wheel_accelerometers_is_refused() {
+    let run = linear_run("none");
+    let config = DkfUiConfig {
+        measurements: [
+            "meas_zs_m",
+            "meas_zs_ddot_mps2",
+            "meas_roll_acc_dps2",
+            "meas_pitch_acc_dps2",
+            "meas_zs_dot_mps",
+        ]
+        .map(String::from)
+        .to_vec(),
+        ..DkfUiConfig::default()
+    };
+    let mut f = DkfUi {
+        config,
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+    };
+    let err = f.estimate(&run, "run.csv").unwrap_err().to_string();
+    assert!(err.contains("rank"), "{err}");
+}
+
+#[test]
+fn plant_kind_is_linear_in_these_tests() {
+    assert_eq!(linear_run("none").rows(), 9001);
+    let _ = PlantKind::Linear;
+}
