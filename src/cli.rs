@@ -38,11 +38,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]"
     )]
     Train(PendingArgs),
-    /// Run an estimator (lstm or dkf-ui) over a run CSV (not built yet).
+    /// Run an estimator over a run CSV; writes t_s and the est_* columns (dkf-ui; lstm not built yet).
     #[command(
         after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv"
     )]
-    Infer(PendingArgs),
+    Infer(InferArgs),
     /// Evaluate estimators side by side and write the paper's tables (not built yet).
     #[command(
         after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6"
@@ -159,4 +159,23 @@ pub struct TireArgs {
     /// Also write a CSV of a κ sweep (at --alpha-rad) and an α sweep (at --kappa), ±0.5.
     #[arg(long)]
     pub sweep: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// Which estimator: dkf-ui or lstm.
+    #[arg(long, value_parser = ["dkf-ui", "lstm"])]
+    pub estimator: String,
+    /// DKF-UI config (default: the paper's Table 4 tuning with consistent forces).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// LSTM checkpoint folder.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Run CSV (as `simulate` writes, or imported); its sidecar, if present, gives the noise case.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output CSV of t_s and est_* columns.
+    #[arg(long)]
+    pub out: PathBuf,
 }

@@ -489,3 +489,79 @@ fn bench_quick_writes_a_well_formed_file() {
     assert!(json["machine"]["cores"].as_u64().unwrap() >= 1);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn infer_dkf_ui_writes_one_estimate_per_input_row() {
+    let dir = scratch("infer");
+    let run = dir.join("run.csv");
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--plant",
+        "linear",
+        "--noise",
+        "case1",
+        "--out",
+        s(&run),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for config in [
+        "configs/dkfui/paper.json",
+        "configs/dkfui/tuned.json",
+        "configs/dkfui/gyro.json",
+    ] {
+        let est = dir.join("est.csv");
+        let o = roadsense(&[
+            "infer",
+            "--estimator",
+            "dkf-ui",
+            "--config",
+            config,
+            "--input",
+            s(&run),
+            "--out",
+            s(&est),
+        ]);
+        assert!(o.status.success(), "{config}: {}", stderr(&o));
+        let t = roadsense::io::Table::read_csv(&est).unwrap();
+        assert_eq!(t.rows(), 9001);
+        let mut names = vec!["t_s".to_string()];
+        for p in ["est_fz", "est_road"] {
+            for w in ["lf", "lr", "rf", "rr"] {
+                names.push(format!("{p}_{w}_{}", if p == "est_fz" { "n" } else { "m" }));
+            }
+        }
+        assert_eq!(t.names(), names.as_slice());
+    }
+    // A run without the wheel accelerometers cannot feed DKF-UI: a clear error, no output.
+    let table = roadsense::io::Table::read_csv(&run).unwrap();
+    let mut cut = roadsense::io::Table::new();
+    for name in table
+        .names()
+        .iter()
+        .filter(|n| !n.starts_with("meas_zu_ddot_lf"))
+    {
+        cut.push(name.clone(), table.get(name).unwrap().to_vec());
+    }
+    let cut_path = dir.join("cut.csv");
+    std::fs::write(&cut_path, cut.to_csv_bytes()).unwrap();
+    let est = dir.join("never.csv");
+    let o = roadsense(&[
+        "infer",
+        "--estimator",
+        "dkf-ui",
+        "--input",
+        s(&cut_path),
+        "--out",
+        s(&est),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("meas_zu_ddot_lf_mps2") && stderr(&o).contains("cut.csv"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!est.exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

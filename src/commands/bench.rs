@@ -70,6 +70,28 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         },
     ));
     let table = sim::simulate(&config, &road)?;
+    for (label, file) in [
+        ("paper (Table 4)", "configs/dkfui/paper.json"),
+        ("tuned", "configs/dkfui/tuned.json"),
+    ] {
+        let (dkf_config, vehicle) =
+            roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
+        let mut filter = roadsense::estimators::dkf_ui::DkfUi {
+            config: dkf_config,
+            vehicle,
+            noise: config.noise,
+        };
+        timings.push(bench::time(
+            &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
+            warmup,
+            repeats.min(21),
+            Some(0.020),
+            || {
+                use roadsense::estimators::Estimator;
+                filter.estimate(&table, "bench run").expect("valid run")
+            },
+        ));
+    }
     timings.push(bench::time(
         "run CSV: format the 9 s run (9001 rows, all columns)",
         warmup,

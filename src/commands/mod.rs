@@ -1,6 +1,7 @@
 //! One module per subcommand: read the config, call the library, write files.
 
 mod bench;
+mod infer;
 mod road;
 mod simulate;
 mod tire;
@@ -18,7 +19,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Train(_) => not_built("train", 5),
         Command::Export(_) => not_built("export", 5),
         Command::Bench(args) => bench::run(args),
-        Command::Infer(_) => not_built("infer", 5),
+        Command::Infer(args) => infer::run(args),
         Command::Eval(_) => not_built("eval", 8),
         Command::Reproduce(_) => not_built("reproduce", 8),
         Command::Search(_) => not_built("search", 9),

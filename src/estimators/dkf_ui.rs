@@ -47,6 +47,10 @@ pub enum ForceFormula {
     Consistent,
     /// The paper's Eqs. 30–33 as printed: m_u g + c_s(ẑ_c − ẑ_u) + k_s(ẑ_c − ẑ_u) − k_t(ẑ_u − ẑ_r) + N.
     PaperPrinted,
+    /// Newton on the wheel: static share + m_u·z̈_u (the wheel accelerometer as measured) +
+    /// the suspension force of the estimated state. Does not rely on the tyre model, so tyre
+    /// damping and tyre nonlinearity do not bias it. Needs the wheel accelerometers.
+    WheelBalance,
 }
 
 /// The filter's initial state.
@@ -139,9 +143,14 @@ pub struct DkfUiConfig {
     /// Normal-force formula; default consistent.
     #[serde(default)]
     pub force_formula: ForceFormula,
-    /// Measurement columns; default the paper's Table 3.
+    /// Measurement columns; default the paper's Table 3. A name without the `meas_` prefix
+    /// takes the run's true signal (an ideal sensor).
     #[serde(default = "paper_measurements")]
     pub measurements: Vec<String>,
+    /// The car the filter models (a vehicle JSON relative to this config); default the
+    /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<String>,
 }
 
 impl Default for DkfUiConfig {
@@ -151,6 +160,23 @@ impl Default for DkfUiConfig {
 }
 
 impl DkfUiConfig {
+    /// Read and validate a DKF-UI config; returns it with the vehicle it models.
+    pub fn load(path: &std::path::Path) -> Result<(DkfUiConfig, VehicleParams)> {
+        let config: DkfUiConfig = crate::io::read_json(path)?;
+        let place = path.display().to_string();
+        config.validate(&place)?;
+        let vehicle = match &config.vehicle {
+            Some(v) => {
+                let vpath = path.parent().unwrap_or(std::path::Path::new(".")).join(v);
+                let params: VehicleParams = crate::io::read_json(&vpath)?;
+                params.validate(&vpath.display().to_string())?;
+                params
+            }
+            None => VehicleParams::paper_sedan(),
+        };
+        Ok((config, vehicle))
+    }
+
     /// Check the fields; `place` names the file.
     pub fn validate(&self, place: &str) -> Result<()> {
         for (name, v) in [
@@ -261,16 +287,19 @@ pub struct UnknownInputSystem {
 pub struct SquareRootGdm {
     w1: DMatrix<f64>,
     w2: DMatrix<f64>,
-    c1: DMatrix<f64>,
-    c2: DMatrix<f64>,
+    c1: SMatrix<f64, 4, NX>,
+    c2_rows: Vec<SVector<f64, NX>>,
     t_inv: SMatrix<f64, 4, 4>,
     a_bar: SMatrix<f64, NX, NX>,
     b_bar: SMatrix<f64, NX, 4>,
     q_sqrt: SMatrix<f64, NX, NX>,
+    q: SMatrix<f64, NX, NX>,
+    b_bar_outer: SMatrix<f64, NX, NX>,
     g_t_inv: SMatrix<f64, NX, 4>,
     /// Prior state estimate and covariance square root (P = S·Sᵀ).
     pub x: SVector<f64, NX>,
     pub s: SMatrix<f64, NX, NX>,
+    covariances: bool,
 }
 
 /// One step's estimates with their error covariances.
@@ -321,20 +350,33 @@ impl SquareRootGdm {
         let c1 = &w1 * &sys.c;
         let c2 = &w2 * &sys.c;
         let c1s = SMatrix::<f64, 4, NX>::from_fn(|i, j| c1[(i, j)]);
+        let c2_rows = (0..c2.nrows())
+            .map(|j| SVector::<f64, NX>::from_fn(|i, _| c2[(j, i)]))
+            .collect();
         let g_t_inv = sys.g * t_inv;
         Ok(SquareRootGdm {
             a_bar: sys.a - g_t_inv * c1s,
             b_bar: -g_t_inv,
+            b_bar_outer: g_t_inv * g_t_inv.transpose(),
+            q: SMatrix::from_diagonal(&sys.q),
             q_sqrt: SMatrix::from_diagonal(&sys.q.map(f64::sqrt)),
             g_t_inv,
             w1,
             w2,
-            c1,
-            c2,
+            c1: c1s,
+            c2_rows,
             t_inv,
             x: x0,
             s: SMatrix::<f64, NX, NX>::identity() * p0.sqrt(),
+            covariances: true,
         })
+    }
+
+    /// Skip computing the error covariances of each step (they are reported as zero):
+    /// the estimator needs only the estimates.
+    pub fn without_covariances(mut self) -> Self {
+        self.covariances = false;
+        self
     }
 
     /// Process measurement `y` (SI); returns the estimates and advances to the next prior.
@@ -342,8 +384,8 @@ impl SquareRootGdm {
         let z1 = &self.w1 * y;
         let z2 = &self.w2 * y;
         // Potter's square-root update with each d-free, whitened scalar measurement.
-        for j in 0..self.c2.nrows() {
-            let c = SVector::<f64, NX>::from_fn(|i, _| self.c2[(j, i)]);
+        for j in 0..self.c2_rows.len() {
+            let c = self.c2_rows[j];
             let innovation = z2[j] - c.dot(&self.x);
             let phi = self.s.transpose() * c;
             let alpha = phi.norm_squared() + 1.0;
@@ -351,33 +393,41 @@ impl SquareRootGdm {
             self.x += s_phi * (innovation / alpha);
             self.s -= s_phi * phi.transpose() * (1.0 / (alpha + alpha.sqrt()));
         }
-        let c1x = SVector::<f64, 4>::from_fn(|i, _| {
-            (0..NX).map(|j| self.c1[(i, j)] * self.x[j]).sum::<f64>()
-        });
+        let c1x = self.c1 * self.x;
         let z1v = SVector::<f64, 4>::from_fn(|i, _| z1[i]);
         let d = self.t_inv * (z1v - c1x);
-        let p_x = self.s * self.s.transpose();
-        let c1s = SMatrix::<f64, 4, NX>::from_fn(|i, j| self.c1[(i, j)]);
-        let p_d = self.t_inv
-            * (c1s * p_x * c1s.transpose() + SMatrix::<f64, 4, 4>::identity())
-            * self.t_inv.transpose();
+        let (p_x, p_d) = if self.covariances {
+            let p_x = self.s * self.s.transpose();
+            let inner = self.c1 * p_x * self.c1.transpose() + SMatrix::<f64, 4, 4>::identity();
+            (p_x, self.t_inv * inner * self.t_inv.transpose())
+        } else {
+            (SMatrix::zeros(), SMatrix::zeros())
+        };
         let out = GdmStep {
             x: self.x,
             d,
             p_x,
             p_d,
         };
-        // Time update: x⁻ = Φ x̂ + G d̂; S⁻ from the QR of [(Φ − G T⁻¹C1) S | −G T⁻¹ | Q^½]ᵀ.
+        // Time update: x⁻ = Φ x̂ + G d̂ and P⁻ = (ĀS)(ĀS)ᵀ + B̄B̄ᵀ + Q with Ā = Φ − G T⁻¹C1,
+        // B̄ = −G T⁻¹: a sum of outer products, positive definite (≥ Q) to rounding, so its
+        // Cholesky factor is the new square root. (A QR of [ĀS | B̄ | Q^½]ᵀ gives the same
+        // factor at twice the cost; it is the fallback should rounding ever defeat Cholesky.)
         self.x = self.a_bar * self.x + self.g_t_inv * z1v;
-        let mut f = SMatrix::<f64, { NX + 4 + NX }, NX>::zeros();
-        f.fixed_view_mut::<NX, NX>(0, 0)
-            .copy_from(&(self.a_bar * self.s).transpose());
-        f.fixed_view_mut::<4, NX>(NX, 0)
-            .copy_from(&self.b_bar.transpose());
-        f.fixed_view_mut::<NX, NX>(NX + 4, 0)
-            .copy_from(&self.q_sqrt);
-        let r = f.qr().r();
-        self.s = r.transpose();
+        let a_s = self.a_bar * self.s;
+        let prior = a_s * a_s.transpose() + self.b_bar_outer + self.q;
+        self.s = match prior.cholesky() {
+            Some(c) => c.l(),
+            None => {
+                let mut f = SMatrix::<f64, { NX + 4 + NX }, NX>::zeros();
+                f.fixed_view_mut::<NX, NX>(0, 0).copy_from(&a_s.transpose());
+                f.fixed_view_mut::<4, NX>(NX, 0)
+                    .copy_from(&self.b_bar.transpose());
+                f.fixed_view_mut::<NX, NX>(NX + 4, 0)
+                    .copy_from(&self.q_sqrt);
+                f.qr().r().transpose()
+            }
+        };
         out
     }
 }
@@ -492,13 +542,31 @@ impl Estimator for DkfUi {
                 d0[w.index()] = first(&wheel_column("road", w, "m"))?;
             }
         }
-        let mut filter = SquareRootGdm::new(&sys, x0 - gamma1 * d0, self.config.p0_si)?;
+        let mut filter =
+            SquareRootGdm::new(&sys, x0 - gamma1 * d0, self.config.p0_si)?.without_covariances();
         let car = LinearFullCar::new(&self.vehicle);
         let n = run.rows();
         let mut out = Estimates::default();
         let mut y = DVector::<f64>::zeros(columns.len());
         let g = self.vehicle.gravity_mps2;
         let l = self.vehicle.wheelbase_m();
+        let wheel_acc: Vec<Option<usize>> = Wheel::ALL
+            .iter()
+            .map(|w| {
+                let name = wheel_column("zu_ddot", *w, "mps2");
+                self.config
+                    .measurements
+                    .iter()
+                    .position(|m| m.trim_start_matches("meas_") == name)
+            })
+            .collect();
+        if self.config.force_formula == ForceFormula::WheelBalance
+            && wheel_acc.iter().any(Option::is_none)
+        {
+            return Err(Error::Invalid(
+                "DKF-UI: force_formula \"wheel-balance\" needs all four wheel accelerometers among the measurements".into(),
+            ));
+        }
         for k in 0..n {
             for (i, (col, scale)) in columns.iter().enumerate() {
                 y[i] = col[k] * scale;
@@ -509,13 +577,22 @@ impl Estimator for DkfUi {
                 let i = w.index();
                 let (zu, road) = (x[zu_index(w)], step.d[i]);
                 let axle = self.vehicle.axle(w);
+                let corner_y = self.vehicle.corner_y_m(w);
+                let corner_x = self.vehicle.corner_x_m(w);
+                let zc = x[ZS] + corner_y * x[ROLL] - corner_x * x[PITCH];
+                let zcd = x[NQ + ZS] + corner_y * x[NQ + ROLL] - corner_x * x[NQ + PITCH];
                 let fz = match self.config.force_formula {
                     ForceFormula::Consistent => {
                         car.static_force_n[w] + axle.tire_stiffness_npm * (road - zu)
                     }
+                    ForceFormula::WheelBalance => {
+                        let acc = y[wheel_acc[i].expect("checked above")];
+                        car.static_force_n[w]
+                            + axle.unsprung_mass_kg * acc
+                            + axle.spring_stiffness_npm * (zu - zc)
+                            + axle.damping_nspm * (x[NQ + zu_index(w)] - zcd)
+                    }
                     ForceFormula::PaperPrinted => {
-                        let zc = x[ZS] + self.vehicle.corner_y_m(w) * x[ROLL]
-                            - self.vehicle.corner_x_m(w) * x[PITCH];
                         // Eq. 21: N = (l_r/l)·m·g/2 at the front, (l_f/l)·m·g/2 at the rear.
                         let lever = if w.is_front() {
                             self.vehicle.a2_m

@@ -1,0 +1,45 @@
+//! `roadsense infer`: run an estimator over a run CSV and write `t_s` + `est_*`.
+
+use crate::cli::InferArgs;
+use anyhow::Context;
+use roadsense::estimators::Estimator;
+use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+use roadsense::io::{Table, write_atomic};
+use roadsense::sensors::NoiseCase;
+use roadsense::sim::{RunSidecar, sidecar_path};
+use roadsense::vehicle::VehicleParams;
+use std::process::ExitCode;
+
+pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
+    if args.estimator == "lstm" {
+        eprintln!(
+            "roadsense: `infer --estimator lstm` is not built yet (issue 5); nothing was done"
+        );
+        return Ok(ExitCode::from(2));
+    }
+    let (config, vehicle) = match &args.config {
+        Some(path) => DkfUiConfig::load(path)?,
+        None => (DkfUiConfig::default(), VehicleParams::paper_sedan()),
+    };
+    let source = args.input.display().to_string();
+    let run = Table::read_csv(&args.input)?;
+    // The run's noise case, for R from the sensor noise: from its sidecar when there is one.
+    let sidecar = sidecar_path(&args.input);
+    let noise = if sidecar.exists() {
+        roadsense::io::read_json::<RunSidecar>(&sidecar)
+            .map(|s| s.config.noise)
+            .unwrap_or(NoiseCase::None)
+    } else {
+        NoiseCase::None
+    };
+    let mut filter = DkfUi {
+        config,
+        vehicle,
+        noise,
+    };
+    let estimates = filter.estimate(&run, &source)?;
+    let table = estimates.to_table(run.column("t_s", &source)?);
+    write_atomic(&args.out, &table.to_csv_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    Ok(ExitCode::SUCCESS)
+}
