@@ -165,3 +165,23 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
     let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
     cov / (va * vb).sqrt()
 }
+
+/// The band-limiting filter of the metrics against scipy.signal.filtfilt
+/// (golden values from `scripts/golden_filtfilt.py`, SciPy 1.17).
+#[test]
+fn zero_phase_highpass_matches_scipy_filtfilt() {
+    let t = roadsense::io::Table::read_csv(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/filtfilt_scipy.csv"
+    )))
+    .unwrap();
+    let (x, y) = (t.get("x").unwrap(), t.get("y").unwrap());
+    let ours = roadsense::eval::metrics::highpass_zero_phase(x, 0.5, 1000.0);
+    let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst = ours
+        .iter()
+        .zip(y)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6 * scale, "worst {worst} vs scale {scale}");
+}

@@ -70,8 +70,11 @@ pub fn butterworth_highpass(cutoff_hz: f64, sample_rate_hz: f64) -> [f64; 5] {
     ]
 }
 
+/// Run the high-pass biquad from the steady state of a constant input equal to the first
+/// sample (the input history at x[0], the output at 0: scipy's `lfilter_zi` for a high-pass).
 fn biquad(c: &[f64; 5], x: &[f64]) -> Vec<f64> {
-    let (mut x1, mut x2, mut y1, mut y2) = (0.0, 0.0, 0.0, 0.0);
+    let first = x.first().copied().unwrap_or(0.0);
+    let (mut x1, mut x2, mut y1, mut y2) = (first, first, 0.0, 0.0);
     x.iter()
         .map(|&x0| {
             let y0 = c[0] * x0 + c[1] * x1 + c[2] * x2 - c[3] * y1 - c[4] * y2;
