@@ -28,11 +28,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense simulate --config configs/sim/c60.json --out runs/c60.csv"
     )]
     Simulate(SimulateArgs),
-    /// Generate a labelled dataset of sensor windows from the plant (not built yet).
+    /// Generate a labelled dataset from the plant, or import a logged CSV.
     #[command(
         after_help = "Example:\n  roadsense dataset --config configs/data/paper.json --out datasets/paper"
     )]
-    Dataset(PendingArgs),
+    Dataset(DatasetArgs),
     /// Train the LSTM estimator from a JSON config (not built yet).
     #[command(
         after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]"
@@ -176,6 +176,29 @@ pub struct InferArgs {
     #[arg(long)]
     pub input: PathBuf,
     /// Output CSV of t_s and est_* columns.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct DatasetArgs {
+    /// Dataset config (scenarios, input set, windows, split).
+    #[arg(
+        long,
+        required_unless_present = "from_csv",
+        conflicts_with = "from_csv"
+    )]
+    pub config: Option<PathBuf>,
+    /// Import this logged CSV instead of simulating (needs --mapping).
+    #[arg(long = "from-csv", requires = "mapping")]
+    pub from_csv: Option<PathBuf>,
+    /// Column mapping of the log (roadsense name → log column, scale, offset).
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// Split the imported log goes to.
+    #[arg(long, default_value = "train", value_parser = ["train", "validation", "test"])]
+    pub split: String,
+    /// Output folder (manifest.json and runs/).
     #[arg(long)]
     pub out: PathBuf,
 }

@@ -4,6 +4,7 @@
 //! The library holds all the work; the `roadsense` binary parses arguments and calls it.
 
 pub mod bench;
+pub mod dataset;
 pub mod error;
 pub mod estimators;
 pub mod eval;

@@ -1,6 +1,7 @@
 //! One module per subcommand: read the config, call the library, write files.
 
 mod bench;
+mod dataset;
 mod infer;
 mod road;
 mod simulate;
@@ -15,7 +16,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Road(args) => road::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Tire(args) => tire::run(args),
-        Command::Dataset(_) => not_built("dataset", 4),
+        Command::Dataset(args) => dataset::run(args),
         Command::Train(_) => not_built("train", 5),
         Command::Export(_) => not_built("export", 5),
         Command::Bench(args) => bench::run(args),

@@ -1,0 +1,343 @@
+//! Generating a dataset from the plant: runs in parallel (rayon), each written atomically
+//! with a small sidecar so an interrupted job resumes, the manifest written last.
+
+use super::config::{DataConfig, Scenario};
+use super::store::{
+    Dataset, Manifest, Normalization, RunData, RunEntry, Split, sha256_hex, write_manifest,
+};
+use super::{input_names, output_names};
+use crate::error::{Error, Result};
+use crate::io::{Table, read_json, to_json_bytes, write_atomic};
+use crate::sim::{self, SimConfig, SpeedPoint, VehicleSource};
+use crate::vehicle::VehicleParams;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// SplitMix64: a tiny, well-known seed mixer (Steele, Lea & Flood 2014).
+pub fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn uniform(state: &mut u64) -> f64 {
+    (splitmix64(state) >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// One planned run: its simulation config and bookkeeping.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PlannedRun {
+    pub index: usize,
+    pub scenario: String,
+    pub seed: u64,
+    pub speed_kmh: f64,
+    pub parameter_scales: [f64; 6],
+    pub split: Split,
+    pub sim: SimConfig,
+}
+
+/// The runs a config asks for, with seeds, parameter draws and splits, in order.
+pub fn plan(config: &DataConfig) -> Result<Vec<PlannedRun>> {
+    let total = config.total_runs();
+    // Split by a seeded shuffle of the run indices (Fisher–Yates).
+    let mut order: Vec<usize> = (0..total).collect();
+    let mut state = config.seed ^ 0x5151_5151;
+    for i in (1..total).rev() {
+        let j = (splitmix64(&mut state) % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    let n_test = (total as f64 * config.test_fraction).round() as usize;
+    let n_val = (total as f64 * config.validation_fraction).round() as usize;
+    let mut split = vec![Split::Train; total];
+    for (rank, &i) in order.iter().enumerate() {
+        split[i] = if rank < n_test {
+            Split::Test
+        } else if rank < n_test + n_val {
+            Split::Validation
+        } else {
+            Split::Train
+        };
+    }
+    let mut runs = Vec::with_capacity(total);
+    let mut index = 0;
+    for scenario in &config.scenarios {
+        for _ in 0..scenario.runs {
+            let mut state = config.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ (index as u64);
+            let seed = splitmix64(&mut state);
+            runs.push(plan_run(
+                config,
+                scenario,
+                index,
+                seed,
+                &mut state,
+                split[index],
+            )?);
+            index += 1;
+        }
+    }
+    Ok(runs)
+}
+
+fn plan_run(
+    config: &DataConfig,
+    s: &Scenario,
+    index: usize,
+    seed: u64,
+    state: &mut u64,
+    split: Split,
+) -> Result<PlannedRun> {
+    let speed_kmh = match (s.speed_kmh, s.speed_range_kmh, &s.speed_profile) {
+        (Some(v), _, _) => v,
+        (_, Some([lo, hi]), _) => lo + (hi - lo) * uniform(state),
+        (_, _, Some(p)) => p[0].speed_kmh,
+        _ => unreachable!("validated"),
+    };
+    let r = &s.randomize;
+    let mut draw = |f: f64| 1.0 + f * (2.0 * uniform(state) - 1.0);
+    let scales = [
+        draw(r.sprung_mass_fraction),
+        draw(r.roll_inertia_fraction),
+        draw(r.pitch_inertia_fraction),
+        draw(r.tire_stiffness_fraction),
+        draw(r.spring_stiffness_fraction),
+        draw(r.damping_fraction),
+    ];
+    let mut vehicle = match &s.vehicle {
+        Some(VehicleSource::Inline(p)) => (**p).clone(),
+        Some(VehicleSource::Path(p)) => {
+            return Err(Error::Invalid(format!("vehicle {p} was not resolved")));
+        }
+        None => VehicleParams::paper_sedan(),
+    };
+    let nominal_mass = vehicle.sprung_mass_kg;
+    vehicle.sprung_mass_kg *= scales[0];
+    vehicle.roll_inertia_kgm2 *= scales[1];
+    vehicle.pitch_inertia_kgm2 *= scales[2];
+    for axle in [&mut vehicle.front, &mut vehicle.rear] {
+        axle.tire_stiffness_npm *= scales[3];
+        axle.spring_stiffness_npm *= scales[4];
+        axle.damping_nspm *= scales[5];
+    }
+    if let Some(n) = &mut vehicle.nonlinear {
+        // The springs keep their design preload: a heavier car sits lower.
+        n.design_sprung_mass_kg.get_or_insert(nominal_mass);
+        for d in [&mut n.front_damper, &mut n.rear_damper]
+            .into_iter()
+            .flatten()
+        {
+            d.bump_nspm *= scales[5];
+            d.rebound_nspm *= scales[5];
+        }
+    }
+    let (speed, profile) = match &s.speed_profile {
+        Some(p) => (None, Some(p.clone())),
+        None => (Some(speed_kmh), None::<Vec<SpeedPoint>>),
+    };
+    let sim = SimConfig {
+        duration_s: s.duration_s,
+        sample_rate_hz: config.sample_rate_hz,
+        speed_kmh: speed,
+        speed_profile: profile,
+        road: s.road.clone(),
+        vehicle: VehicleSource::Inline(Box::new(vehicle)),
+        plant: s.plant,
+        noise: s.noise,
+        sensors: Default::default(),
+        seed,
+    };
+    Ok(PlannedRun {
+        index,
+        scenario: s.name.clone(),
+        seed,
+        speed_kmh,
+        parameter_scales: scales,
+        split,
+        sim,
+    })
+}
+
+/// Turn a run table into dataset arrays: the input set's columns (anti-aliased by a causal
+/// second-order Butterworth low-pass at 0.4× the window rate when decimating) and the outputs.
+pub fn run_data(
+    table: &Table,
+    names_in: &[String],
+    decimation: usize,
+    sample_rate_hz: f64,
+    source: &str,
+) -> Result<RunData> {
+    let names_out = output_names();
+    let n = table.rows();
+    let mut columns: Vec<Vec<f64>> = Vec::with_capacity(names_in.len());
+    for name in names_in {
+        let col = table.column(name, source)?.to_vec();
+        columns.push(if decimation > 1 {
+            lowpass_causal(
+                &col,
+                0.4 * sample_rate_hz / decimation as f64,
+                sample_rate_hz,
+            )
+        } else {
+            col
+        });
+    }
+    let outs: Vec<&[f64]> = names_out
+        .iter()
+        .map(|c| table.column(c, source))
+        .collect::<Result<_>>()?;
+    let mut inputs = Vec::with_capacity(n * names_in.len());
+    let mut outputs = Vec::with_capacity(n * names_out.len());
+    for k in 0..n {
+        inputs.extend(columns.iter().map(|c| c[k] as f32));
+        outputs.extend(outs.iter().map(|c| c[k] as f32));
+    }
+    Ok(RunData {
+        samples: n,
+        n_inputs: names_in.len(),
+        n_outputs: names_out.len(),
+        inputs,
+        outputs,
+    })
+}
+
+/// Causal second-order Butterworth low-pass (bilinear, pre-warped), from rest at x[0].
+pub fn lowpass_causal(x: &[f64], cutoff_hz: f64, sample_rate_hz: f64) -> Vec<f64> {
+    let k = (std::f64::consts::PI * cutoff_hz / sample_rate_hz).tan();
+    let sqrt2 = std::f64::consts::SQRT_2;
+    let norm = 1.0 / (1.0 + sqrt2 * k + k * k);
+    let (b0, b1, b2) = (k * k * norm, 2.0 * k * k * norm, k * k * norm);
+    let (a1, a2) = (2.0 * (k * k - 1.0) * norm, (1.0 - sqrt2 * k + k * k) * norm);
+    let first = x.first().copied().unwrap_or(0.0);
+    let (mut x1, mut x2, mut y1, mut y2) = (first, first, first, first);
+    x.iter()
+        .map(|&x0| {
+            let y0 = b0 * x0 + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            (x2, x1, y2, y1) = (x1, x0, y1, y0);
+            y0
+        })
+        .collect()
+}
+
+#[derive(Serialize, Deserialize)]
+struct RunSidecar {
+    sha256: String,
+    plan: PlannedRun,
+}
+
+/// Generate (or resume) the dataset of `config` into `dir`. `progress(done, total)` is
+/// called as runs finish (from worker threads). Runs already written with a matching plan
+/// and checksum are kept.
+pub fn generate(
+    config: &DataConfig,
+    dir: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest> {
+    let runs = plan(config)?;
+    let names_in = input_names(config.input_set);
+    let runs_dir = dir.join("runs");
+    std::fs::create_dir_all(&runs_dir).map_err(|e| Error::io(&runs_dir, e))?;
+    let total = runs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Result<(RunEntry, RunData)>> = runs
+        .par_iter()
+        .map(|p| {
+            let file = format!("runs/run_{:05}.bin", p.index);
+            let bin = dir.join(&file);
+            let side = bin.with_extension("json");
+            if let Ok(old) = read_json::<RunSidecar>(&side)
+                && old.plan == *p
+                && let Ok(bytes) = std::fs::read(&bin)
+                && sha256_hex(&bytes) == old.sha256
+            {
+                let data = RunData::from_bytes(&bytes, &bin)?;
+                progress(
+                    done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
+                    total,
+                );
+                return Ok((entry(p, file, old.sha256, data.samples), data));
+            }
+            let road = sim::road_for(&p.sim, None)?;
+            let table = sim::simulate(&p.sim, &road)?;
+            let data = run_data(
+                &table,
+                &names_in,
+                config.decimation,
+                config.sample_rate_hz,
+                &file,
+            )?;
+            let bytes = data.to_bytes();
+            let sha = sha256_hex(&bytes);
+            write_atomic(&bin, &bytes)?;
+            write_atomic(
+                &side,
+                &to_json_bytes(&RunSidecar {
+                    sha256: sha.clone(),
+                    plan: p.clone(),
+                }),
+            )?;
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
+                total,
+            );
+            Ok((entry(p, file, sha, data.samples), data))
+        })
+        .collect();
+    let mut entries = Vec::with_capacity(total);
+    let mut datas = Vec::with_capacity(total);
+    for r in results {
+        let (e, d) = r?;
+        entries.push(e);
+        datas.push(d);
+    }
+    let train: Vec<&RunData> = entries
+        .iter()
+        .zip(&datas)
+        .filter(|(e, _)| e.split == Split::Train)
+        .map(|(_, d)| d)
+        .collect();
+    if train.is_empty() {
+        return Err(Error::Invalid(
+            "the split leaves no training run: add runs or lower the fractions".into(),
+        ));
+    }
+    let manifest = Manifest {
+        roadsense_version: crate::VERSION.into(),
+        git_revision: crate::GIT_REVISION.into(),
+        config: config.clone(),
+        input_names: names_in,
+        output_names: output_names(),
+        sample_rate_hz: config.sample_rate_hz,
+        normalization: Normalization::of(&train),
+        runs: entries,
+        train_windows: 0,
+        validation_windows: 0,
+        test_windows: 0,
+        import: None,
+    };
+    finish(dir, manifest, datas)
+}
+
+/// Count the windows, write the manifest, return it.
+pub fn finish(dir: &Path, manifest: Manifest, runs: Vec<RunData>) -> Result<Manifest> {
+    let mut dataset = Dataset { manifest, runs };
+    dataset.manifest.train_windows = dataset.windows(Split::Train).len();
+    dataset.manifest.validation_windows = dataset.windows(Split::Validation).len();
+    dataset.manifest.test_windows = dataset.windows(Split::Test).len();
+    write_manifest(dir, &dataset.manifest)?;
+    Ok(dataset.manifest)
+}
+
+fn entry(p: &PlannedRun, file: String, sha256: String, samples: usize) -> RunEntry {
+    RunEntry {
+        file,
+        sha256,
+        samples,
+        scenario: p.scenario.clone(),
+        seed: p.seed,
+        speed_kmh: p.speed_kmh,
+        parameter_scales: p.parameter_scales,
+        split: p.split,
+    }
+}

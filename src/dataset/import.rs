@@ -1,0 +1,177 @@
+//! Importing a logged CSV (CarSim, a test car) into the dataset format, through a mapping
+//! file that names each roadsense column's source column and its unit conversion.
+
+use super::config::{DataConfig, InputSet, SplitMode};
+use super::generate::{finish, run_data};
+use super::store::{ImportSource, Manifest, Normalization, RunEntry, Split, sha256_hex};
+use super::{input_names, output_names};
+use crate::error::{Error, Result};
+use crate::io::{Table, read_json, write_atomic};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Where one roadsense column comes from: `value = source·scale + offset`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ColumnMap {
+    /// Column name in the log.
+    pub column: String,
+    /// Factor to roadsense's unit (e.g. 0.001 for mm → m); default 1.
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// Offset added after scaling, in roadsense's unit; default 0.
+    #[serde(default)]
+    pub offset: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn default_window() -> usize {
+    120
+}
+fn default_one() -> usize {
+    1
+}
+
+/// A mapping file (`configs/import/*.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImportMapping {
+    /// Input set the dataset provides.
+    pub input_set: InputSet,
+    /// The log's time column (converted to s).
+    pub time: ColumnMap,
+    /// Every input of the set and the eight outputs, by roadsense name.
+    pub columns: BTreeMap<String, ColumnMap>,
+    /// Window length; default 120.
+    #[serde(default = "default_window")]
+    pub window: usize,
+    /// Stride; default 1.
+    #[serde(default = "default_one")]
+    pub stride: usize,
+    /// Decimation; default 1.
+    #[serde(default = "default_one")]
+    pub decimation: usize,
+}
+
+/// Import `csv` with `mapping` into a one-run dataset at `dir` (split `split`).
+pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Result<Manifest> {
+    let mapping: ImportMapping = read_json(mapping_path)?;
+    let place = mapping_path.display().to_string();
+    let needed: Vec<String> = input_names(mapping.input_set)
+        .into_iter()
+        .chain(output_names())
+        .collect();
+    for name in &needed {
+        if !mapping.columns.contains_key(name) {
+            return Err(Error::field(
+                format!("{place}: field columns"),
+                format!("has no entry for `{name}`"),
+            ));
+        }
+    }
+    for name in mapping.columns.keys() {
+        if !needed.contains(name) {
+            return Err(Error::field(
+                format!("{place}: field columns"),
+                format!(
+                    "`{name}` is not an input of set {:?} or an output",
+                    mapping.input_set
+                ),
+            ));
+        }
+    }
+    let log = Table::read_csv(csv)?;
+    let source = csv.display().to_string();
+    let fetch = |m: &ColumnMap, target: &str| -> Result<Vec<f64>> {
+        let col = log.get(&m.column).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{place}: `{target}` maps to column `{}`, which {source} does not have (it has: {})",
+                m.column,
+                log.names().join(", ")
+            ))
+        })?;
+        Ok(col.iter().map(|v| v * m.scale + m.offset).collect())
+    };
+    let t = fetch(&mapping.time, "time")?;
+    if t.len() < mapping.window * mapping.decimation {
+        return Err(Error::Invalid(format!(
+            "{source}: {} rows, fewer than one window",
+            t.len()
+        )));
+    }
+    let dt = t[1] - t[0];
+    for (i, w) in t.windows(2).enumerate() {
+        if !(dt > 0.0 && ((w[1] - w[0]) - dt).abs() <= 1e-6 * dt.abs().max(1e-12)) {
+            return Err(Error::line(
+                csv,
+                i + 3,
+                format!(
+                    "time step {} s differs from the first step {dt} s: gaps or uneven sampling",
+                    w[1] - w[0]
+                ),
+            ));
+        }
+    }
+    let mut table = Table::new();
+    for name in &needed {
+        table.push(name.clone(), fetch(&mapping.columns[name], name)?);
+    }
+    let sample_rate_hz = 1.0 / dt;
+    let data = run_data(
+        &table,
+        &input_names(mapping.input_set),
+        mapping.decimation,
+        sample_rate_hz,
+        &source,
+    )?;
+    let bytes = data.to_bytes();
+    let file = "runs/run_00000.bin".to_string();
+    let sha = sha256_hex(&bytes);
+    write_atomic(&dir.join(&file), &bytes)?;
+    let config = DataConfig {
+        input_set: mapping.input_set,
+        window: mapping.window,
+        stride: mapping.stride,
+        decimation: mapping.decimation,
+        sample_rate_hz,
+        scenarios: vec![],
+        validation_fraction: 0.0,
+        test_fraction: 0.0,
+        split: SplitMode::ByRun,
+        seed: 0,
+    };
+    let manifest = Manifest {
+        roadsense_version: crate::VERSION.into(),
+        git_revision: crate::GIT_REVISION.into(),
+        config,
+        input_names: input_names(mapping.input_set),
+        output_names: output_names(),
+        sample_rate_hz,
+        normalization: Normalization::of(&[&data]),
+        runs: vec![RunEntry {
+            file,
+            sha256: sha,
+            samples: data.samples,
+            scenario: "import".into(),
+            seed: 0,
+            speed_kmh: 0.0,
+            parameter_scales: [1.0; 6],
+            split,
+        }],
+        train_windows: 0,
+        validation_windows: 0,
+        test_windows: 0,
+        import: Some(ImportSource {
+            csv: source.clone(),
+            csv_sha256: sha256_hex(&std::fs::read(csv).map_err(|e| Error::io(csv, e))?),
+            mapping: place.clone(),
+            mapping_sha256: sha256_hex(
+                &std::fs::read(mapping_path).map_err(|e| Error::io(mapping_path, e))?,
+            ),
+        }),
+    };
+    finish(dir, manifest, vec![data])
+}

@@ -1,0 +1,326 @@
+//! Dataset storage: one binary file of f32 per run plus a JSON manifest with checksums.
+//!
+//! Run file: the 8 bytes `RSRUN01\0`, then u32 samples, u32 inputs, u32 outputs (little
+//! endian), then the inputs row-major (samples × inputs) and the outputs row-major, f32 LE.
+
+use super::config::{DataConfig, SplitMode};
+use crate::error::{Error, Result};
+use crate::io::{to_json_bytes, write_atomic};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"RSRUN01\0";
+
+/// One run: inputs and outputs sampled at the dataset's rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunData {
+    pub samples: usize,
+    pub n_inputs: usize,
+    pub n_outputs: usize,
+    /// samples × n_inputs, row-major.
+    pub inputs: Vec<f32>,
+    /// samples × n_outputs, row-major.
+    pub outputs: Vec<f32>,
+}
+
+impl RunData {
+    /// Serialise to the run-file format.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(20 + 4 * (self.inputs.len() + self.outputs.len()));
+        out.extend_from_slice(MAGIC);
+        for v in [self.samples, self.n_inputs, self.n_outputs] {
+            out.extend_from_slice(&(v as u32).to_le_bytes());
+        }
+        for v in self.inputs.iter().chain(&self.outputs) {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// Parse a run file; `path` names it in messages.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<RunData> {
+        let bad = |m: &str| Error::Invalid(format!("{}: {m}", path.display()));
+        if bytes.len() < 20 || &bytes[..8] != MAGIC {
+            return Err(bad("not a roadsense run file (bad magic)"));
+        }
+        let word = |i: usize| {
+            u32::from_le_bytes(bytes[8 + 4 * i..12 + 4 * i].try_into().expect("4 bytes")) as usize
+        };
+        let (samples, n_inputs, n_outputs) = (word(0), word(1), word(2));
+        let expected = 20 + 4 * samples * (n_inputs + n_outputs);
+        if bytes.len() != expected {
+            return Err(bad(&format!(
+                "{} bytes, the header promises {expected}",
+                bytes.len()
+            )));
+        }
+        let floats: Vec<f32> = bytes[20..]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+            .collect();
+        let (inputs, outputs) = floats.split_at(samples * n_inputs);
+        Ok(RunData {
+            samples,
+            n_inputs,
+            n_outputs,
+            inputs: inputs.to_vec(),
+            outputs: outputs.to_vec(),
+        })
+    }
+
+    /// Input row `k`.
+    pub fn input(&self, k: usize) -> &[f32] {
+        &self.inputs[k * self.n_inputs..(k + 1) * self.n_inputs]
+    }
+
+    /// Output row `k`.
+    pub fn output(&self, k: usize) -> &[f32] {
+        &self.outputs[k * self.n_outputs..(k + 1) * self.n_outputs]
+    }
+}
+
+/// Which split a run (or window) belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+/// Per-channel mean and standard deviation, from the training split only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalization {
+    pub input_mean: Vec<f64>,
+    pub input_std: Vec<f64>,
+    pub output_mean: Vec<f64>,
+    pub output_std: Vec<f64>,
+}
+
+impl Normalization {
+    /// Statistics of the given runs (std floored at 1e-12 so a constant channel maps to 0).
+    pub fn of(runs: &[&RunData]) -> Normalization {
+        let stats = |n: usize, rows: &dyn Fn(&RunData, usize) -> &[f32]| {
+            let (mut sum, mut sq, mut count) = (vec![0.0f64; n], vec![0.0f64; n], 0usize);
+            for r in runs {
+                for k in 0..r.samples {
+                    for (j, v) in rows(r, k).iter().enumerate() {
+                        sum[j] += *v as f64;
+                        sq[j] += (*v as f64) * (*v as f64);
+                    }
+                    count += 1;
+                }
+            }
+            let c = count.max(1) as f64;
+            let mean: Vec<f64> = sum.iter().map(|s| s / c).collect();
+            let std = sq
+                .iter()
+                .zip(&mean)
+                .map(|(q, m)| (q / c - m * m).max(0.0).sqrt().max(1e-12))
+                .collect();
+            (mean, std)
+        };
+        let n_in = runs.first().map_or(0, |r| r.n_inputs);
+        let n_out = runs.first().map_or(0, |r| r.n_outputs);
+        let (input_mean, input_std) = stats(n_in, &|r, k| r.input(k));
+        let (output_mean, output_std) = stats(n_out, &|r, k| r.output(k));
+        Normalization {
+            input_mean,
+            input_std,
+            output_mean,
+            output_std,
+        }
+    }
+}
+
+/// A run's entry in the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunEntry {
+    /// File name relative to the dataset folder.
+    pub file: String,
+    /// SHA-256 of the file, hex.
+    pub sha256: String,
+    pub samples: usize,
+    /// Scenario it came from (or `import`).
+    pub scenario: String,
+    /// Seed of its road and noise.
+    pub seed: u64,
+    /// Speed of the run (first point of its profile), km/h.
+    pub speed_kmh: f64,
+    /// Plant parameter scale factors drawn for it (sprung mass, roll and pitch inertia, tyre
+    /// and spring stiffness, damping).
+    pub parameter_scales: [f64; 6],
+    /// Its split (by-run mode).
+    pub split: Split,
+}
+
+/// The dataset's manifest (`manifest.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub roadsense_version: String,
+    pub git_revision: String,
+    /// The config that made it (for an import: a synthetic config describing the import).
+    pub config: DataConfig,
+    pub input_names: Vec<String>,
+    pub output_names: Vec<String>,
+    pub sample_rate_hz: f64,
+    pub runs: Vec<RunEntry>,
+    pub normalization: Normalization,
+    pub train_windows: usize,
+    pub validation_windows: usize,
+    pub test_windows: usize,
+    /// For an imported log: where it came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub import: Option<ImportSource>,
+}
+
+/// What an imported dataset was made from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImportSource {
+    pub csv: String,
+    pub csv_sha256: String,
+    pub mapping: String,
+    pub mapping_sha256: String,
+}
+
+/// A window: the run and the index of its last sample (the one whose outputs it predicts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    pub run: u32,
+    pub end: u32,
+}
+
+/// A loaded dataset: runs in memory, windows as (run, end) pairs.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub manifest: Manifest,
+    pub runs: Vec<RunData>,
+}
+
+/// Hex SHA-256 of bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+impl Dataset {
+    /// Load a dataset folder, verifying every run file's checksum.
+    pub fn load(dir: &Path) -> Result<Dataset> {
+        let manifest_path = dir.join("manifest.json");
+        let manifest: Manifest = crate::io::read_json(&manifest_path)?;
+        let mut runs = Vec::with_capacity(manifest.runs.len());
+        for entry in &manifest.runs {
+            let path = dir.join(&entry.file);
+            let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+            let sum = sha256_hex(&bytes);
+            if sum != entry.sha256 {
+                return Err(Error::Invalid(format!(
+                    "{}: checksum mismatch (manifest {}, file {sum}): the file is corrupted or was changed",
+                    path.display(),
+                    entry.sha256
+                )));
+            }
+            let run = RunData::from_bytes(&bytes, &path)?;
+            if run.n_inputs != manifest.input_names.len()
+                || run.n_outputs != manifest.output_names.len()
+            {
+                return Err(Error::Invalid(format!(
+                    "{}: channel counts differ from the manifest",
+                    path.display()
+                )));
+            }
+            runs.push(run);
+        }
+        Ok(Dataset { manifest, runs })
+    }
+
+    /// Samples a window reaches back: (window − 1)·decimation.
+    pub fn reach(&self) -> usize {
+        (self.manifest.config.window - 1) * self.manifest.config.decimation
+    }
+
+    /// The windows of a split (by run, or the leaky shuffled-window assignment).
+    pub fn windows(&self, split: Split) -> Vec<Window> {
+        let c = &self.manifest.config;
+        let reach = self.reach();
+        let mut out = Vec::new();
+        for (i, (entry, run)) in self.manifest.runs.iter().zip(&self.runs).enumerate() {
+            let mut end = reach;
+            while end < run.samples {
+                let s = match c.split {
+                    SplitMode::ByRun => entry.split,
+                    SplitMode::ShuffledWindows => shuffled_split(c, i, end),
+                };
+                if s == split {
+                    out.push(Window {
+                        run: i as u32,
+                        end: end as u32,
+                    });
+                }
+                end += c.stride;
+            }
+        }
+        out
+    }
+
+    /// The normalised input sequence of a window, `window × n_inputs`, into `out`.
+    pub fn window_inputs(&self, w: Window, out: &mut Vec<f32>) {
+        let c = &self.manifest.config;
+        let run = &self.runs[w.run as usize];
+        let n = &self.manifest.normalization;
+        out.clear();
+        for step in 0..c.window {
+            let k = w.end as usize - (c.window - 1 - step) * c.decimation;
+            for (j, v) in run.input(k).iter().enumerate() {
+                out.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
+            }
+        }
+    }
+
+    /// The normalised targets of a window (its last sample), into `out`.
+    pub fn window_targets(&self, w: Window, out: &mut Vec<f32>) {
+        let run = &self.runs[w.run as usize];
+        let n = &self.manifest.normalization;
+        out.clear();
+        for (j, v) in run.output(w.end as usize).iter().enumerate() {
+            out.push(((*v as f64 - n.output_mean[j]) / n.output_std[j]) as f32);
+        }
+    }
+
+    /// A short fingerprint of the dataset: SHA-256 over the run checksums.
+    pub fn fingerprint(&self) -> String {
+        let joined: String = self
+            .manifest
+            .runs
+            .iter()
+            .map(|r| r.sha256.as_str())
+            .collect();
+        sha256_hex(joined.as_bytes())[..16].to_string()
+    }
+}
+
+/// The leaky paper split: each window's split drawn from a hash of (seed, run, end).
+fn shuffled_split(c: &DataConfig, run: usize, end: usize) -> Split {
+    let mut h = c.seed ^ 0x9E37_79B9_7F4A_7C15 ^ ((run as u64) << 32) ^ end as u64;
+    h = crate::dataset::generate::splitmix64(&mut h);
+    let u = (h >> 11) as f64 / (1u64 << 53) as f64;
+    if u < c.test_fraction {
+        Split::Test
+    } else if u < c.test_fraction + c.validation_fraction {
+        Split::Validation
+    } else {
+        Split::Train
+    }
+}
+
+/// Write the manifest atomically (last, after every run file: a dataset without a manifest
+/// is incomplete and a re-run resumes it).
+pub fn write_manifest(dir: &Path, manifest: &Manifest) -> Result<()> {
+    write_atomic(&dir.join("manifest.json"), &to_json_bytes(manifest))
+}
