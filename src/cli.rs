@@ -33,11 +33,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense dataset --config configs/data/paper.json --out datasets/paper"
     )]
     Dataset(DatasetArgs),
-    /// Train the LSTM estimator from a JSON config (not built yet).
+    /// Train the LSTM estimator from a JSON config (resumable; Ctrl-C stops after saving).
     #[command(
         after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]"
     )]
-    Train(PendingArgs),
+    Train(TrainArgs),
     /// Run an estimator over a run CSV; writes t_s and the est_* columns (dkf-ui; lstm not built yet).
     #[command(
         after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv"
@@ -178,6 +178,28 @@ pub struct InferArgs {
     /// Output CSV of t_s and est_* columns.
     #[arg(long)]
     pub out: PathBuf,
+    /// LSTM inference mode: window (the paper) or streaming (state carried, O(1) per sample).
+    #[arg(long, default_value = "window", value_parser = ["window", "streaming"])]
+    pub mode: String,
+    /// burn CPU backend.
+    #[arg(long, default_value = "flex", value_parser = ["flex", "ndarray"])]
+    pub backend: String,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Training config.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Continue an interrupted run from its checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Start from this checkpoint's trained weights (fine-tuning).
+    #[arg(long = "init-from")]
+    pub init_from: Option<PathBuf>,
+    /// burn CPU backend (overrides the config).
+    #[arg(long, value_parser = ["flex", "ndarray"])]
+    pub backend: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -4,18 +4,33 @@ use crate::cli::InferArgs;
 use anyhow::Context;
 use roadsense::estimators::Estimator;
 use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+use roadsense::estimators::lstm::{LstmMode, LstmRunner};
 use roadsense::io::{Table, write_atomic};
 use roadsense::sensors::NoiseCase;
 use roadsense::sim::{RunSidecar, sidecar_path};
+use roadsense::train::Backend;
 use roadsense::vehicle::VehicleParams;
 use std::process::ExitCode;
 
 pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
     if args.estimator == "lstm" {
-        eprintln!(
-            "roadsense: `infer --estimator lstm` is not built yet (issue 5); nothing was done"
-        );
-        return Ok(ExitCode::from(2));
+        let Some(dir) = &args.checkpoint else {
+            anyhow::bail!("--checkpoint: `infer --estimator lstm` needs a checkpoint folder");
+        };
+        let mode = if args.mode == "streaming" {
+            LstmMode::Streaming
+        } else {
+            LstmMode::Window
+        };
+        let backend = Backend::parse(&args.backend).expect("clap checked the value");
+        let mut runner = LstmRunner::load(dir, backend, mode)?;
+        let source = args.input.display().to_string();
+        let run = Table::read_csv(&args.input)?;
+        let estimates = runner.estimate(&run, &source)?;
+        let table = estimates.to_table(run.column("t_s", &source)?);
+        write_atomic(&args.out, &table.to_csv_bytes())
+            .with_context(|| format!("writing {}", args.out.display()))?;
+        return Ok(ExitCode::SUCCESS);
     }
     let (config, vehicle) = match &args.config {
         Some(path) => DkfUiConfig::load(path)?,

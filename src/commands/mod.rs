@@ -6,6 +6,7 @@ mod infer;
 mod road;
 mod simulate;
 mod tire;
+mod train;
 
 use crate::cli::Command;
 use std::process::ExitCode;
@@ -17,7 +18,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Simulate(args) => simulate::run(args),
         Command::Tire(args) => tire::run(args),
         Command::Dataset(args) => dataset::run(args),
-        Command::Train(_) => not_built("train", 5),
+        Command::Train(args) => train::run(args),
         Command::Export(_) => not_built("export", 5),
         Command::Bench(args) => bench::run(args),
         Command::Infer(args) => infer::run(args),

@@ -1,6 +1,7 @@
 //! Estimators of road heights and tyre normal forces from a run's measurements.
 
 pub mod dkf_ui;
+pub mod lstm;
 
 use crate::error::{Error, Result};
 use crate::io::Table;

@@ -1,0 +1,80 @@
+//! `roadsense train`: config-driven training with an indicatif bar, resumable, Ctrl-C safe.
+
+use crate::cli::TrainArgs;
+use indicatif::{ProgressBar, ProgressStyle};
+use roadsense::train::{self, Backend, EpochLog, TrainConfig, TrainObserver};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+struct Bar {
+    bar: ProgressBar,
+    stop: Arc<AtomicBool>,
+}
+
+impl TrainObserver for Bar {
+    fn batch(&self, epoch: usize, batch: usize, batches: usize) {
+        self.bar
+            .set_message(format!("epoch {} batch {batch}/{batches}", epoch + 1));
+    }
+    fn epoch(&self, log: &EpochLog) {
+        self.bar.set_position(log.epoch as u64);
+        let line = format!(
+            "epoch {:>4}  lr {:.2e}  train {:.5}  validation {:.5}  ({:.1} s)",
+            log.epoch, log.learning_rate, log.train_loss, log.validation_loss, log.seconds
+        );
+        if self.bar.is_hidden() {
+            eprintln!("{line}"); // not a terminal (a log file): plain lines
+        } else {
+            self.bar.println(line);
+        }
+    }
+    fn should_stop(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+}
+
+pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
+    let mut config = TrainConfig::load(&args.config)?;
+    if let Some(b) = &args.backend {
+        config.backend = Backend::parse(b).expect("clap checked the value");
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        eprintln!("\nroadsense: stopping after this epoch's checkpoint (Ctrl-C again to abort)");
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    let bar = ProgressBar::new(config.max_epochs as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{bar:30}] {pos}/{len} epochs {elapsed} (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let observer = Bar {
+        bar: bar.clone(),
+        stop: stop.clone(),
+    };
+    let logs = train::train(
+        &config,
+        &args.config,
+        args.resume,
+        args.init_from.as_deref(),
+        &observer,
+    )?;
+    bar.finish_and_clear();
+    if let Some(last) = logs.last() {
+        eprintln!(
+            "{}: {} epochs, last validation loss {:.5}",
+            config.checkpoint, last.epoch, last.validation_loss
+        );
+    }
+    if stop.load(Ordering::SeqCst) {
+        eprintln!("roadsense: stopped; continue with --resume");
+    }
+    Ok(ExitCode::SUCCESS)
+}

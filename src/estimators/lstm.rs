@@ -1,0 +1,176 @@
+//! The trained LSTM as an [`Estimator`]: reads the checkpoint's input columns from a run,
+//! normalises them with the checkpoint's statistics and estimates in window mode (the paper)
+//! or streaming mode (one sample in, one estimate out, state carried).
+
+use super::{Estimates, Estimator, sample_time_s};
+use crate::error::{Error, Result};
+use crate::io::Table;
+use crate::model::{LstmEstimator, StreamState};
+use crate::train::Backend;
+use crate::train::checkpoint::Checkpoint;
+use burn::Tensor;
+use burn::module::Module;
+use burn::prelude::Device;
+use burn::tensor::TensorData;
+use std::path::Path;
+
+/// Window (paper) or streaming inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LstmMode {
+    /// For every sample, the window of past samples ending there (fewer at the start).
+    Window,
+    /// One step per sample with the LSTM state carried.
+    Streaming,
+}
+
+/// A loaded checkpoint ready to estimate.
+pub struct LstmRunner {
+    pub checkpoint: Checkpoint,
+    pub model: LstmEstimator,
+    pub device: Device,
+    pub mode: LstmMode,
+    /// Windows per inference batch in window mode.
+    pub batch: usize,
+}
+
+impl LstmRunner {
+    /// Load the best weights of a checkpoint on `backend`.
+    pub fn load(dir: &Path, backend: Backend, mode: LstmMode) -> Result<LstmRunner> {
+        let checkpoint = Checkpoint::read(dir)?;
+        let device = backend.device();
+        let model = checkpoint
+            .load_model_best(checkpoint.model.init(&device))?
+            .valid();
+        Ok(LstmRunner {
+            checkpoint,
+            model,
+            device,
+            mode,
+            batch: 512,
+        })
+    }
+
+    fn normalised_inputs(&self, run: &Table, source: &str) -> Result<Vec<Vec<f32>>> {
+        let m = &self.checkpoint.meta;
+        let dt = sample_time_s(run, source)?;
+        if (1.0 / dt - m.sample_rate_hz).abs() > 1e-6 * m.sample_rate_hz {
+            return Err(Error::Invalid(format!(
+                "{source}: sampled at {:.3} Hz but the checkpoint was trained at {} Hz",
+                1.0 / dt,
+                m.sample_rate_hz
+            )));
+        }
+        let n = &m.normalization;
+        m.input_names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| {
+                let col = run.column(name, source).map_err(|_| {
+                    Error::Invalid(format!(
+                        "{source}: the checkpoint needs column `{name}` (inputs: {})",
+                        m.input_names.join(", ")
+                    ))
+                })?;
+                let col = if m.decimation > 1 {
+                    crate::dataset::generate::lowpass_causal(
+                        col,
+                        0.4 * m.sample_rate_hz / m.decimation as f64,
+                        m.sample_rate_hz,
+                    )
+                } else {
+                    col.to_vec()
+                };
+                Ok(col
+                    .iter()
+                    .map(|v| ((v - n.input_mean[j]) / n.input_std[j]) as f32)
+                    .collect())
+            })
+            .collect()
+    }
+
+    fn denormalise(&self, rows: &[f32], out: &mut Estimates) {
+        let n = &self.checkpoint.meta.normalization;
+        for row in rows.chunks(8) {
+            for i in 0..4 {
+                out.fz_n[i].push(row[i] as f64 * n.output_std[i] + n.output_mean[i]);
+                out.road_m[i].push(row[4 + i] as f64 * n.output_std[4 + i] + n.output_mean[4 + i]);
+            }
+        }
+    }
+}
+
+impl Estimator for LstmRunner {
+    fn label(&self) -> String {
+        format!("LSTM ({})", self.checkpoint.meta.input_names.len())
+    }
+
+    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+        let cols = self.normalised_inputs(run, source)?;
+        let n_in = cols.len();
+        let samples = run.rows();
+        let mut out = Estimates::default();
+        match self.mode {
+            LstmMode::Streaming => {
+                let mut state: Option<StreamState> = None;
+                for k in 0..samples {
+                    let x: Vec<f32> = cols.iter().map(|c| c[k]).collect();
+                    let (y, s) = self.model.step(
+                        Tensor::from_data(TensorData::new(x, [1, n_in]), &self.device),
+                        state,
+                    );
+                    state = Some(s);
+                    let row: Vec<f32> = y
+                        .into_data()
+                        .try_to_vec::<f32>()
+                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
+                    self.denormalise(&row, &mut out);
+                }
+            }
+            LstmMode::Window => {
+                let (window, dec) = (self.checkpoint.meta.window, self.checkpoint.meta.decimation);
+                let full = (window - 1) * dec;
+                // Before the first full window: the samples seen so far (shorter windows).
+                let mut k = 0;
+                while k < samples.min(full) {
+                    let len = k / dec + 1;
+                    let mut x = Vec::with_capacity(len * n_in);
+                    for step in 0..len {
+                        let idx = k - (len - 1 - step) * dec;
+                        x.extend(cols.iter().map(|c| c[idx]));
+                    }
+                    let y = self.model.forward(Tensor::from_data(
+                        TensorData::new(x, [1, len, n_in]),
+                        &self.device,
+                    ));
+                    let row: Vec<f32> = y
+                        .into_data()
+                        .try_to_vec::<f32>()
+                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
+                    self.denormalise(&row, &mut out);
+                    k += 1;
+                }
+                while k < samples {
+                    let b = self.batch.min(samples - k);
+                    let mut x = Vec::with_capacity(b * window * n_in);
+                    for e in k..k + b {
+                        for step in 0..window {
+                            let idx = e - (window - 1 - step) * dec;
+                            x.extend(cols.iter().map(|c| c[idx]));
+                        }
+                    }
+                    let y = self.model.forward(Tensor::from_data(
+                        TensorData::new(x, [b, window, n_in]),
+                        &self.device,
+                    ));
+                    let rows: Vec<f32> = y
+                        .into_data()
+                        .try_to_vec::<f32>()
+                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
+                    self.denormalise(&rows, &mut out);
+                    k += b;
+                }
+            }
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,153 @@
+//! The LSTM estimator (burn): stacked LSTM layers with dropout between them and before a
+//! linear head to the eight outputs (four normal forces, four road heights) in normalised
+//! units. The same weights run in two ways: **window** (the paper, Fig. 3: a window of past
+//! samples → the outputs at its last sample) and **streaming** (one sample in, one estimate
+//! out, the LSTM state carried).
+
+use burn::Tensor;
+use burn::module::Module;
+use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig, Lstm, LstmConfig, LstmState};
+use burn::prelude::Device;
+use serde::{Deserialize, Serialize};
+
+fn default_layers() -> usize {
+    2
+}
+fn default_hidden() -> usize {
+    64
+}
+fn default_dropout() -> f64 {
+    0.2
+}
+
+/// Architecture of the estimator (saved in every checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Number of input channels (5 for `paper`, 9 for `body+wheels`).
+    pub inputs: usize,
+    /// Number of stacked LSTM layers; default 2.
+    #[serde(default = "default_layers")]
+    pub layers: usize,
+    /// Hidden units per layer; default 64.
+    #[serde(default = "default_hidden")]
+    pub hidden: usize,
+    /// Dropout probability between layers and before the head; default 0.2.
+    #[serde(default = "default_dropout")]
+    pub dropout: f64,
+    /// Outputs; 8.
+    #[serde(default = "eight")]
+    pub outputs: usize,
+}
+
+fn eight() -> usize {
+    8
+}
+
+impl ModelConfig {
+    /// Check the architecture.
+    pub fn validate(&self, place: &str) -> crate::Result<()> {
+        let bad = |f: &str, m: String| crate::Error::field(format!("{place}: field model.{f}"), m);
+        if self.inputs == 0 || self.layers == 0 || self.hidden == 0 || self.outputs == 0 {
+            return Err(bad(
+                "layers",
+                "inputs, layers, hidden and outputs must be at least 1".into(),
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return Err(bad(
+                "dropout",
+                format!("must lie in [0, 1), got {}", self.dropout),
+            ));
+        }
+        Ok(())
+    }
+
+    /// A freshly initialised estimator on `device`.
+    pub fn init(&self, device: &Device) -> LstmEstimator {
+        let layers = (0..self.layers)
+            .map(|i| {
+                LstmConfig::new(
+                    if i == 0 { self.inputs } else { self.hidden },
+                    self.hidden,
+                    true,
+                )
+                .init(device)
+            })
+            .collect();
+        LstmEstimator {
+            layers,
+            dropout: DropoutConfig::new(self.dropout).init(),
+            head: LinearConfig::new(self.hidden, self.outputs).init(device),
+        }
+    }
+}
+
+/// The estimator module.
+#[derive(Module, Debug)]
+pub struct LstmEstimator {
+    pub layers: Vec<Lstm>,
+    pub dropout: Dropout,
+    pub head: Linear,
+}
+
+/// The carried state of streaming inference: one (cell, hidden) pair per layer.
+#[derive(Debug, Clone)]
+pub struct StreamState {
+    pub layers: Vec<LstmState<2>>,
+}
+
+impl LstmEstimator {
+    /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
+        let [batch, time, _] = x.dims();
+        let mut h = x;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let (out, _) = layer.forward(h, None);
+            h = if i + 1 < self.layers.len() {
+                self.dropout.forward(out)
+            } else {
+                out
+            };
+        }
+        let hidden = h.dims()[2];
+        let last = h
+            .slice([0..batch, time - 1..time, 0..hidden])
+            .reshape([batch, hidden]);
+        self.head.forward(self.dropout.forward(last))
+    }
+
+    /// Sequence mode: the outputs at every step `[batch, time, outputs]` (for sequence training).
+    pub fn forward_sequence(
+        &self,
+        x: Tensor<3>,
+        state: Option<StreamState>,
+    ) -> (Tensor<3>, StreamState) {
+        let mut h = x;
+        let mut states = Vec::with_capacity(self.layers.len());
+        let mut incoming = state.map(|s| s.layers.into_iter());
+        for (i, layer) in self.layers.iter().enumerate() {
+            let init = incoming.as_mut().and_then(|it| it.next());
+            let (out, st) = layer.forward(h, init);
+            states.push(st);
+            h = if i + 1 < self.layers.len() {
+                self.dropout.forward(out)
+            } else {
+                out
+            };
+        }
+        (
+            self.head.forward(self.dropout.forward(h)),
+            StreamState { layers: states },
+        )
+    }
+
+    /// Streaming mode: one sample per batch element `[batch, inputs]` → `[batch, outputs]`,
+    /// state carried from the previous call (None at the start).
+    pub fn step(&self, x: Tensor<2>, state: Option<StreamState>) -> (Tensor<2>, StreamState) {
+        let [batch, inputs] = x.dims();
+        let (y, st) = self.forward_sequence(x.reshape([batch, 1, inputs]), state);
+        let outputs = y.dims()[2];
+        (y.reshape([batch, outputs]), st)
+    }
+}

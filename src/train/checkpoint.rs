@@ -1,0 +1,219 @@
+//! Checkpoints under `checkpoints/NAME/`: `checkpoint.json` (model and training configs,
+//! normalisation statistics, input names, window geometry, dataset fingerprint), the weights
+//! as burnpack (`best.bpk`, `last-EPOCH.bpk`), the optimizer state (`optimizer-EPOCH.bpk`),
+//! `state.json` (epoch, best validation loss, epoch logs) and `log.csv`.
+//!
+//! Every file is written to a temporary name and renamed. `state.json` is written last and
+//! names the epoch whose files are complete, so a job killed at any moment resumes from a
+//! consistent set; older epoch files are removed only after it.
+
+use super::{EpochLog, TrainConfig};
+use crate::dataset::{Dataset, Normalization};
+use crate::error::{Error, Result};
+use crate::io::{read_json, to_json_bytes, write_atomic};
+use crate::model::{LstmEstimator, ModelConfig};
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What `checkpoint.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    pub roadsense_version: String,
+    pub git_revision: String,
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+    pub input_names: Vec<String>,
+    pub output_names: Vec<String>,
+    pub sample_rate_hz: f64,
+    pub window: usize,
+    pub decimation: usize,
+    pub normalization: Normalization,
+    pub dataset_fingerprint: String,
+}
+
+/// Progress of a training run (`state.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainState {
+    /// The next epoch to run (0-based) = epochs completed.
+    pub next_epoch: usize,
+    pub best_validation_loss: f64,
+    pub best_epoch: usize,
+    pub logs: Vec<EpochLog>,
+}
+
+impl TrainState {
+    /// Before the first epoch.
+    pub fn new() -> Self {
+        TrainState {
+            next_epoch: 0,
+            best_validation_loss: f64::INFINITY,
+            best_epoch: 0,
+            logs: vec![],
+        }
+    }
+}
+
+impl Default for TrainState {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// A checkpoint folder, read.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    pub dir: PathBuf,
+    pub meta: CheckpointMeta,
+    pub state: TrainState,
+    pub model: ModelConfig,
+    pub normalization: Normalization,
+}
+
+/// True when `dir` holds a checkpoint.
+pub fn exists(dir: &Path) -> bool {
+    dir.join("state.json").exists() && dir.join("checkpoint.json").exists()
+}
+
+fn save_record(
+    path: &Path,
+    save: impl FnOnce(&Path) -> std::result::Result<(), burn::store::RecordError>,
+) -> Result<()> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    save(&tmp).map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Write the state after an epoch.
+#[allow(clippy::too_many_arguments)]
+pub fn write(
+    dir: &Path,
+    config: &TrainConfig,
+    ds: &Dataset,
+    fingerprint: &str,
+    normalization: &Normalization,
+    model: &LstmEstimator,
+    optim: &ModuleOptimizer,
+    state: &TrainState,
+    improved: bool,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let meta = CheckpointMeta {
+        roadsense_version: crate::VERSION.into(),
+        git_revision: crate::GIT_REVISION.into(),
+        model: config.model.clone(),
+        train: config.clone(),
+        input_names: ds.manifest.input_names.clone(),
+        output_names: ds.manifest.output_names.clone(),
+        sample_rate_hz: ds.manifest.sample_rate_hz,
+        window: ds.manifest.config.window,
+        decimation: ds.manifest.config.decimation,
+        normalization: normalization.clone(),
+        dataset_fingerprint: fingerprint.into(),
+    };
+    write_atomic(&dir.join("checkpoint.json"), &to_json_bytes(&meta))?;
+    let epoch = state.next_epoch;
+    save_record(&dir.join(format!("last-{epoch:05}.bpk")), |p| {
+        model.clone().into_record().save(p)
+    })?;
+    save_record(&dir.join(format!("optimizer-{epoch:05}.bpk")), |p| {
+        optim.save(p)
+    })?;
+    if improved {
+        save_record(&dir.join("best.bpk"), |p| {
+            model.clone().into_record().save(p)
+        })?;
+    }
+    let mut csv = String::from("epoch,learning_rate,train_loss,validation_loss,seconds\n");
+    for l in &state.logs {
+        csv.push_str(&format!(
+            "{},{},{},{},{}\n",
+            l.epoch, l.learning_rate, l.train_loss, l.validation_loss, l.seconds
+        ));
+    }
+    write_atomic(&dir.join("log.csv"), csv.as_bytes())?;
+    write_atomic(&dir.join("state.json"), &to_json_bytes(state))?;
+    // Older epochs' files are no longer needed once state.json names this one.
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let stale = (name.starts_with("last-") || name.starts_with("optimizer-"))
+                && name.ends_with(".bpk")
+                && !name.contains(&format!("{epoch:05}"));
+            if stale {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+impl Checkpoint {
+    /// Read a checkpoint folder.
+    pub fn read(dir: &Path) -> Result<Checkpoint> {
+        let meta: CheckpointMeta = read_json(&dir.join("checkpoint.json"))?;
+        let state: TrainState = read_json(&dir.join("state.json"))?;
+        if !dir.join("best.bpk").exists() {
+            return Err(Error::Invalid(format!(
+                "{}: no best.bpk weights",
+                dir.display()
+            )));
+        }
+        Ok(Checkpoint {
+            dir: dir.to_path_buf(),
+            model: meta.model.clone(),
+            normalization: meta.normalization.clone(),
+            meta,
+            state,
+        })
+    }
+
+    /// Refuse to resume with a different model or dataset.
+    pub fn check_compatible(&self, config: &TrainConfig, ds: &Dataset) -> Result<()> {
+        if self.meta.model != config.model {
+            return Err(Error::Invalid(format!(
+                "{}: the checkpoint's model differs from the config's; cannot resume",
+                self.dir.display()
+            )));
+        }
+        if self.meta.dataset_fingerprint != ds.fingerprint() {
+            return Err(Error::Invalid(format!(
+                "{}: trained on another dataset (fingerprint {}, now {}); cannot resume",
+                self.dir.display(),
+                self.meta.dataset_fingerprint,
+                ds.fingerprint()
+            )));
+        }
+        Ok(())
+    }
+
+    fn load(&self, model: LstmEstimator, file: &str) -> Result<LstmEstimator> {
+        let path = self.dir.join(file);
+        model
+            .try_load_file(&path)
+            .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))
+    }
+
+    /// The best weights (lowest validation loss).
+    pub fn load_model_best(&self, model: LstmEstimator) -> Result<LstmEstimator> {
+        self.load(model, "best.bpk")
+    }
+
+    /// The weights after the last completed epoch.
+    pub fn load_model_last(&self, model: LstmEstimator) -> Result<LstmEstimator> {
+        self.load(model, &format!("last-{:05}.bpk", self.state.next_epoch))
+    }
+
+    /// The optimizer state after the last completed epoch.
+    pub fn load_optimizer(&self, optim: ModuleOptimizer) -> Result<ModuleOptimizer> {
+        let path = self
+            .dir
+            .join(format!("optimizer-{:05}.bpk", self.state.next_epoch));
+        optim
+            .load(&path)
+            .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))
+    }
+}

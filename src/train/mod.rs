@@ -1,0 +1,400 @@
+//! Training the LSTM estimator: Adam, step-decay learning rate, weighted MSE, gradient
+//! clipping, weight decay, early stopping; checkpoints every epoch (atomic), resume that
+//! ends with the same weights as an uninterrupted run; fine-tuning from a checkpoint.
+
+pub mod checkpoint;
+
+use crate::dataset::{Dataset, Split, Window};
+use crate::error::{Error, Result};
+use crate::model::{LstmEstimator, ModelConfig};
+use burn::Tensor;
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::Device;
+use burn::tensor::TensorData;
+use checkpoint::{Checkpoint, TrainState};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// CPU backend of burn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// burn's pure-Rust Flex backend (the default).
+    #[default]
+    Flex,
+    /// burn-ndarray (deprecated by burn 0.22, kept selectable).
+    Ndarray,
+}
+
+impl Backend {
+    /// Parse `flex` or `ndarray`.
+    pub fn parse(text: &str) -> Option<Backend> {
+        match text {
+            "flex" => Some(Backend::Flex),
+            "ndarray" => Some(Backend::Ndarray),
+            _ => None,
+        }
+    }
+
+    /// The plain (inference) device.
+    #[allow(deprecated)]
+    pub fn device(self) -> Device {
+        match self {
+            Backend::Flex => Device::flex(),
+            Backend::Ndarray => Device::ndarray(),
+        }
+    }
+}
+
+fn default_backend() -> Backend {
+    Backend::Flex
+}
+fn one() -> f64 {
+    1.0
+}
+fn default_epsilon() -> f64 {
+    1e-8
+}
+
+/// A training config (`configs/train/*.json`): the paper's Table 5 names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Dataset folder (relative to this config's folder).
+    pub dataset: String,
+    /// Checkpoint folder to write (relative to this config's folder).
+    pub checkpoint: String,
+    /// Architecture (its `inputs` must match the dataset).
+    pub model: ModelConfig,
+    /// Maximum number of epochs (Table 5: 300).
+    pub max_epochs: usize,
+    /// Initial learning rate (Table 5: 0.005).
+    pub initial_learning_rate: f64,
+    /// Learning-rate drop period in epochs (Table 5: 125).
+    pub learning_rate_drop_period_epochs: usize,
+    /// Learning-rate drop factor (Table 5: 0.2).
+    pub learning_rate_drop_factor: f64,
+    /// Mini-batch size (Table 5: 100).
+    pub mini_batch_size: usize,
+    /// Weight of the four force outputs in the loss; default 1.
+    #[serde(default = "one")]
+    pub force_loss_weight: f64,
+    /// Weight of the four road outputs in the loss; default 1.
+    #[serde(default = "one")]
+    pub road_loss_weight: f64,
+    /// Clip the gradient norm at this value; default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gradient_clip_norm: Option<f64>,
+    /// L2 weight decay; default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_decay: Option<f64>,
+    /// Stop when validation loss has not improved for this many epochs; default never.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub early_stopping_patience_epochs: Option<usize>,
+    /// Adam's epsilon; default 1e-8 (PyTorch's and MATLAB's; burn's own default is 1e-5).
+    #[serde(default = "default_epsilon")]
+    pub adam_epsilon: f64,
+    /// Use at most this many training windows per epoch (a random subset each epoch); default all.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_windows_per_epoch: Option<usize>,
+    /// Backend; default flex.
+    #[serde(default = "default_backend")]
+    pub backend: Backend,
+    /// Seed of initialisation, shuffling and dropout.
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// Read and validate; relative paths become relative to the config's folder.
+    pub fn load(path: &Path) -> Result<TrainConfig> {
+        let mut c: TrainConfig = crate::io::read_json(path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        c.dataset = crate::io::normalize(&base.join(&c.dataset))
+            .display()
+            .to_string();
+        c.checkpoint = crate::io::normalize(&base.join(&c.checkpoint))
+            .display()
+            .to_string();
+        c.validate(&path.display().to_string())?;
+        Ok(c)
+    }
+
+    /// Check the fields.
+    pub fn validate(&self, place: &str) -> Result<()> {
+        let bad = |f: &str, m: String| Error::field(format!("{place}: field {f}"), m);
+        self.model.validate(place)?;
+        if self.max_epochs == 0 {
+            return Err(bad("max_epochs", "must be at least 1".into()));
+        }
+        if !(self.initial_learning_rate > 0.0 && self.initial_learning_rate.is_finite()) {
+            return Err(bad(
+                "initial_learning_rate",
+                format!("must be positive, got {}", self.initial_learning_rate),
+            ));
+        }
+        if self.learning_rate_drop_period_epochs == 0 {
+            return Err(bad(
+                "learning_rate_drop_period_epochs",
+                "must be at least 1".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.learning_rate_drop_factor) {
+            return Err(bad(
+                "learning_rate_drop_factor",
+                format!("must lie in [0, 1], got {}", self.learning_rate_drop_factor),
+            ));
+        }
+        if self.mini_batch_size == 0 {
+            return Err(bad("mini_batch_size", "must be at least 1".into()));
+        }
+        Ok(())
+    }
+
+    /// Learning rate of a (0-based) epoch: step decay.
+    pub fn learning_rate(&self, epoch: usize) -> f64 {
+        self.initial_learning_rate
+            * self
+                .learning_rate_drop_factor
+                .powi((epoch / self.learning_rate_drop_period_epochs) as i32)
+    }
+
+    fn optimizer(&self) -> ModuleOptimizer {
+        let mut adam = AdamConfig::new().with_epsilon(self.adam_epsilon as f32);
+        if let Some(wd) = self.weight_decay {
+            adam = adam.with_weight_decay(Some(WeightDecayConfig::new(wd as f32)));
+        }
+        if let Some(clip) = self.gradient_clip_norm {
+            adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(clip as f32)));
+        }
+        adam.init()
+    }
+}
+
+/// One epoch's log line.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub learning_rate: f64,
+    pub train_loss: f64,
+    pub validation_loss: f64,
+    pub seconds: f64,
+}
+
+/// Progress reported to the command layer.
+pub trait TrainObserver {
+    /// Called after each mini-batch with (epoch, batch, batches).
+    fn batch(&self, _epoch: usize, _batch: usize, _batches: usize) {}
+    /// Called after each epoch.
+    fn epoch(&self, _log: &EpochLog) {}
+    /// Polled between batches: stop after saving when true (Ctrl-C).
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
+/// A batch of normalised windows as tensors.
+pub fn batch_tensors(ds: &Dataset, windows: &[Window], device: &Device) -> (Tensor<3>, Tensor<2>) {
+    let c = &ds.manifest.config;
+    let n_in = ds.manifest.input_names.len();
+    let mut x = Vec::with_capacity(windows.len() * c.window * n_in);
+    let mut y = Vec::with_capacity(windows.len() * 8);
+    let (mut wx, mut wy) = (Vec::new(), Vec::new());
+    for w in windows {
+        ds.window_inputs(*w, &mut wx);
+        ds.window_targets(*w, &mut wy);
+        x.extend_from_slice(&wx);
+        y.extend_from_slice(&wy);
+    }
+    let b = windows.len();
+    let n_out = ds.manifest.output_names.len();
+    (
+        Tensor::from_data(TensorData::new(x, [b, c.window, n_in]), device),
+        Tensor::from_data(TensorData::new(y, [b, n_out]), device),
+    )
+}
+
+fn loss_weights(config: &TrainConfig, device: &Device) -> Tensor<2> {
+    let w: Vec<f32> = (0..8)
+        .map(|i| {
+            if i < 4 {
+                config.force_loss_weight as f32
+            } else {
+                config.road_loss_weight as f32
+            }
+        })
+        .collect();
+    Tensor::from_data(TensorData::new(w, [1, 8]), device)
+}
+
+/// Mean weighted squared error of a batch.
+fn weighted_mse(pred: Tensor<2>, target: Tensor<2>, weights: Tensor<2>) -> Tensor<1> {
+    let diff = pred - target;
+    (diff.clone() * diff * weights).mean()
+}
+
+/// Validation loss (no dropout, no autodiff) over all windows of a split.
+pub fn evaluate_loss(
+    model: &LstmEstimator,
+    ds: &Dataset,
+    split: Split,
+    config: &TrainConfig,
+    device: &Device,
+) -> f64 {
+    let windows = ds.windows(split);
+    if windows.is_empty() {
+        return f64::NAN;
+    }
+    let weights = loss_weights(config, device);
+    let mut total = 0.0;
+    for chunk in windows.chunks(1000) {
+        let (x, y) = batch_tensors(ds, chunk, device);
+        let loss = weighted_mse(model.forward(x), y, weights.clone());
+        total += loss.into_scalar::<f32>() as f64 * chunk.len() as f64;
+    }
+    total / windows.len() as f64
+}
+
+/// Train (or resume, or fine-tune from `init_from`) as `config` says; returns the epoch logs.
+pub fn train(
+    config: &TrainConfig,
+    config_path: &Path,
+    resume: bool,
+    init_from: Option<&Path>,
+    observer: &dyn TrainObserver,
+) -> Result<Vec<EpochLog>> {
+    let ds = Dataset::load(Path::new(&config.dataset))?;
+    if ds.manifest.input_names.len() != config.model.inputs {
+        return Err(Error::field(
+            format!("{}: field model.inputs", config_path.display()),
+            format!(
+                "is {}, but dataset {} has {} inputs ({})",
+                config.model.inputs,
+                config.dataset,
+                ds.manifest.input_names.len(),
+                ds.manifest.input_names.join(", ")
+            ),
+        ));
+    }
+    let train_windows = ds.windows(Split::Train);
+    if train_windows.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no training windows",
+            config.dataset
+        )));
+    }
+    let dir = PathBuf::from(&config.checkpoint);
+    let plain = config.backend.device();
+    let device = plain.clone().autodiff();
+    device.seed(config.seed);
+    let mut model = config.model.init(&device);
+    let mut optim = config.optimizer();
+    let mut state = TrainState::new();
+    let mut normalization = ds.manifest.normalization.clone();
+    if resume && checkpoint::exists(&dir) {
+        let ck = Checkpoint::read(&dir)?;
+        ck.check_compatible(config, &ds)?;
+        model = ck.load_model_last(model)?;
+        optim = ck.load_optimizer(optim)?;
+        state = ck.state.clone();
+        normalization = ck.normalization.clone();
+    } else if let Some(from) = init_from {
+        let ck = Checkpoint::read(from)?;
+        if ck.model != config.model {
+            return Err(Error::Invalid(format!(
+                "{}: its model architecture differs from the train config's",
+                from.display()
+            )));
+        }
+        model = ck.load_model_best(model)?;
+        // Fine-tuning keeps the pretrained normalisation so the weights see the inputs they know.
+        normalization = ck.normalization.clone();
+    }
+    let ds = Dataset {
+        manifest: crate::dataset::store::Manifest {
+            normalization: normalization.clone(),
+            ..ds.manifest.clone()
+        },
+        runs: ds.runs,
+    };
+    let weights = loss_weights(config, &device);
+    let mut logs = state.logs.clone();
+    let fingerprint = ds.fingerprint();
+    for epoch in state.next_epoch..config.max_epochs {
+        let start = std::time::Instant::now();
+        let lr = config.learning_rate(epoch);
+        // Everything random in an epoch derives from (seed, epoch): resume = uninterrupted.
+        device.seed(
+            config
+                .seed
+                .wrapping_mul(0x9E37_79B9)
+                .wrapping_add(epoch as u64),
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            config.seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
+        );
+        let mut order = train_windows.clone();
+        order.shuffle(&mut rng);
+        if let Some(limit) = config.max_windows_per_epoch {
+            order.truncate(limit.max(1));
+        }
+        let batches = order.len().div_ceil(config.mini_batch_size);
+        let mut train_loss = 0.0;
+        for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
+            let (x, y) = batch_tensors(&ds, chunk, &device);
+            let loss = weighted_mse(model.forward(x), y, weights.clone());
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            if !value.is_finite() {
+                return Err(Error::Invalid(format!(
+                    "training diverged at epoch {} (loss {value})",
+                    epoch + 1
+                )));
+            }
+            train_loss += value * chunk.len() as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(lr, model, grads);
+            observer.batch(epoch, b + 1, batches);
+        }
+        let validation_loss = evaluate_loss(&model.valid(), &ds, Split::Validation, config, &plain);
+        let log = EpochLog {
+            epoch: epoch + 1,
+            learning_rate: lr,
+            train_loss: train_loss / order.len() as f64,
+            validation_loss,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        let improved = !(validation_loss >= state.best_validation_loss);
+        if improved {
+            state.best_validation_loss = validation_loss;
+            state.best_epoch = epoch + 1;
+        }
+        state.next_epoch = epoch + 1;
+        logs.push(log.clone());
+        state.logs = logs.clone();
+        checkpoint::write(
+            &dir,
+            config,
+            &ds,
+            &fingerprint,
+            &normalization,
+            &model,
+            &optim,
+            &state,
+            improved,
+        )?;
+        observer.epoch(&log);
+        if let Some(p) = config.early_stopping_patience_epochs
+            && epoch + 1 - state.best_epoch >= p
+        {
+            break;
+        }
+        if observer.should_stop() {
+            break;
+        }
+    }
+    Ok(logs)
+}
