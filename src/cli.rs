@@ -53,11 +53,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5"
     )]
     Search(PendingArgs),
-    /// Export a checkpoint's weights as safetensors in PyTorch's LSTM layout (not built yet).
+    /// Export a checkpoint's weights as safetensors in PyTorch's nn.LSTM layout (+ normalisation JSON).
     #[command(
         after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors"
     )]
-    Export(PendingArgs),
+    Export(ExportArgs),
     /// Reproduce the paper's Table 6 and robustness studies (not built yet).
     #[command(after_help = "Example:\n  roadsense reproduce --out reports/paper")]
     Reproduce(PendingArgs),
@@ -221,6 +221,16 @@ pub struct DatasetArgs {
     #[arg(long, default_value = "train", value_parser = ["train", "validation", "test"])]
     pub split: String,
     /// Output folder (manifest.json and runs/).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Checkpoint folder (its best weights are exported).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Output .safetensors file; the normalisation statistics go beside it as .json.
     #[arg(long)]
     pub out: PathBuf,
 }

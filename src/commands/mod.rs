@@ -2,6 +2,7 @@
 
 mod bench;
 mod dataset;
+mod export;
 mod infer;
 mod road;
 mod simulate;
@@ -19,7 +20,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Tire(args) => tire::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Train(args) => train::run(args),
-        Command::Export(_) => not_built("export", 5),
+        Command::Export(args) => export::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Infer(args) => infer::run(args),
         Command::Eval(_) => not_built("eval", 8),

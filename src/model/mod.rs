@@ -151,3 +151,108 @@ impl LstmEstimator {
         (y.reshape([batch, outputs]), st)
     }
 }
+
+/// A named weight tensor in PyTorch's layout (row-major data).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedWeight {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+fn matrix_of(linear: &Linear) -> (Vec<f32>, usize, usize) {
+    let w = linear.weight.val();
+    let [rows, cols] = w.dims();
+    (
+        w.into_data()
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .expect("f32 weights"),
+        rows,
+        cols,
+    )
+}
+
+fn bias_of(linear: &Linear, n: usize) -> Vec<f32> {
+    match &linear.bias {
+        Some(b) => b
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .expect("f32 bias"),
+        None => vec![0.0; n],
+    }
+}
+
+impl LstmEstimator {
+    /// The weights in PyTorch's `nn.LSTM` + `nn.Linear` layout: `weight_ih_l{k}` [4H, in],
+    /// `weight_hh_l{k}` [4H, H], `bias_ih_l{k}`, `bias_hh_l{k}` [4H] with gates in the order
+    /// i, f, g, o; then `head.weight` [outputs, H] and `head.bias`. (burn stores Linear
+    /// weights as [in, out]; they are transposed here.)
+    pub fn pytorch_weights(&self) -> Vec<NamedWeight> {
+        let mut out = Vec::new();
+        for (k, layer) in self.layers.iter().enumerate() {
+            let forget = layer
+                .forget_gate
+                .as_ref()
+                .expect("roadsense LSTMs have a forget gate");
+            let gates = [
+                &layer.input_gate,
+                forget,
+                &layer.cell_gate,
+                &layer.output_gate,
+            ];
+            for (kind, pick) in [("ih", 0usize), ("hh", 1usize)] {
+                let mut weight = Vec::new();
+                let mut bias = Vec::new();
+                let mut dims = (0, 0);
+                for g in gates {
+                    let lin = if pick == 0 {
+                        &g.input_transform
+                    } else {
+                        &g.hidden_transform
+                    };
+                    let (w, rows, cols) = matrix_of(lin);
+                    dims = (rows, cols);
+                    // [in, H] row-major → [H, in]
+                    for c in 0..cols {
+                        for r in 0..rows {
+                            weight.push(w[r * cols + c]);
+                        }
+                    }
+                    bias.extend(bias_of(lin, cols));
+                }
+                let (input, hidden) = dims;
+                out.push(NamedWeight {
+                    name: format!("weight_{kind}_l{k}"),
+                    shape: vec![4 * hidden, input],
+                    data: weight,
+                });
+                out.push(NamedWeight {
+                    name: format!("bias_{kind}_l{k}"),
+                    shape: vec![4 * hidden],
+                    data: bias,
+                });
+            }
+        }
+        let (w, rows, cols) = matrix_of(&self.head);
+        let mut t = Vec::with_capacity(w.len());
+        for c in 0..cols {
+            for r in 0..rows {
+                t.push(w[r * cols + c]);
+            }
+        }
+        out.push(NamedWeight {
+            name: "head.weight".into(),
+            shape: vec![cols, rows],
+            data: t,
+        });
+        out.push(NamedWeight {
+            name: "head.bias".into(),
+            shape: vec![cols],
+            data: bias_of(&self.head, cols),
+        });
+        out
+    }
+}

@@ -3,6 +3,7 @@
 //! ends with the same weights as an uninterrupted run; fine-tuning from a checkpoint.
 
 pub mod checkpoint;
+pub mod export;
 
 use crate::dataset::{Dataset, Split, Window};
 use crate::error::{Error, Result};

@@ -1,0 +1,66 @@
+"""An independent NumPy implementation of roadsense's exported LSTM (PyTorch nn.LSTM layout,
+gate order i, f, g, o; PyTorch's equations), used by tests/lstm.rs to check `roadsense export`.
+
+usage: python3 scripts/check_export.py MODEL.safetensors CASE.json
+CASE.json: {"inputs": [[[...]]] (batch, time, features; normalised), "outputs": [[...]] (roadsense's)}
+Exits 0 when every output agrees to 1e-5 (absolute or relative), 1 otherwise.
+"""
+import json
+import struct
+import sys
+
+import numpy as np
+
+
+def read_safetensors(path):
+    with open(path, "rb") as f:
+        raw = f.read()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    data = raw[8 + n :]
+    tensors = {}
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        assert info["dtype"] == "F32", info
+        start, end = info["data_offsets"]
+        tensors[name] = np.frombuffer(data[start:end], dtype="<f4").reshape(info["shape"]).astype(np.float64)
+    return tensors, json.loads(header["__metadata__"]["roadsense"])
+
+
+def sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def forward(t, meta, x):
+    h_seq = x
+    for k in range(meta["layers"]):
+        w_ih, w_hh = t[f"weight_ih_l{k}"], t[f"weight_hh_l{k}"]
+        b = t[f"bias_ih_l{k}"] + t[f"bias_hh_l{k}"]
+        batch, steps, _ = h_seq.shape
+        hidden = w_hh.shape[1]
+        h = np.zeros((batch, hidden))
+        c = np.zeros((batch, hidden))
+        outs = []
+        for s in range(steps):
+            z = h_seq[:, s, :] @ w_ih.T + h @ w_hh.T + b
+            i, f, g, o = np.split(z, 4, axis=1)
+            c = sigmoid(f) * c + sigmoid(i) * np.tanh(g)
+            h = sigmoid(o) * np.tanh(c)
+            outs.append(h)
+        h_seq = np.stack(outs, axis=1)
+    return h_seq[:, -1, :] @ t["head.weight"].T + t["head.bias"]
+
+
+def main():
+    tensors, meta = read_safetensors(sys.argv[1])
+    case = json.load(open(sys.argv[2]))
+    ours = forward(tensors, meta, np.array(case["inputs"], dtype=np.float64))
+    theirs = np.array(case["outputs"], dtype=np.float64)
+    err = np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))
+    print(f"max error {err.max():.3e} over {err.size} outputs")
+    sys.exit(0 if err.max() < 1e-5 else 1)
+
+
+if __name__ == "__main__":
+    main()

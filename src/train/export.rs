@@ -1,0 +1,75 @@
+//! Export to safetensors in PyTorch's `nn.LSTM` layout, with the normalisation statistics.
+
+use super::checkpoint::Checkpoint;
+use crate::error::{Error, Result};
+use serde::Serialize;
+use std::path::Path;
+
+/// What goes beside the weights: how to feed the model and read its outputs.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExportMeta {
+    pub layers: usize,
+    pub hidden: usize,
+    pub input_names: Vec<String>,
+    pub output_names: Vec<String>,
+    pub sample_rate_hz: f64,
+    pub window: usize,
+    pub decimation: usize,
+    pub input_mean: Vec<f64>,
+    pub input_std: Vec<f64>,
+    pub output_mean: Vec<f64>,
+    pub output_std: Vec<f64>,
+    /// `normalised = (x − mean)/std`; the model maps normalised inputs (batch, time, inputs)
+    /// to normalised outputs at the last step; `y = normalised·std + mean`.
+    pub usage: String,
+}
+
+/// The safetensors bytes and the metadata of a checkpoint's best weights.
+pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
+    let ck = Checkpoint::read(dir)?;
+    let device = burn::prelude::Device::flex();
+    let model = ck.load_model_best(ck.model.init(&device))?;
+    let weights = model.pytorch_weights();
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
+        .iter()
+        .map(|w| {
+            (
+                w.name.clone(),
+                w.shape.clone(),
+                w.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            )
+        })
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView)> = bytes
+        .iter()
+        .map(|(n, s, b)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::Invalid(format!("safetensors: {e}")))
+        })
+        .collect::<Result<_>>()?;
+    let m = &ck.meta;
+    let n = &m.normalization;
+    let meta = ExportMeta {
+        layers: m.model.layers,
+        hidden: m.model.hidden,
+        input_names: m.input_names.clone(),
+        output_names: m.output_names.clone(),
+        sample_rate_hz: m.sample_rate_hz,
+        window: m.window,
+        decimation: m.decimation,
+        input_mean: n.input_mean.clone(),
+        input_std: n.input_std.clone(),
+        output_mean: n.output_mean.clone(),
+        output_std: n.output_std.clone(),
+        usage: "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into(),
+    };
+    let mut info = std::collections::HashMap::new();
+    info.insert(
+        "roadsense".to_string(),
+        serde_json::to_string(&meta).expect("plain data"),
+    );
+    let out = safetensors::serialize(views, Some(info))
+        .map_err(|e| Error::Invalid(format!("safetensors: {e}")))?;
+    Ok((out, meta))
+}

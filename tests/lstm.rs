@@ -1,0 +1,257 @@
+//! The LSTM estimator on tiny data: determinism, resume = uninterrupted, inference modes.
+
+use roadsense::dataset::{DataConfig, generate};
+use roadsense::estimators::Estimator;
+use roadsense::estimators::lstm::{LstmMode, LstmRunner};
+use roadsense::train::{self, Backend, TrainConfig, TrainObserver};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roadsense-lstm-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn tiny_dataset(dir: &Path) -> PathBuf {
+    let config: DataConfig = serde_json::from_str(
+        r#"{"input_set": "paper", "window": 16, "stride": 25,
+            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
+    )
+    .unwrap();
+    let out = dir.join("ds");
+    generate::generate(&config, &out, &|_, _| {}).unwrap();
+    out
+}
+
+fn tiny_train(ds: &Path, ck: &Path, epochs: usize) -> TrainConfig {
+    let c: TrainConfig = serde_json::from_value(serde_json::json!({
+        "dataset": ds.display().to_string(), "checkpoint": ck.display().to_string(),
+        "model": {"inputs": 5, "layers": 2, "hidden": 6, "dropout": 0.2},
+        "max_epochs": epochs, "initial_learning_rate": 0.01, "learning_rate_drop_period_epochs": 2,
+        "learning_rate_drop_factor": 0.5, "mini_batch_size": 16, "seed": 11
+    }))
+    .unwrap();
+    c.validate("tiny").unwrap();
+    c
+}
+
+/// burn's device RNG is process-wide: two trainings in one process at once would share it.
+/// Tests here take turns (roadsense runs parallel trials as separate processes).
+static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+struct Quiet;
+impl TrainObserver for Quiet {}
+
+/// Stops (as Ctrl-C would) after `after` epochs.
+struct StopAfter {
+    after: usize,
+    seen: AtomicUsize,
+}
+impl TrainObserver for StopAfter {
+    fn epoch(&self, _: &train::EpochLog) {
+        self.seen.fetch_add(1, Ordering::SeqCst);
+    }
+    fn should_stop(&self) -> bool {
+        self.seen.load(Ordering::SeqCst) >= self.after
+    }
+}
+
+#[test]
+fn training_is_deterministic_and_resume_ends_with_the_same_weights() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("resume");
+    let ds = tiny_dataset(&dir);
+    let (a, b, c) = (dir.join("a"), dir.join("b"), dir.join("c"));
+    let logs_a = train::train(
+        &tiny_train(&ds, &a, 3),
+        Path::new("a.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    train::train(
+        &tiny_train(&ds, &b, 3),
+        Path::new("b.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(logs_a.len(), 3);
+    assert!(
+        logs_a
+            .iter()
+            .all(|l| l.train_loss.is_finite() && l.validation_loss.is_finite())
+    );
+    assert_eq!(
+        logs_a[2].learning_rate, 0.005,
+        "step decay: 0.01 × 0.5 after 2 epochs"
+    );
+    // Compare weight values (burnpack files also carry burn's random parameter ids).
+    let weights = |d: &Path, f: &str| {
+        let ck = roadsense::train::checkpoint::Checkpoint::read(d).unwrap();
+        let device = burn::prelude::Device::flex();
+        let model = ck.model.init(&device);
+        let model = if f == "best" {
+            ck.load_model_best(model).unwrap()
+        } else {
+            ck.load_model_last(model).unwrap()
+        };
+        model.pytorch_weights()
+    };
+    let same =
+        |x: Vec<roadsense::model::NamedWeight>, y: Vec<roadsense::model::NamedWeight>| x == y;
+    assert!(
+        same(weights(&a, "last"), weights(&b, "last")),
+        "same config and seed, same weights"
+    );
+    // Interrupted after one epoch, then resumed.
+    let stop = StopAfter {
+        after: 1,
+        seen: AtomicUsize::new(0),
+    };
+    let part = train::train(
+        &tiny_train(&ds, &c, 3),
+        Path::new("c.json"),
+        false,
+        None,
+        &stop,
+    )
+    .unwrap();
+    assert_eq!(part.len(), 1);
+    assert!(c.join("last-00001.bpk").exists() && !c.join("last-00003.bpk").exists());
+    let rest = train::train(
+        &tiny_train(&ds, &c, 3),
+        Path::new("c.json"),
+        true,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(rest.len(), 3);
+    assert!(
+        same(weights(&a, "last"), weights(&c, "last")),
+        "resumed run ends with the same weights"
+    );
+    assert!(same(weights(&a, "best"), weights(&c, "best")));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn streaming_and_window_inference_agree_before_the_first_full_window() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("infer");
+    let ds = tiny_dataset(&dir);
+    let ck = dir.join("ck");
+    train::train(
+        &tiny_train(&ds, &ck, 1),
+        Path::new("t.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    let mut config: roadsense::sim::SimConfig =
+        serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
+    config.validate("t").unwrap();
+    let road = roadsense::sim::road_for(&config, None).unwrap();
+    let run = roadsense::sim::simulate(&config, &road).unwrap();
+    let mut window = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window).unwrap();
+    let mut stream = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    let (w, s) = (
+        window.estimate(&run, "run").unwrap(),
+        stream.estimate(&run, "run").unwrap(),
+    );
+    assert_eq!(w.fz_n[0].len(), run.rows());
+    assert_eq!(s.road_m[3].len(), run.rows());
+    // Both start from a zero state: until the window is full they have seen the same samples.
+    for k in 0..15 {
+        for i in 0..4 {
+            assert!(
+                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                "k {k}: {} vs {}",
+                w.fz_n[i][k],
+                s.fz_n[i][k]
+            );
+        }
+    }
+    // A run without the checkpoint's inputs is refused by name.
+    let mut cut = roadsense::io::Table::new();
+    for name in run.names().iter().filter(|n| *n != "meas_zs_dot_mps") {
+        cut.push(name.clone(), run.get(name).unwrap().to_vec());
+    }
+    let err = window.estimate(&cut, "cut.csv").err().unwrap().to_string();
+    assert!(
+        err.contains("meas_zs_dot_mps") && err.contains("cut.csv"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `export` checked by an independent NumPy implementation (scripts/check_export.py).
+#[test]
+fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("export");
+    let ds = tiny_dataset(&dir);
+    let ck = dir.join("ck");
+    train::train(
+        &tiny_train(&ds, &ck, 1),
+        Path::new("t.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
+    let model_path = dir.join("model.safetensors");
+    std::fs::write(&model_path, bytes).unwrap();
+    assert_eq!(meta.input_names.len(), 5);
+    // Random normalised windows through roadsense's model.
+    let device = burn::prelude::Device::flex();
+    let c = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
+    let model = c.load_model_best(c.model.init(&device)).unwrap();
+    use burn::module::Module;
+    let model = model.valid();
+    let (b, t, f) = (3, 16, 5);
+    let x: Vec<f32> = (0..b * t * f)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    let y = model.forward(burn::Tensor::from_data(
+        burn::tensor::TensorData::new(x.clone(), [b, t, f]),
+        &device,
+    ));
+    let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
+    let nested: Vec<Vec<Vec<f32>>> = (0..b)
+        .map(|i| {
+            (0..t)
+                .map(|s| x[(i * t + s) * f..(i * t + s + 1) * f].to_vec())
+                .collect()
+        })
+        .collect();
+    let outs: Vec<Vec<f32>> = y.chunks(8).map(|c| c.to_vec()).collect();
+    let case = dir.join("case.json");
+    std::fs::write(
+        &case,
+        serde_json::json!({"inputs": nested, "outputs": outs}).to_string(),
+    )
+    .unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py");
+    let o = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&model_path)
+        .arg(&case)
+        .output()
+        .expect("python3 runs (CI installs numpy)");
+    assert!(
+        o.status.success(),
+        "NumPy disagrees: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
