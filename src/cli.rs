@@ -43,11 +43,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv"
     )]
     Infer(InferArgs),
-    /// Evaluate estimators side by side and write the paper's tables (not built yet).
+    /// Evaluate estimators side by side on the same runs; writes table6.csv/.md (and cases.csv).
     #[command(
         after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6"
     )]
-    Eval(PendingArgs),
+    Eval(EvalArgs),
     /// Random hyper-parameter search over the paper's Table 5 ranges (not built yet).
     #[command(
         after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5"
@@ -58,9 +58,9 @@ pub enum Command {
         after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors"
     )]
     Export(ExportArgs),
-    /// Reproduce the paper's Table 6 and robustness studies (not built yet).
+    /// Reproduce the paper: Table 6 and the robustness studies into reports/paper, Table 6 printed.
     #[command(after_help = "Example:\n  roadsense reproduce --out reports/paper")]
-    Reproduce(PendingArgs),
+    Reproduce(ReproduceArgs),
     /// Measure performance and write BENCHMARKS.md (road and plant so far).
     #[command(after_help = "Example:\n  roadsense bench --out BENCHMARKS.md")]
     Bench(BenchArgs),
@@ -233,4 +233,27 @@ pub struct ExportArgs {
     /// Output .safetensors file; the normalisation statistics go beside it as .json.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Evaluation config.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Checkpoint for the config's first LSTM (overrides its `checkpoint`).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Output folder.
+    #[arg(long, default_value = "reports/paper")]
+    pub out: PathBuf,
+    /// Regenerate the training data and retrain checkpoints/paper from configs/train/paper.json first (hours).
+    #[arg(long)]
+    pub retrain: bool,
 }

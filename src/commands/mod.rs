@@ -2,6 +2,7 @@
 
 mod bench;
 mod dataset;
+mod eval;
 mod export;
 mod infer;
 mod road;
@@ -23,8 +24,8 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Export(args) => export::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Infer(args) => infer::run(args),
-        Command::Eval(_) => not_built("eval", 8),
-        Command::Reproduce(_) => not_built("reproduce", 8),
+        Command::Eval(args) => eval::run(args),
+        Command::Reproduce(args) => eval::reproduce(args),
         Command::Search(_) => not_built("search", 9),
     }
 }

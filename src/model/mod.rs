@@ -166,7 +166,7 @@ fn matrix_of(linear: &Linear) -> (Vec<f32>, usize, usize) {
     (
         w.into_data()
             .convert::<f32>()
-            .into_vec::<f32>()
+            .try_into_vec::<f32>()
             .expect("f32 weights"),
         rows,
         cols,
@@ -179,7 +179,7 @@ fn bias_of(linear: &Linear, n: usize) -> Vec<f32> {
             .val()
             .into_data()
             .convert::<f32>()
-            .into_vec::<f32>()
+            .try_into_vec::<f32>()
             .expect("f32 bias"),
         None => vec![0.0; n],
     }

@@ -1,0 +1,389 @@
+//! Evaluation runs: simulate the scenario's runs (nonlinear plant, road seeds disjoint from
+//! training), run every estimator on the same runs, score them (CONVENTIONS.md metrics),
+//! and aggregate mean ± standard deviation over seeds.
+
+use super::metrics;
+use crate::error::{Error, Result};
+use crate::estimators::Estimator;
+use crate::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+use crate::estimators::lstm::{LstmMode, LstmRunner};
+use crate::io::Table;
+use crate::sensors::NoiseCase;
+use crate::sim::{self, SimConfig};
+use crate::train::Backend;
+use crate::wheel::{Wheel, wheel_column};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One estimator of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorSpec {
+    /// Row label in the tables.
+    pub label: String,
+    /// `dkf-ui` or `lstm`.
+    pub kind: String,
+    /// DKF-UI config (relative to the eval config).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<String>,
+    /// LSTM checkpoint (relative to the eval config); `--checkpoint` overrides the first LSTM's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
+    /// Skip (with a note in the report) when the checkpoint does not exist; default false.
+    #[serde(default)]
+    pub optional: bool,
+}
+
+/// One case of a study: changes to the nominal scenario (plant only; estimators keep
+/// their nominal models).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Case {
+    pub name: String,
+    /// Another simulation config (e.g. C→D→C or 60→70→60 km/h).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseCase>,
+    /// Plant sprung mass × this (the springs keep their design preload).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sprung_mass_scale: Option<f64>,
+    /// Plant tyre stiffness × this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tire_stiffness_scale: Option<f64>,
+    /// Plant roll inertia × this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roll_inertia_scale: Option<f64>,
+}
+
+fn default_settle() -> f64 {
+    1.0
+}
+fn default_cutoff() -> f64 {
+    0.5
+}
+
+/// An evaluation config (`configs/eval/*.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// The nominal simulation config (relative to this file).
+    pub scenario: String,
+    /// Road/noise seeds (≥ 5; disjoint from the training datasets' seeds).
+    pub seeds: Vec<u64>,
+    /// MRMSE averages RMSE(k) over t ≥ settle_s; default 1.
+    #[serde(default = "default_settle")]
+    pub settle_s: f64,
+    /// Band-limited metrics: zero-phase Butterworth high-pass at this cutoff; default 0.5 Hz.
+    #[serde(default = "default_cutoff")]
+    pub road_cutoff_hz: f64,
+    pub estimators: Vec<EstimatorSpec>,
+    /// Cases; the first is the nominal one Eq. 35 compares against. Default: one nominal case.
+    #[serde(default)]
+    pub cases: Vec<Case>,
+}
+
+/// Scores of one estimator on one run, per wheel.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RunScores {
+    pub force_mrmse: [f64; 4],
+    pub force_rmse: [f64; 4],
+    pub force_peak: [f64; 4],
+    pub force_mrmse_band: [f64; 4],
+    pub road_mrmse: [f64; 4],
+    pub road_rmse: [f64; 4],
+    pub road_peak: [f64; 4],
+    pub road_mrmse_band: [f64; 4],
+    /// MRMSE of the warp component of this estimator's force error.
+    pub force_warp_mrmse: f64,
+    pub seconds: f64,
+}
+
+/// Reference figures of a run: the warp reference (MRMSE of the true force warp alone).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RunReference {
+    pub warp_reference_n: f64,
+}
+
+/// Score `est` against the truth in `run`.
+pub fn score(
+    run: &Table,
+    est: &crate::estimators::Estimates,
+    settle_s: f64,
+    cutoff_hz: f64,
+    seconds: f64,
+) -> Result<RunScores> {
+    let t = run.column("t_s", "run")?;
+    let fs = 1.0 / (t[1] - t[0]);
+    let mut s = RunScores {
+        seconds,
+        ..Default::default()
+    };
+    let mut errors = Vec::new();
+    for w in Wheel::ALL {
+        let i = w.index();
+        let fz = run.column(&wheel_column("fz", w, "n"), "run")?;
+        let road = run.column(&wheel_column("road", w, "m"), "run")?;
+        let (ef, er) = (&est.fz_n[i], &est.road_m[i]);
+        s.force_mrmse[i] = metrics::mrmse(t, fz, ef, settle_s);
+        s.force_rmse[i] = metrics::rmse(t, fz, ef, settle_s);
+        s.force_peak[i] = metrics::peak_error(t, fz, ef, settle_s);
+        s.force_mrmse_band[i] = metrics::mrmse(
+            t,
+            &metrics::highpass_zero_phase(fz, cutoff_hz, fs),
+            &metrics::highpass_zero_phase(ef, cutoff_hz, fs),
+            settle_s,
+        );
+        s.road_mrmse[i] = metrics::mrmse(t, road, er, settle_s);
+        s.road_rmse[i] = metrics::rmse(t, road, er, settle_s);
+        s.road_peak[i] = metrics::peak_error(t, road, er, settle_s);
+        s.road_mrmse_band[i] = metrics::mrmse(
+            t,
+            &metrics::highpass_zero_phase(road, cutoff_hz, fs),
+            &metrics::highpass_zero_phase(er, cutoff_hz, fs),
+            settle_s,
+        );
+        errors.push(fz.iter().zip(ef).map(|(a, b)| a - b).collect::<Vec<f64>>());
+    }
+    let warp = metrics::warp(&errors[0], &errors[1], &errors[2], &errors[3]);
+    s.force_warp_mrmse = metrics::mrmse(t, &warp, &vec![0.0; warp.len()], settle_s);
+    Ok(s)
+}
+
+/// The warp reference of a run.
+pub fn reference(run: &Table, settle_s: f64) -> Result<RunReference> {
+    let t = run.column("t_s", "run")?;
+    let f = |w| run.column(&wheel_column("fz", w, "n"), "run");
+    let warp = metrics::warp(f(Wheel::Lf)?, f(Wheel::Lr)?, f(Wheel::Rf)?, f(Wheel::Rr)?);
+    Ok(RunReference {
+        warp_reference_n: metrics::mrmse(t, &warp, &vec![0.0; warp.len()], settle_s),
+    })
+}
+
+/// A loaded estimator.
+pub enum Loaded {
+    Dkf(DkfUi),
+    Lstm(Box<LstmRunner>),
+    Missing(String),
+}
+
+impl EvalConfig {
+    /// Read and validate.
+    pub fn load(path: &Path) -> Result<EvalConfig> {
+        let mut c: EvalConfig = crate::io::read_json(path)?;
+        let place = path.display().to_string();
+        if c.seeds.len() < 5 {
+            return Err(Error::field(
+                format!("{place}: field seeds"),
+                format!(
+                    "needs at least 5 seeds (CONVENTIONS.md), got {}",
+                    c.seeds.len()
+                ),
+            ));
+        }
+        if c.estimators.is_empty() {
+            return Err(Error::field(
+                format!("{place}: field estimators"),
+                "needs at least one estimator",
+            ));
+        }
+        for e in &c.estimators {
+            if e.kind != "dkf-ui" && e.kind != "lstm" {
+                return Err(Error::field(
+                    format!("{place}: field estimators"),
+                    format!(
+                        "`{}`: kind must be dkf-ui or lstm, got `{}`",
+                        e.label, e.kind
+                    ),
+                ));
+            }
+        }
+        if c.cases.is_empty() {
+            c.cases.push(Case {
+                name: "nominal".into(),
+                ..Case::default()
+            });
+        }
+        Ok(c)
+    }
+}
+
+/// Resolve `rel` against the folder of `base`.
+pub fn beside(base: &Path, rel: &str) -> PathBuf {
+    crate::io::normalize(&base.parent().unwrap_or(Path::new(".")).join(rel))
+}
+
+/// Load the estimators of a config (`checkpoint_override` replaces the first LSTM's).
+pub fn load_estimators(
+    config: &EvalConfig,
+    path: &Path,
+    checkpoint_override: Option<&Path>,
+) -> Result<Vec<(String, Loaded)>> {
+    let mut first_lstm = true;
+    config
+        .estimators
+        .iter()
+        .map(|e| {
+            let loaded = match e.kind.as_str() {
+                "dkf-ui" => {
+                    let (c, vehicle) = match &e.config {
+                        Some(rel) => DkfUiConfig::load(&beside(path, rel))?,
+                        None => (
+                            DkfUiConfig::default(),
+                            crate::vehicle::VehicleParams::paper_sedan(),
+                        ),
+                    };
+                    Loaded::Dkf(DkfUi {
+                        config: c,
+                        vehicle,
+                        noise: NoiseCase::None,
+                    })
+                }
+                _ => {
+                    let dir = match (checkpoint_override, first_lstm) {
+                        (Some(p), true) => p.to_path_buf(),
+                        _ => beside(
+                            path,
+                            e.checkpoint.as_deref().unwrap_or("../../checkpoints/paper"),
+                        ),
+                    };
+                    first_lstm = false;
+                    if !crate::train::checkpoint::exists(&dir) && e.optional {
+                        Loaded::Missing(format!("{}: no checkpoint at {}", e.label, dir.display()))
+                    } else {
+                        Loaded::Lstm(Box::new(LstmRunner::load(
+                            &dir,
+                            Backend::Flex,
+                            LstmMode::Window,
+                        )?))
+                    }
+                }
+            };
+            Ok((e.label.clone(), loaded))
+        })
+        .collect()
+}
+
+/// The simulation config of a case with a seed.
+pub fn case_config(config: &EvalConfig, path: &Path, case: &Case, seed: u64) -> Result<SimConfig> {
+    let file = beside(path, case.scenario.as_deref().unwrap_or(&config.scenario));
+    let mut sim = SimConfig::load(&file)?;
+    sim.seed = seed;
+    if let Some(n) = case.noise {
+        sim.noise = n;
+    }
+    if let crate::sim::VehicleSource::Inline(p) = &mut sim.vehicle {
+        let nominal = p.sprung_mass_kg;
+        if let Some(s) = case.sprung_mass_scale {
+            p.sprung_mass_kg *= s;
+            if let Some(n) = &mut p.nonlinear {
+                n.design_sprung_mass_kg.get_or_insert(nominal);
+            }
+        }
+        if let Some(s) = case.tire_stiffness_scale {
+            p.front.tire_stiffness_npm *= s;
+            p.rear.tire_stiffness_npm *= s;
+        }
+        if let Some(s) = case.roll_inertia_scale {
+            p.roll_inertia_kgm2 *= s;
+        }
+    }
+    Ok(sim)
+}
+
+/// Simulate one run of a case.
+pub fn simulate_case(sim: &SimConfig) -> Result<Table> {
+    let road = sim::road_for(sim, None)?;
+    sim::simulate(sim, &road)
+}
+
+/// Run one estimator on a run, timed.
+pub fn run_estimator(
+    est: &mut Loaded,
+    run: &Table,
+    noise: NoiseCase,
+    settle_s: f64,
+    cutoff: f64,
+) -> Result<Option<(RunScores, crate::estimators::Estimates)>> {
+    let start = std::time::Instant::now();
+    let estimates = match est {
+        Loaded::Dkf(d) => {
+            d.noise = noise;
+            d.estimate(run, "evaluation run")?
+        }
+        Loaded::Lstm(l) => l.estimate(run, "evaluation run")?,
+        Loaded::Missing(_) => return Ok(None),
+    };
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(Some((
+        score(run, &estimates, settle_s, cutoff, seconds)?,
+        estimates,
+    )))
+}
+
+/// Mean and (sample) standard deviation.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let s = if v.len() > 1 {
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
+    (m, s)
+}
+
+/// Run a whole evaluation; `progress(done, total)` after each run.
+pub fn evaluate(
+    config: &EvalConfig,
+    path: &Path,
+    checkpoint_override: Option<&Path>,
+    progress: &dyn Fn(usize, usize),
+) -> Result<super::report::EvalResult> {
+    let mut estimators = load_estimators(config, path, checkpoint_override)?;
+    let notes: Vec<String> = estimators
+        .iter()
+        .filter_map(|(_, l)| {
+            if let Loaded::Missing(m) = l {
+                Some(format!("skipped {m}"))
+            } else {
+                None
+            }
+        })
+        .collect();
+    let total = config.cases.len() * config.seeds.len();
+    let mut done = 0;
+    let mut cases = Vec::new();
+    for case in &config.cases {
+        let mut scores = vec![Vec::new(); estimators.len()];
+        let mut references = Vec::new();
+        for &seed in &config.seeds {
+            let sim = case_config(config, path, case, seed)?;
+            let run = simulate_case(&sim)?;
+            references.push(reference(&run, config.settle_s)?);
+            for (e, (_, est)) in estimators.iter_mut().enumerate() {
+                if let Some((s, _)) =
+                    run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?
+                {
+                    scores[e].push(s);
+                }
+            }
+            done += 1;
+            progress(done, total);
+        }
+        cases.push(super::report::CaseResult {
+            name: case.name.clone(),
+            seeds: config.seeds.clone(),
+            scores,
+            references,
+        });
+    }
+    Ok(super::report::EvalResult {
+        labels: estimators.into_iter().map(|(l, _)| l).collect(),
+        notes,
+        cases,
+        machine: crate::bench::Machine::current(),
+        settle_s: config.settle_s,
+        road_cutoff_hz: config.road_cutoff_hz,
+    })
+}
