@@ -333,15 +333,17 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, s)
 }
 
-/// Run a whole evaluation; `progress(done, total)` after each run.
+/// Run a whole evaluation; `progress(done, total)` after each run. Runs are independent and
+/// evaluated in parallel (each worker loads its own estimators; inference uses no randomness).
 pub fn evaluate(
     config: &EvalConfig,
     path: &Path,
     checkpoint_override: Option<&Path>,
-    progress: &dyn Fn(usize, usize),
+    progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<super::report::EvalResult> {
-    let mut estimators = load_estimators(config, path, checkpoint_override)?;
-    let notes: Vec<String> = estimators
+    use rayon::prelude::*;
+    let probe = load_estimators(config, path, checkpoint_override)?;
+    let notes: Vec<String> = probe
         .iter()
         .filter_map(|(_, l)| {
             if let Loaded::Missing(m) = l {
@@ -351,35 +353,55 @@ pub fn evaluate(
             }
         })
         .collect();
-    let total = config.cases.len() * config.seeds.len();
-    let mut done = 0;
-    let mut cases = Vec::new();
-    for case in &config.cases {
-        let mut scores = vec![Vec::new(); estimators.len()];
-        let mut references = Vec::new();
-        for &seed in &config.seeds {
-            let sim = case_config(config, path, case, seed)?;
+    let labels: Vec<String> = probe.into_iter().map(|(l, _)| l).collect();
+    let jobs: Vec<(usize, u64)> = (0..config.cases.len())
+        .flat_map(|c| config.seeds.iter().map(move |s| (c, *s)))
+        .collect();
+    let total = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    type Job = (usize, RunReference, Vec<Option<RunScores>>);
+    let results: Vec<Result<Job>> = jobs
+        .par_iter()
+        .map(|&(c, seed)| {
+            let mut estimators = load_estimators(config, path, checkpoint_override)?;
+            let sim = case_config(config, path, &config.cases[c], seed)?;
             let run = simulate_case(&sim)?;
-            references.push(reference(&run, config.settle_s)?);
-            for (e, (_, est)) in estimators.iter_mut().enumerate() {
-                if let Some((s, _)) =
+            let reference = reference(&run, config.settle_s)?;
+            let mut scores = Vec::with_capacity(estimators.len());
+            for (_, est) in estimators.iter_mut() {
+                scores.push(
                     run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?
-                {
-                    scores[e].push(s);
-                }
+                        .map(|(s, _)| s),
+                );
             }
-            done += 1;
-            progress(done, total);
-        }
-        cases.push(super::report::CaseResult {
-            name: case.name.clone(),
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
+                total,
+            );
+            Ok((c, reference, scores))
+        })
+        .collect();
+    let mut cases: Vec<super::report::CaseResult> = config
+        .cases
+        .iter()
+        .map(|c| super::report::CaseResult {
+            name: c.name.clone(),
             seeds: config.seeds.clone(),
-            scores,
-            references,
-        });
+            scores: vec![Vec::new(); labels.len()],
+            references: Vec::new(),
+        })
+        .collect();
+    for r in results {
+        let (c, reference, scores) = r?;
+        cases[c].references.push(reference);
+        for (e, s) in scores.into_iter().enumerate() {
+            if let Some(s) = s {
+                cases[c].scores[e].push(s);
+            }
+        }
     }
     Ok(super::report::EvalResult {
-        labels: estimators.into_iter().map(|(l, _)| l).collect(),
+        labels,
         notes,
         cases,
         machine: crate::bench::Machine::current(),

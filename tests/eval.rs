@@ -1,0 +1,111 @@
+//! Evaluation on short runs: tables, Eq. 35, the warp reference, bad configs.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roadsense-eval-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn eval_writes_table6_with_every_estimator_wheel_and_quantity() {
+    let dir = scratch("t6");
+    let root = env!("CARGO_MANIFEST_DIR");
+    std::fs::write(dir.join("sim.json"), format!(r#"{{"duration_s": 2.0, "speed_kmh": 60, "vehicle": "{root}/configs/vehicle/paper_sedan.json"}}"#)).unwrap();
+    std::fs::write(
+        dir.join("eval.json"),
+        format!(
+            r#"{{"scenario": "sim.json", "seeds": [1, 2, 3, 4, 5], "settle_s": 0.5,
+               "estimators": [
+                 {{"label": "paper", "kind": "dkf-ui", "config": "{root}/configs/dkfui/paper.json"}},
+                 {{"label": "tuned", "kind": "dkf-ui", "config": "{root}/configs/dkfui/tuned.json"}},
+                 {{"label": "lstm", "kind": "lstm", "checkpoint": "nowhere", "optional": true}}],
+               "cases": [{{"name": "nominal"}}, {{"name": "heavy", "sprung_mass_scale": 1.15}}, {{"name": "noisy", "noise": "case1"}}]}}"#
+        ),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_roadsense"))
+        .args([
+            "eval",
+            "--config",
+            dir.join("eval.json").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t6 = roadsense::io::Table::read_csv(&out.join("table6.csv"));
+    // Text columns (estimator, quantity, wheel) make it a mixed CSV: read it as text.
+    assert!(t6.is_err());
+    let text = std::fs::read_to_string(out.join("table6.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "estimator,quantity,wheel,mrmse,mrmse_std,rmse,peak,mrmse_band,mrmse_band_std,unit"
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(
+        rows.len(),
+        2 * 2 * 4,
+        "2 estimators × 2 quantities × 4 wheels (the missing LSTM is skipped)"
+    );
+    for r in &rows {
+        let (mrmse, rmse, peak): (f64, f64, f64) = (
+            r[3].parse().unwrap(),
+            r[5].parse().unwrap(),
+            r[6].parse().unwrap(),
+        );
+        assert!(mrmse > 0.0 && rmse > 0.0 && peak >= rmse, "{r:?}");
+    }
+    let md = std::fs::read_to_string(out.join("table6.md")).unwrap();
+    for needle in [
+        "Warp reference",
+        "skipped lstm",
+        "Relative error to nominal",
+        "heavy",
+        "913.19",
+        "Seeds: [1, 2, 3, 4, 5]",
+    ] {
+        assert!(md.contains(needle), "report lacks {needle}");
+    }
+    assert!(
+        std::fs::read_to_string(out.join("cases.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            == 1 + 3 * 16
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_eval_with_fewer_than_five_seeds_is_refused() {
+    let dir = scratch("seeds");
+    std::fs::write(dir.join("eval.json"), r#"{"scenario": "x.json", "seeds": [1, 2], "estimators": [{"label": "d", "kind": "dkf-ui"}]}"#).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_roadsense"))
+        .args([
+            "eval",
+            "--config",
+            dir.join("eval.json").to_str().unwrap(),
+            "--out",
+            dir.join("o").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("seeds") && err.contains("eval.json"), "{err}");
+    assert!(!dir.join("o").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn relative_error_is_eq_35() {
+    assert!((roadsense::eval::metrics::relative_error_percent(110.0, 100.0) - 10.0).abs() < 1e-12);
+    assert!((roadsense::eval::metrics::relative_error_percent(90.0, 100.0) + 10.0).abs() < 1e-12);
+}
