@@ -99,6 +99,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         None,
         || table.to_csv_bytes(),
     ));
+    timings.extend(lstm_timings(args.quick));
     let report = Report {
         roadsense_version: roadsense::VERSION,
         git_revision: roadsense::GIT_REVISION,
@@ -173,4 +174,90 @@ fn render(r: &Report) -> String {
     }
     s.push_str(END);
     s
+}
+
+/// LSTM figures with randomly initialised models of the paper's size (5 inputs, window 120,
+/// mini-batch 100) and 2 × 128, on burn's built-in LSTM and the Flex backend.
+fn lstm_timings(quick: bool) -> Vec<Timing> {
+    use burn::Tensor;
+    use burn::module::Module;
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::prelude::Device;
+    use burn::tensor::Distribution;
+    use roadsense::model::ModelConfig;
+    let (warmup, repeats) = if quick { (1, 2) } else { (2, 7) };
+    let mut out = Vec::new();
+    for hidden in [64usize, 128] {
+        let device = Device::flex().autodiff();
+        device.seed(1);
+        let config = ModelConfig {
+            inputs: 5,
+            layers: 2,
+            hidden,
+            dropout: 0.2,
+            outputs: 8,
+        };
+        let mut model = config.init(&device);
+        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+        let x = Tensor::<3>::random([100, 120, 5], Distribution::Normal(0.0, 1.0), &device);
+        let y = Tensor::<2>::random([100, 8], Distribution::Normal(0.0, 1.0), &device);
+        let mut t = bench::time(
+            &format!("LSTM 2×{hidden} training: one mini-batch of 100 windows of 120 (per window)"),
+            warmup,
+            repeats,
+            None,
+            || {
+                let diff = model.forward(x.clone()) - y.clone();
+                let loss = (diff.clone() * diff).mean();
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                model = optim.step(0.001, model.clone(), grads);
+            },
+        );
+        for v in [&mut t.median_s, &mut t.min_s, &mut t.max_s] {
+            *v /= 100.0;
+        }
+        t.name = format!("{} → {:.0} windows/s", t.name, 1.0 / t.median_s);
+        out.push(t);
+    }
+    let device = Device::flex();
+    let model = ModelConfig {
+        inputs: 5,
+        layers: 2,
+        hidden: 64,
+        dropout: 0.2,
+        outputs: 8,
+    }
+    .init(&device)
+    .valid();
+    let batch = Tensor::<3>::random([1000, 120, 5], Distribution::Normal(0.0, 1.0), &device);
+    let mut t = bench::time(
+        "LSTM 2×64 batched inference, b = 1000 windows (per window)",
+        1,
+        repeats.min(3),
+        None,
+        || model.forward(batch.clone()).into_data(),
+    );
+    for v in [&mut t.median_s, &mut t.min_s, &mut t.max_s] {
+        *v /= 1000.0;
+    }
+    t.name = format!("{} → {:.0} windows/s", t.name, 1.0 / t.median_s);
+    out.push(t);
+    let one = Tensor::<3>::random([1, 120, 5], Distribution::Normal(0.0, 1.0), &device);
+    out.push(bench::time(
+        "LSTM 2×64 one window, batch 1",
+        warmup,
+        repeats * 3,
+        Some(0.0015),
+        || model.forward(one.clone()).into_data(),
+    ));
+    let step = Tensor::<2>::random([1, 5], Distribution::Normal(0.0, 1.0), &device);
+    let (_, state) = model.step(step.clone(), None);
+    out.push(bench::time(
+        "LSTM 2×64 one streaming step (state carried)",
+        warmup * 10,
+        repeats * 30,
+        Some(20e-6),
+        || model.step(step.clone(), Some(state.clone())).0.into_data(),
+    ));
+    out
 }
