@@ -183,7 +183,7 @@ fn a_rerun_keeps_finished_runs_and_a_corrupted_file_is_refused() {
 fn a_log_with_other_names_and_units_imports_to_the_same_data() {
     let dir = scratch("import");
     // A run as simulate writes it, then renamed and converted: rates in rad/s, heights in mm.
-    let mut config: roadsense::sim::SimConfig =
+    let config: roadsense::sim::SimConfig =
         serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 1.0, "seed": 3}"#).unwrap();
     config.validate("t").unwrap();
     let road = roadsense::sim::road_for(&config, None).unwrap();

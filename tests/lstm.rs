@@ -155,7 +155,7 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
         &Quiet,
     )
     .unwrap();
-    let mut config: roadsense::sim::SimConfig =
+    let config: roadsense::sim::SimConfig =
         serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
     config.validate("t").unwrap();
     let road = roadsense::sim::road_for(&config, None).unwrap();
