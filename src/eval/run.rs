@@ -32,6 +32,10 @@ pub struct EstimatorSpec {
     /// Skip (with a note in the report) when the checkpoint does not exist; default false.
     #[serde(default)]
     pub optional: bool,
+    /// LSTM inference: `window` (the paper's, default) or `streaming` (state carried; ~30×
+    /// faster here, and within a few per cent of window mode on the shipped checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
 }
 
 /// One case of a study: changes to the nominal scenario (plant only; estimators keep
@@ -188,6 +192,15 @@ impl EvalConfig {
             ));
         }
         for e in &c.estimators {
+            if let Some(m) = &e.mode
+                && m != "window"
+                && m != "streaming"
+            {
+                return Err(Error::field(
+                    format!("{place}: field estimators"),
+                    format!("`{}`: mode must be window or streaming, got `{m}`", e.label),
+                ));
+            }
             if e.kind != "dkf-ui" && e.kind != "lstm" {
                 return Err(Error::field(
                     format!("{place}: field estimators"),
