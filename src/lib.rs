@@ -10,6 +10,7 @@ pub mod estimators;
 pub mod eval;
 pub mod io;
 pub mod model;
+pub mod report;
 pub mod road;
 pub mod sensors;
 pub mod sim;

@@ -46,6 +46,7 @@ fn evaluate_into(
             report::csv(&result, &all, true).as_bytes(),
         )?;
     }
+    report::plots(&result, out)?;
     write_atomic(
         &out.join("table6.md"),
         report::markdown(&result, title, command).as_bytes(),

@@ -42,6 +42,67 @@ pub struct EvalResult {
     pub machine: crate::bench::Machine,
     pub settle_s: f64,
     pub road_cutoff_hz: f64,
+    /// The first nominal run with its estimates, for the plots.
+    #[serde(skip)]
+    pub sample: Option<super::run::Sample>,
+}
+
+/// Write the plots of an evaluation into `dir`; returns the file names.
+pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<String>> {
+    use crate::report as plot;
+    let mut files = Vec::new();
+    if let Some(s) = &result.sample {
+        plot::road_and_psd(&s.road, &dir.join("road_psd.png"))?;
+        plot::estimates_vs_truth(&s.run, &s.estimates, true, &dir.join("estimates_force.png"))?;
+        plot::estimates_vs_truth(&s.run, &s.estimates, false, &dir.join("estimates_road.png"))?;
+        plot::rmse_k(&s.run, &s.estimates, &dir.join("rmse_k.png"))?;
+        files.extend(
+            [
+                "road_psd.png",
+                "estimates_force.png",
+                "estimates_road.png",
+                "rmse_k.png",
+            ]
+            .map(String::from),
+        );
+    }
+    if result.cases.len() > 1 {
+        let nominal = &result.cases[0];
+        let present: Vec<usize> = (0..result.labels.len())
+            .filter(|e| !nominal.scores[*e].is_empty())
+            .collect();
+        let names: Vec<String> = result.cases[1..].iter().map(|c| c.name.clone()).collect();
+        let labels: Vec<String> = present.iter().map(|e| result.labels[*e].clone()).collect();
+        let rel = |f: &dyn Fn(&RunScores) -> f64| -> Vec<Vec<f64>> {
+            result.cases[1..]
+                .iter()
+                .map(|c| {
+                    present
+                        .iter()
+                        .map(|&e| {
+                            super::metrics::relative_error_percent(
+                                stat(&c.scores[e], f).0,
+                                stat(&nominal.scores[e], f).0,
+                            )
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let panels = [
+            (
+                "LF normal force: relative error to nominal (Eq. 35)",
+                rel(&|r| r.force_mrmse[0]),
+            ),
+            (
+                "LF road (band-limited): relative error to nominal (Eq. 35)",
+                rel(&|r| r.road_mrmse_band[0]),
+            ),
+        ];
+        plot::relative_error_bars(&names, &labels, &panels, &dir.join("relative_error.png"))?;
+        files.push("relative_error.png".into());
+    }
+    Ok(files)
 }
 
 fn stat(runs: &[RunScores], f: impl Fn(&RunScores) -> f64) -> (f64, f64) {
@@ -169,6 +230,32 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
             s.push_str(&format!("- {label}: {:.3} ± {:.3} s\n", m, sd));
         }
         s.push('\n');
+    }
+    for (file, caption) in [
+        (
+            "road_psd.png",
+            "Road profile of the first nominal run and its PSD against the ISO 8608 classes (paper Fig. 4)",
+        ),
+        (
+            "estimates_force.png",
+            "Normal forces, truth and estimates, first nominal run (paper Fig. 8)",
+        ),
+        (
+            "estimates_road.png",
+            "Road heights, truth and estimates, first nominal run (paper Fig. 9)",
+        ),
+        (
+            "rmse_k.png",
+            "RMSE(k) of the normal forces, first nominal run",
+        ),
+        (
+            "relative_error.png",
+            "Relative error to nominal, LF wheel (paper Figs. 16, 19)",
+        ),
+    ] {
+        if result.sample.is_some() && (file != "relative_error.png" || result.cases.len() > 1) {
+            s.push_str(&format!("![{caption}]({file})\n\n*{caption}.*\n\n"));
+        }
     }
     if result.cases.len() > 1 {
         let nominal = &result.cases[0];

@@ -264,11 +264,12 @@ pub fn load_estimators(
                     if !crate::train::checkpoint::exists(&dir) && e.optional {
                         Loaded::Missing(format!("{}: no checkpoint at {}", e.label, dir.display()))
                     } else {
-                        Loaded::Lstm(Box::new(LstmRunner::load(
-                            &dir,
-                            Backend::Flex,
-                            LstmMode::Window,
-                        )?))
+                        let mode = if e.mode.as_deref() == Some("streaming") {
+                            LstmMode::Streaming
+                        } else {
+                            LstmMode::Window
+                        };
+                        Loaded::Lstm(Box::new(LstmRunner::load(&dir, Backend::Flex, mode)?))
                     }
                 }
             };
@@ -372,7 +373,7 @@ pub fn evaluate(
         .collect();
     let total = jobs.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    type Job = (usize, RunReference, Vec<Option<RunScores>>);
+    type Job = (usize, RunReference, Vec<Option<RunScores>>, Option<Sample>);
     let results: Vec<Result<Job>> = jobs
         .par_iter()
         .map(|&(c, seed)| {
@@ -381,17 +382,30 @@ pub fn evaluate(
             let run = simulate_case(&sim)?;
             let reference = reference(&run, config.settle_s)?;
             let mut scores = Vec::with_capacity(estimators.len());
-            for (_, est) in estimators.iter_mut() {
-                scores.push(
-                    run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?
-                        .map(|(s, _)| s),
-                );
+            let keep = c == 0 && seed == config.seeds[0];
+            let mut kept = Vec::new();
+            for (label, est) in estimators.iter_mut() {
+                let r =
+                    run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?;
+                if keep && let Some((_, e)) = &r {
+                    kept.push((label.clone(), e.clone()));
+                }
+                scores.push(r.map(|(s, _)| s));
             }
             progress(
                 done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
                 total,
             );
-            Ok((c, reference, scores))
+            let sample = if keep {
+                Some(Sample {
+                    road: sim::road_for(&sim, None)?,
+                    run,
+                    estimates: kept,
+                })
+            } else {
+                None
+            };
+            Ok((c, reference, scores, sample))
         })
         .collect();
     let mut cases: Vec<super::report::CaseResult> = config
@@ -404,8 +418,12 @@ pub fn evaluate(
             references: Vec::new(),
         })
         .collect();
+    let mut sample = None;
     for r in results {
-        let (c, reference, scores) = r?;
+        let (c, reference, scores, s) = r?;
+        if s.is_some() {
+            sample = s;
+        }
         cases[c].references.push(reference);
         for (e, s) in scores.into_iter().enumerate() {
             if let Some(s) = s {
@@ -420,5 +438,14 @@ pub fn evaluate(
         machine: crate::bench::Machine::current(),
         settle_s: config.settle_s,
         road_cutoff_hz: config.road_cutoff_hz,
+        sample,
     })
+}
+
+/// The first run of the nominal case with every estimator's estimates (for the plots).
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub road: crate::road::RoadProfile,
+    pub run: Table,
+    pub estimates: Vec<(String, crate::estimators::Estimates)>,
 }
