@@ -79,16 +79,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
         pb.finish_and_clear();
         let train_path = Path::new("configs/train/paper.json");
         let config = roadsense::train::TrainConfig::load(train_path)?;
-        struct Log;
-        impl roadsense::train::TrainObserver for Log {
-            fn epoch(&self, l: &roadsense::train::EpochLog) {
-                eprintln!(
-                    "epoch {} train {:.5} validation {:.5} ({:.0} s)",
-                    l.epoch, l.train_loss, l.validation_loss, l.seconds
-                );
-            }
-        }
-        roadsense::train::train(&config, train_path, true, None, &Log)?;
+        super::train::run_training(&config, train_path, true, None)?;
     }
     let studies = [
         (

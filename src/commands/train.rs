@@ -39,6 +39,22 @@ pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(b) = &args.backend {
         config.backend = Backend::parse(b).expect("clap checked the value");
     }
+    run_training(
+        &config,
+        &args.config,
+        args.resume,
+        args.init_from.as_deref(),
+    )
+}
+
+/// Train with an indicatif bar (epochs, ETA) and Ctrl-C handling; used by `train` and
+/// `reproduce --retrain`.
+pub fn run_training(
+    config: &TrainConfig,
+    config_path: &std::path::Path,
+    resume: bool,
+    init_from: Option<&std::path::Path>,
+) -> anyhow::Result<ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     let _ = ctrlc::set_handler(move || {
@@ -59,13 +75,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
         bar: bar.clone(),
         stop: stop.clone(),
     };
-    let logs = train::train(
-        &config,
-        &args.config,
-        args.resume,
-        args.init_from.as_deref(),
-        &observer,
-    )?;
+    let logs = train::train(config, config_path, resume, init_from, &observer)?;
     bar.finish_and_clear();
     if let Some(last) = logs.last() {
         eprintln!(
