@@ -296,6 +296,12 @@ pub fn train(
     let mut optim = config.optimizer();
     let mut state = TrainState::new();
     let mut normalization = ds.manifest.normalization.clone();
+    if !resume && checkpoint::exists(&dir) {
+        return Err(Error::Invalid(format!(
+            "{}: a checkpoint is already there; continue it with --resume, or train into another folder (nothing was changed)",
+            dir.display()
+        )));
+    }
     if resume && checkpoint::exists(&dir) {
         let ck = Checkpoint::read(&dir)?;
         ck.check_compatible(config, &ds)?;
