@@ -91,10 +91,10 @@ pub struct Scenario {
     pub randomize: Randomization,
 }
 
-fn default_window() -> usize {
+pub(crate) fn default_window() -> usize {
     120
 }
-fn default_one() -> usize {
+pub(crate) fn default_one() -> usize {
     1
 }
 fn default_fraction() -> f64 {

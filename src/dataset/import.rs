@@ -28,12 +28,6 @@ pub struct ColumnMap {
 fn one() -> f64 {
     1.0
 }
-fn default_window() -> usize {
-    120
-}
-fn default_one() -> usize {
-    1
-}
 
 /// A mapping file (`configs/import/*.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,13 +40,13 @@ pub struct ImportMapping {
     /// Every input of the set and the eight outputs, by roadsense name.
     pub columns: BTreeMap<String, ColumnMap>,
     /// Window length; default 120.
-    #[serde(default = "default_window")]
+    #[serde(default = "crate::dataset::config::default_window")]
     pub window: usize,
     /// Stride; default 1.
-    #[serde(default = "default_one")]
+    #[serde(default = "crate::dataset::config::default_one")]
     pub stride: usize,
     /// Decimation; default 1.
-    #[serde(default = "default_one")]
+    #[serde(default = "crate::dataset::config::default_one")]
     pub decimation: usize,
 }
 

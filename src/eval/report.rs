@@ -324,23 +324,20 @@ pub fn terminal(result: &EvalResult) -> String {
         s.push_str(&row);
         s.push('\n');
     }
-    let mut row = format!("{:<28}", "paper LSTM (raw)");
-    for p in PAPER_LSTM {
-        row.push_str(&format!(
-            " {:>22}",
-            format!("{:.0} N / {:.2} mm", p.0, p.1 * 1e3)
-        ));
+    for (label, paper) in [
+        ("paper LSTM (raw)", PAPER_LSTM),
+        ("paper DKF-UI (raw)", PAPER_DKF),
+    ] {
+        let mut row = format!("{label:<28}");
+        for p in paper {
+            row.push_str(&format!(
+                " {:>22}",
+                format!("{:.0} N / {:.2} mm", p.0, p.1 * 1e3)
+            ));
+        }
+        s.push_str(&row);
+        s.push('\n');
     }
-    s.push_str(&row);
-    s.push('\n');
-    let mut row = format!("{:<28}", "paper DKF-UI (raw)");
-    for p in PAPER_DKF {
-        row.push_str(&format!(
-            " {:>22}",
-            format!("{:.0} N / {:.2} mm", p.0, p.1 * 1e3)
-        ));
-    }
-    s.push_str(&row);
     let (wr, _) = mean_std(
         &case
             .references
