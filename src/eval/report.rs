@@ -346,7 +346,7 @@ pub fn terminal(result: &EvalResult) -> String {
             .collect::<Vec<_>>(),
     );
     s.push_str(&format!(
-        "\nwarp reference (floor for body-only force estimates): {wr:.0} N\n"
+        "warp reference (floor for body-only force estimates): {wr:.0} N\n"
     ));
     s
 }
