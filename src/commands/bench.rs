@@ -196,6 +196,7 @@ fn lstm_timings(quick: bool) -> Vec<Timing> {
             hidden,
             dropout: 0.2,
             outputs: 8,
+            kernel: Default::default(),
         };
         let mut model = config.init(&device);
         let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
@@ -226,6 +227,7 @@ fn lstm_timings(quick: bool) -> Vec<Timing> {
         hidden: 64,
         dropout: 0.2,
         outputs: 8,
+        kernel: Default::default(),
     }
     .init(&device)
     .valid();

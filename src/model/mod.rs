@@ -4,6 +4,8 @@
 //! samples → the outputs at its last sample) and **streaming** (one sample in, one estimate
 //! out, the LSTM state carried).
 
+pub mod fused;
+
 use burn::Tensor;
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig, Lstm, LstmConfig, LstmState};
@@ -38,6 +40,21 @@ pub struct ModelConfig {
     /// Outputs; 8.
     #[serde(default = "eight")]
     pub outputs: usize,
+    /// Which LSTM implementation runs the layers: `fused` (default, [`fused`]) or `burn`
+    /// (burn's built-in `Lstm`, the reference). Same weights either way.
+    #[serde(default)]
+    pub kernel: LstmKernel,
+}
+
+/// The LSTM implementation (a speed choice: both compute the same function of the same weights).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LstmKernel {
+    /// One fused backend operation per layer with a hand-written backward pass.
+    #[default]
+    Fused,
+    /// burn's built-in `Lstm` module, step by step.
+    Burn,
 }
 
 fn eight() -> usize {
@@ -79,6 +96,7 @@ impl ModelConfig {
             layers,
             dropout: DropoutConfig::new(self.dropout).init(),
             head: LinearConfig::new(self.hidden, self.outputs).init(device),
+            kernel: self.kernel,
         }
     }
 }
@@ -89,6 +107,9 @@ pub struct LstmEstimator {
     pub layers: Vec<Lstm>,
     pub dropout: Dropout,
     pub head: Linear,
+    /// The LSTM implementation (not a parameter; not saved in the weights).
+    #[module(skip)]
+    pub kernel: LstmKernel,
 }
 
 /// The carried state of streaming inference: one (cell, hidden) pair per layer.
@@ -97,13 +118,72 @@ pub struct StreamState {
     pub layers: Vec<LstmState<2>>,
 }
 
+/// One layer's weights packed as the fused kernel takes them: `w_ih` [in, 4H], `w_hh`
+/// [H, 4H] and the summed biases [4H], gates i, f, g, o (built from the module's own
+/// parameters, so gradients flow back to them).
+fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
+    let forget = layer
+        .forget_gate
+        .as_ref()
+        .expect("roadsense LSTMs have a forget gate");
+    let gates = [
+        &layer.input_gate,
+        forget,
+        &layer.cell_gate,
+        &layer.output_gate,
+    ];
+    let bias = |l: &Linear| l.bias.as_ref().expect("LSTM gates have biases").val();
+    let w_ih = Tensor::cat(
+        gates.iter().map(|g| g.input_transform.weight.val()).collect(),
+        1,
+    );
+    let w_hh = Tensor::cat(
+        gates.iter().map(|g| g.hidden_transform.weight.val()).collect(),
+        1,
+    );
+    let b = Tensor::cat(
+        gates
+            .iter()
+            .map(|g| bias(&g.input_transform) + bias(&g.hidden_transform))
+            .collect(),
+        0,
+    );
+    (w_ih, w_hh, b)
+}
+
 impl LstmEstimator {
+    /// One LSTM layer over `[batch, time, in]` with the configured implementation.
+    fn layer_forward(
+        &self,
+        layer: &Lstm,
+        x: Tensor<3>,
+        state: Option<LstmState<2>>,
+    ) -> (Tensor<3>, LstmState<2>) {
+        match self.kernel {
+            LstmKernel::Burn => layer.forward(x, state),
+            LstmKernel::Fused => {
+                let (w_ih, w_hh, bias) = packed_weights(layer);
+                let batch = x.dims()[0];
+                let hidden = w_hh.dims()[0];
+                let (c0, h0) = match state {
+                    Some(s) => (s.cell, s.hidden),
+                    None => {
+                        let zeros = Tensor::zeros([batch, hidden], &x.device());
+                        (zeros.clone(), zeros)
+                    }
+                };
+                let (out, h, c) = fused::fused_lstm(x, w_ih, w_hh, bias, h0, c0);
+                (out, LstmState::new(c, h))
+            }
+        }
+    }
+
     /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
         let [batch, time, _] = x.dims();
         let mut h = x;
         for (i, layer) in self.layers.iter().enumerate() {
-            let (out, _) = layer.forward(h, None);
+            let (out, _) = self.layer_forward(layer, h, None);
             h = if i + 1 < self.layers.len() {
                 self.dropout.forward(out)
             } else {
@@ -128,7 +208,7 @@ impl LstmEstimator {
         let mut incoming = state.map(|s| s.layers.into_iter());
         for (i, layer) in self.layers.iter().enumerate() {
             let init = incoming.as_mut().and_then(|it| it.next());
-            let (out, st) = layer.forward(h, init);
+            let (out, st) = self.layer_forward(layer, h, init);
             states.push(st);
             h = if i + 1 < self.layers.len() {
                 self.dropout.forward(out)

@@ -1,0 +1,473 @@
+//! The fused LSTM layer on plain `f32` slices: forward over a whole sequence and its
+//! hand-written backward pass (back-propagation through time over the stored gates).
+//!
+//! Layout: weights as burn stores them, `w_ih` [inputs, 4·hidden] and `w_hh`
+//! [hidden, 4·hidden] row-major, one summed `bias` [4·hidden], gates in the order
+//! i, f, g, o (PyTorch's `nn.LSTM` order). Sequences are batch-first `[batch, time, ·]`.
+//!
+//! The batch is split into one chunk per worker thread; each chunk runs its whole time
+//! loop on its own (no synchronisation per step) in time-major buffers, so one time step
+//! is a contiguous `[rows, ·]` block: the input projection of all steps is a single matrix
+//! product, then each step is one `[hidden → 4·hidden]` product plus one pass of gate
+//! arithmetic. Weight gradients are single products over all steps, summed over chunks in
+//! chunk order (so results are bitwise repeatable for a given thread count).
+
+use super::math;
+use rayon::prelude::*;
+
+/// Sizes of one fused LSTM call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub batch: usize,
+    pub time: usize,
+    pub input: usize,
+    pub hidden: usize,
+}
+
+impl Dims {
+    fn gates(&self) -> usize {
+        4 * self.hidden
+    }
+}
+
+/// Borrowed layer weights (layout in the module docs).
+#[derive(Debug, Clone, Copy)]
+pub struct Weights<'a> {
+    pub w_ih: &'a [f32],
+    pub w_hh: &'a [f32],
+    pub bias: &'a [f32],
+}
+
+/// What the forward pass keeps of one batch chunk for the backward pass (time-major).
+#[derive(Debug, Clone)]
+struct Chunk {
+    start: usize,
+    rows: usize,
+    /// Inputs `[time][rows][input]`.
+    x: Vec<f32>,
+    /// Hidden states `[time + 1][rows][hidden]`, the initial state first.
+    h: Vec<f32>,
+    /// Cell states `[time + 1][rows][hidden]`, the initial state first.
+    c: Vec<f32>,
+    /// tanh of the cell states `[time][rows][hidden]` (steps 1..=time).
+    tanh_c: Vec<f32>,
+    /// Gate activations (after the nonlinearity) `[time][rows][4·hidden]`.
+    gates: Vec<f32>,
+}
+
+/// The stored forward pass of one call.
+#[derive(Debug, Clone)]
+pub struct Cache {
+    dims: Dims,
+    chunks: Vec<Chunk>,
+}
+
+/// Outputs of the forward pass.
+#[derive(Debug, Clone)]
+pub struct Forward {
+    /// Hidden state at every step `[batch, time, hidden]`.
+    pub out: Vec<f32>,
+    /// Final cell state `[batch, hidden]`.
+    pub cell: Vec<f32>,
+}
+
+/// Gradients of one call.
+#[derive(Debug, Clone)]
+pub struct Gradients {
+    /// `[batch, time, input]`, when asked for.
+    pub x: Option<Vec<f32>>,
+    pub w_ih: Vec<f32>,
+    pub w_hh: Vec<f32>,
+    pub bias: Vec<f32>,
+    /// `[batch, hidden]`.
+    pub h0: Vec<f32>,
+    pub c0: Vec<f32>,
+}
+
+/// `c[m×n] = a[m×k] · b[k×n] + beta · c`, with row and column strides for `a` and `b`
+/// (so transposed operands cost nothing) and `c` row-major with row stride `n`.
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(k == 0 || (m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: a too short");
+    assert!(k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: b too short");
+    assert!(m * n <= c.len(), "gemm: c too short");
+    // SAFETY: the asserts above keep every index the product touches inside the slices;
+    // `c` is exclusively borrowed and does not alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// Rows per chunk: one chunk per worker thread, never empty.
+fn chunk_rows(batch: usize) -> usize {
+    let workers = rayon::current_num_threads().max(1);
+    batch.div_ceil(workers).max(1)
+}
+
+/// Forward pass over whole sequences. `x` is `[batch, time, input]`, `h0`/`c0` are
+/// `[batch, hidden]`. Returns the outputs and the cache for [`backward`].
+pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Forward, Cache) {
+    let Dims {
+        batch,
+        time,
+        input,
+        hidden,
+    } = dims;
+    assert_eq!(x.len(), batch * time * input, "fused lstm: input size");
+    assert_eq!(w.w_ih.len(), input * 4 * hidden, "fused lstm: w_ih size");
+    assert_eq!(w.w_hh.len(), hidden * 4 * hidden, "fused lstm: w_hh size");
+    assert_eq!(w.bias.len(), 4 * hidden, "fused lstm: bias size");
+    assert_eq!(h0.len(), batch * hidden, "fused lstm: h0 size");
+    assert_eq!(c0.len(), batch * hidden, "fused lstm: c0 size");
+    let per = chunk_rows(batch);
+    let mut out = vec![0.0f32; batch * time * hidden];
+    let mut cell = vec![0.0f32; batch * hidden];
+    let chunks: Vec<Chunk> = if batch == 0 {
+        Vec::new()
+    } else {
+        out.par_chunks_mut(per * time * hidden)
+            .zip(cell.par_chunks_mut(per * hidden))
+            .enumerate()
+            .map(|(k, (out, cell))| {
+                let start = k * per;
+                let rows = cell.len() / hidden.max(1);
+                let chunk = forward_chunk(dims, start, rows, x, w, h0, c0);
+                // Back to batch-first.
+                for t in 0..time {
+                    for r in 0..rows {
+                        let src = &chunk.h[((t + 1) * rows + r) * hidden..][..hidden];
+                        out[(r * time + t) * hidden..][..hidden].copy_from_slice(src);
+                    }
+                }
+                cell.copy_from_slice(&chunk.c[time * rows * hidden..]);
+                chunk
+            })
+            .collect()
+    };
+    (Forward { out, cell }, Cache { dims, chunks })
+}
+
+fn forward_chunk(
+    dims: Dims,
+    start: usize,
+    rows: usize,
+    x: &[f32],
+    w: Weights,
+    h0: &[f32],
+    c0: &[f32],
+) -> Chunk {
+    let Dims {
+        time,
+        input,
+        hidden,
+        ..
+    } = dims;
+    let g4 = dims.gates();
+    let mut xt = vec![0.0f32; time * rows * input];
+    for r in 0..rows {
+        for t in 0..time {
+            let src = &x[((start + r) * time + t) * input..][..input];
+            xt[(t * rows + r) * input..][..input].copy_from_slice(src);
+        }
+    }
+    let mut h = vec![0.0f32; (time + 1) * rows * hidden];
+    let mut c = vec![0.0f32; (time + 1) * rows * hidden];
+    h[..rows * hidden].copy_from_slice(&h0[start * hidden..(start + rows) * hidden]);
+    c[..rows * hidden].copy_from_slice(&c0[start * hidden..(start + rows) * hidden]);
+    // The input projection of every step at once.
+    let mut tanh_c = vec![0.0f32; time * rows * hidden];
+    let mut gates = vec![0.0f32; time * rows * g4];
+    gemm(
+        time * rows,
+        input,
+        g4,
+        &xt,
+        (input, 1),
+        w.w_ih,
+        (g4, 1),
+        0.0,
+        &mut gates,
+    );
+    let block = rows * hidden;
+    for t in 0..time {
+        let g = &mut gates[t * rows * g4..(t + 1) * rows * g4];
+        let (h_done, h_next) = h.split_at_mut((t + 1) * block);
+        let h_prev = &h_done[t * block..];
+        gemm(rows, hidden, g4, h_prev, (hidden, 1), w.w_hh, (g4, 1), 1.0, g);
+        let (c_done, c_next) = c.split_at_mut((t + 1) * block);
+        math::cell_forward(
+            g,
+            w.bias,
+            &c_done[t * block..],
+            &mut c_next[..block],
+            &mut tanh_c[t * block..(t + 1) * block],
+            &mut h_next[..block],
+        );
+    }
+    Chunk {
+        start,
+        rows,
+        x: xt,
+        h,
+        c,
+        tanh_c,
+        gates,
+    }
+}
+
+/// Backward pass. `grad_out` is the gradient of the loss with respect to the outputs
+/// `[batch, time, hidden]`, `grad_cell` (optional) with respect to the final cell state.
+/// `want_x` asks for the input gradient (not needed for the first layer).
+pub fn backward(
+    cache: &Cache,
+    w: Weights,
+    grad_out: &[f32],
+    grad_cell: Option<&[f32]>,
+    want_x: bool,
+) -> Gradients {
+    let dims = cache.dims;
+    let Dims {
+        batch,
+        time,
+        input,
+        hidden,
+    } = dims;
+    let g4 = dims.gates();
+    assert_eq!(grad_out.len(), batch * time * hidden, "fused lstm: grad size");
+    let parts: Vec<ChunkGrads> = cache
+        .chunks
+        .par_iter()
+        .map(|chunk| backward_chunk(dims, chunk, w, grad_out, grad_cell, want_x))
+        .collect();
+    let mut grads = Gradients {
+        x: want_x.then(|| vec![0.0f32; batch * time * input]),
+        w_ih: vec![0.0; input * g4],
+        w_hh: vec![0.0; hidden * g4],
+        bias: vec![0.0; g4],
+        h0: vec![0.0; batch * hidden],
+        c0: vec![0.0; batch * hidden],
+    };
+    for (chunk, part) in cache.chunks.iter().zip(parts) {
+        add(&mut grads.w_ih, &part.w_ih);
+        add(&mut grads.w_hh, &part.w_hh);
+        add(&mut grads.bias, &part.bias);
+        let span = chunk.start * hidden..(chunk.start + chunk.rows) * hidden;
+        grads.h0[span.clone()].copy_from_slice(&part.h0);
+        grads.c0[span].copy_from_slice(&part.c0);
+        if let (Some(gx), Some(px)) = (grads.x.as_mut(), part.x.as_ref()) {
+            for r in 0..chunk.rows {
+                for t in 0..time {
+                    gx[((chunk.start + r) * time + t) * input..][..input]
+                        .copy_from_slice(&px[(t * chunk.rows + r) * input..][..input]);
+                }
+            }
+        }
+    }
+    grads
+}
+
+fn add(acc: &mut [f32], part: &[f32]) {
+    for (a, p) in acc.iter_mut().zip(part) {
+        *a += p;
+    }
+}
+
+struct ChunkGrads {
+    x: Option<Vec<f32>>,
+    w_ih: Vec<f32>,
+    w_hh: Vec<f32>,
+    bias: Vec<f32>,
+    h0: Vec<f32>,
+    c0: Vec<f32>,
+}
+
+fn backward_chunk(
+    dims: Dims,
+    chunk: &Chunk,
+    w: Weights,
+    grad_out: &[f32],
+    grad_cell: Option<&[f32]>,
+    want_x: bool,
+) -> ChunkGrads {
+    let Dims {
+        time,
+        input,
+        hidden,
+        ..
+    } = dims;
+    let g4 = dims.gates();
+    let rows = chunk.rows;
+    let start = chunk.start;
+    let block = rows * hidden;
+    let mut da = vec![0.0f32; time * rows * g4];
+    let mut dh = vec![0.0f32; block];
+    let mut dc = match grad_cell {
+        Some(gc) => gc[start * hidden..(start + rows) * hidden].to_vec(),
+        None => vec![0.0f32; block],
+    };
+    for t in (0..time).rev() {
+        for r in 0..rows {
+            let src = &grad_out[((start + r) * time + t) * hidden..][..hidden];
+            for (d, s) in dh[r * hidden..(r + 1) * hidden].iter_mut().zip(src) {
+                *d += s;
+            }
+        }
+        let dat = &mut da[t * rows * g4..(t + 1) * rows * g4];
+        math::cell_backward(
+            hidden,
+            &chunk.gates[t * rows * g4..(t + 1) * rows * g4],
+            &chunk.c[t * block..(t + 1) * block],
+            &chunk.tanh_c[t * block..(t + 1) * block],
+            &dh,
+            &mut dc,
+            dat,
+        );
+        // dh_{t-1} = dA_t · W_hhᵀ
+        gemm(rows, g4, hidden, dat, (g4, 1), w.w_hh, (1, g4), 0.0, &mut dh);
+    }
+    let steps = time * rows;
+    let mut w_hh = vec![0.0f32; hidden * g4];
+    gemm(hidden, steps, g4, &chunk.h, (1, hidden), &da, (g4, 1), 0.0, &mut w_hh);
+    let mut w_ih = vec![0.0f32; input * g4];
+    gemm(input, steps, g4, &chunk.x, (1, input), &da, (g4, 1), 0.0, &mut w_ih);
+    let mut bias = vec![0.0f32; g4];
+    for row in da.chunks_exact(g4) {
+        add(&mut bias, row);
+    }
+    let x = want_x.then(|| {
+        let mut dx = vec![0.0f32; steps * input];
+        gemm(steps, g4, input, &da, (g4, 1), w.w_ih, (1, g4), 0.0, &mut dx);
+        dx
+    });
+    ChunkGrads {
+        x,
+        w_ih,
+        w_hh,
+        bias,
+        h0: dh,
+        c0: dc,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random(rng: &mut ChaCha8Rng, n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-scale..scale)).collect()
+    }
+
+    /// A scalar loss L = Σ a·out + Σ b·c_T with fixed random a, b, in f64 from the f32 kernel.
+    fn loss(
+        dims: Dims,
+        x: &[f32],
+        w: Weights,
+        h0: &[f32],
+        c0: &[f32],
+        a: &[f32],
+        b: &[f32],
+    ) -> f64 {
+        let (f, _) = forward(dims, x, w, h0, c0);
+        let s1: f64 = f.out.iter().zip(a).map(|(o, a)| (*o as f64) * (*a as f64)).sum();
+        let s2: f64 = f.cell.iter().zip(b).map(|(o, b)| (*o as f64) * (*b as f64)).sum();
+        s1 + s2
+    }
+
+    /// Central finite differences (an independent check of the hand-written backward pass).
+    #[test]
+    fn gradients_match_finite_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let dims = Dims {
+            batch: 3,
+            time: 5,
+            input: 2,
+            hidden: 3,
+        };
+        let g4 = 4 * dims.hidden;
+        let x = random(&mut rng, dims.batch * dims.time * dims.input, 1.0);
+        let w_ih = random(&mut rng, dims.input * g4, 0.6);
+        let w_hh = random(&mut rng, dims.hidden * g4, 0.6);
+        let bias = random(&mut rng, g4, 0.3);
+        let h0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let c0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let a = random(&mut rng, dims.batch * dims.time * dims.hidden, 1.0);
+        let b = random(&mut rng, dims.batch * dims.hidden, 1.0);
+        let w = Weights {
+            w_ih: &w_ih,
+            w_hh: &w_hh,
+            bias: &bias,
+        };
+        let (_, cache) = forward(dims, &x, w, &h0, &c0);
+        let g = backward(&cache, w, &a, Some(&b), true);
+        let eps = 1e-2f32;
+        let check = |name: &str, analytic: &[f32], perturb: &dyn Fn(usize, f32) -> f64| {
+            for (k, &an) in analytic.iter().enumerate() {
+                let num = (perturb(k, eps) - perturb(k, -eps)) / (2.0 * eps as f64);
+                let err = (num - an as f64).abs();
+                assert!(
+                    err < 2e-3 * (1.0 + num.abs()),
+                    "{name}[{k}]: analytic {an}, numeric {num}"
+                );
+            }
+        };
+        let bump = |v: &[f32], k: usize, e: f32| {
+            let mut v = v.to_vec();
+            v[k] += e;
+            v
+        };
+        check("x", g.x.as_ref().unwrap(), &|k, e| {
+            loss(dims, &bump(&x, k, e), w, &h0, &c0, &a, &b)
+        });
+        check("w_ih", &g.w_ih, &|k, e| {
+            let wi = bump(&w_ih, k, e);
+            let w = Weights { w_ih: &wi, ..w };
+            loss(dims, &x, w, &h0, &c0, &a, &b)
+        });
+        check("w_hh", &g.w_hh, &|k, e| {
+            let wh = bump(&w_hh, k, e);
+            let w = Weights { w_hh: &wh, ..w };
+            loss(dims, &x, w, &h0, &c0, &a, &b)
+        });
+        check("bias", &g.bias, &|k, e| {
+            let bb = bump(&bias, k, e);
+            let w = Weights { bias: &bb, ..w };
+            loss(dims, &x, w, &h0, &c0, &a, &b)
+        });
+        check("h0", &g.h0, &|k, e| {
+            loss(dims, &x, w, &bump(&h0, k, e), &c0, &a, &b)
+        });
+        check("c0", &g.c0, &|k, e| {
+            loss(dims, &x, w, &h0, &bump(&c0, k, e), &a, &b)
+        });
+    }
+}

@@ -1,0 +1,184 @@
+//! The LSTM's element-wise arithmetic over contiguous rows, written so the compiler
+//! vectorises it: `exp` by Cephes' `expf` (range reduction by ln 2, degree-6 polynomial,
+//! relative error ≈ 1e-7) instead of libm calls, which cost 40 % of a training step when
+//! profiled. Each function runs on AVX2 + FMA when the CPU has them (checked at run
+//! time) and on baseline x86-64 / other targets otherwise; no fused multiply-adds are
+//! written, so both paths give the same bits.
+
+/// `e^x` for f32, Cephes `expf` (Moshier), clamped to the normal range.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // 1.5 · 2^23: adding it rounds to the nearest integer, which then sits in the low
+    // mantissa bits (no float → int conversion, so the loop vectorises).
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.max(-87.0).min(88.0);
+    let z = x * LOG2E + ROUND;
+    let n = z - ROUND;
+    // ln 2 in two parts (Cephes C1, C2), so r is exact enough.
+    let r = x - n * 0.693_359_4 - n * (-2.121_944_4e-4);
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1;
+    let p = p * r * r + r + 1.0;
+    // 2^n: (n + 127) in the exponent field; the shift drops ROUND's own bits.
+    let two_n = f32::from_bits(z.to_bits().wrapping_add(127) << 23);
+    p * two_n
+}
+
+/// Logistic sigmoid.
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// Hyperbolic tangent from `e^(−2|x|)` (absolute error ≈ 1e-7).
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    let e = exp(-2.0 * x.abs());
+    ((1.0 - e) / (1.0 + e)).copysign(x)
+}
+
+/// Runs `$body` (a call of an `#[inline(always)]` function) compiled for AVX2 + FMA when
+/// the CPU has them, else for the baseline target.
+macro_rules! multiversion {
+    (fn $name:ident($($arg:ident: $ty:ty),*) => $generic:ident) => {
+        pub fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports the features the function was compiled for.
+                    unsafe { avx2($($arg),*) };
+                    return;
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
+/// One time step of gate arithmetic for `rows` rows. `gates` holds the pre-activations
+/// `[rows][i f g o]` (without bias) and is overwritten by the activations; `c_prev` is the
+/// previous cell state, `c`, `tanh_c`, `h` receive the new cell state, its tanh and the
+/// hidden state (all `[rows][hidden]`).
+#[inline(always)]
+fn cell_forward_generic(
+    gates: &mut [f32],
+    bias: &[f32],
+    c_prev: &[f32],
+    c: &mut [f32],
+    tanh_c: &mut [f32],
+    h: &mut [f32],
+) {
+    let hidden = bias.len() / 4;
+    let rows = c_prev.len() / hidden;
+    assert!(gates.len() == rows * 4 * hidden && c.len() == rows * hidden);
+    assert!(tanh_c.len() == rows * hidden && h.len() == rows * hidden);
+    let (bi, rest) = bias.split_at(hidden);
+    let (bf, rest) = rest.split_at(hidden);
+    let (bg, bo) = rest.split_at(hidden);
+    for r in 0..rows {
+        let g = &mut gates[r * 4 * hidden..(r + 1) * 4 * hidden];
+        let (gi, rest) = g.split_at_mut(hidden);
+        let (gf, rest) = rest.split_at_mut(hidden);
+        let (gg, go) = rest.split_at_mut(hidden);
+        let span = r * hidden..(r + 1) * hidden;
+        let cp = &c_prev[span.clone()];
+        let cn = &mut c[span.clone()];
+        let tn = &mut tanh_c[span.clone()];
+        let hn = &mut h[span];
+        for j in 0..hidden {
+            let i = sigmoid(gi[j] + bi[j]);
+            let f = sigmoid(gf[j] + bf[j]);
+            let gc = tanh(gg[j] + bg[j]);
+            let o = sigmoid(go[j] + bo[j]);
+            let cc = f * cp[j] + i * gc;
+            let tc = tanh(cc);
+            cn[j] = cc;
+            tn[j] = tc;
+            hn[j] = o * tc;
+            gi[j] = i;
+            gf[j] = f;
+            gg[j] = gc;
+            go[j] = o;
+        }
+    }
+}
+
+multiversion!(fn cell_forward(gates: &mut [f32], bias: &[f32], c_prev: &[f32], c: &mut [f32], tanh_c: &mut [f32], h: &mut [f32]) => cell_forward_generic);
+
+/// One time step of the backward gate arithmetic for `rows` rows of `hidden` units:
+/// from the gate activations `gates`, the previous cell state `c_prev`, `tanh_c` of this
+/// step and the gradient `dh` of the hidden state, the gradients `da` of the
+/// pre-activations; `dc` holds the gradient of this step's cell state and is updated in
+/// place to that of the previous one.
+#[inline(always)]
+fn cell_backward_generic(
+    hidden: usize,
+    gates: &[f32],
+    c_prev: &[f32],
+    tanh_c: &[f32],
+    dh: &[f32],
+    dc: &mut [f32],
+    da: &mut [f32],
+) {
+    let rows = c_prev.len() / hidden.max(1);
+    assert!(gates.len() == rows * 4 * hidden && da.len() == rows * 4 * hidden);
+    assert!(tanh_c.len() == rows * hidden && dh.len() == rows * hidden);
+    assert!(dc.len() == rows * hidden);
+    for r in 0..rows {
+        let g = &gates[r * 4 * hidden..(r + 1) * 4 * hidden];
+        let (gi, rest) = g.split_at(hidden);
+        let (gf, rest) = rest.split_at(hidden);
+        let (gg, go) = rest.split_at(hidden);
+        let d = &mut da[r * 4 * hidden..(r + 1) * 4 * hidden];
+        let (dai, rest) = d.split_at_mut(hidden);
+        let (daf, rest) = rest.split_at_mut(hidden);
+        let (dag, dao) = rest.split_at_mut(hidden);
+        let span = r * hidden..(r + 1) * hidden;
+        let cp = &c_prev[span.clone()];
+        let tc = &tanh_c[span.clone()];
+        let dhr = &dh[span.clone()];
+        let dcr = &mut dc[span];
+        for j in 0..hidden {
+            let (i, f, gc, o) = (gi[j], gf[j], gg[j], go[j]);
+            let t = tc[j];
+            let d_c = dcr[j] + dhr[j] * o * (1.0 - t * t);
+            dai[j] = d_c * gc * i * (1.0 - i);
+            daf[j] = d_c * cp[j] * f * (1.0 - f);
+            dag[j] = d_c * i * (1.0 - gc * gc);
+            dao[j] = dhr[j] * t * o * (1.0 - o);
+            dcr[j] = d_c * f;
+        }
+    }
+}
+
+multiversion!(fn cell_backward(hidden: usize, gates: &[f32], c_prev: &[f32], tanh_c: &[f32], dh: &[f32], dc: &mut [f32], da: &mut [f32]) => cell_backward_generic);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Against the standard library (libm) over the range the LSTM meets.
+    #[test]
+    fn exp_sigmoid_tanh_match_libm() {
+        for k in -20_000..=20_000 {
+            let x = k as f32 * 1e-3;
+            let e = exp(x);
+            assert!((e - x.exp()).abs() <= 3e-7 * x.exp(), "exp({x})");
+            assert!((sigmoid(x) - 1.0 / (1.0 + (-x).exp())).abs() < 2e-7, "sigmoid({x})");
+            assert!((tanh(x) - x.tanh()).abs() < 3e-7, "tanh({x})");
+        }
+        assert!(exp(-200.0) >= 0.0 && exp(-200.0) < 1e-37);
+        assert!(exp(200.0).is_finite());
+        assert_eq!(tanh(1e4), 1.0);
+        assert!((0.0..1e-37).contains(&sigmoid(-1e4)));
+    }
+}

@@ -1,0 +1,123 @@
+//! The fused LSTM against burn's built-in `Lstm` (the reference): same weights, same
+//! outputs, same gradients, on random inputs of several shapes, on Flex and ndarray.
+//! (The hand-written backward pass is also checked against finite differences in
+//! `src/model/fused/kernel.rs`.)
+
+use burn::Tensor;
+use burn::prelude::Device;
+use burn::tensor::Distribution;
+use roadsense::model::{LstmEstimator, LstmKernel, ModelConfig, StreamState};
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap()
+}
+
+fn assert_close(name: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len(), "{name}: lengths");
+    let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * scale,
+            "{name}[{k}]: fused {x}, burn {y} (scale {scale})"
+        );
+    }
+}
+
+/// Every parameter gradient of the estimator, in a fixed order.
+fn param_grads(model: &LstmEstimator, grads: &burn::tensor::Gradients) -> Vec<Vec<f32>> {
+    let mut out = Vec::new();
+    for layer in &model.layers {
+        for gate in [
+            &layer.input_gate,
+            layer.forget_gate.as_ref().unwrap(),
+            &layer.cell_gate,
+            &layer.output_gate,
+        ] {
+            for lin in [&gate.input_transform, &gate.hidden_transform] {
+                out.push(values(lin.weight.val().grad(grads).unwrap()));
+                out.push(values(lin.bias.as_ref().unwrap().val().grad(grads).unwrap()));
+            }
+        }
+    }
+    out.push(values(model.head.weight.val().grad(grads).unwrap()));
+    out
+}
+
+fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usize, layers: usize) {
+    device.seed(7);
+    let config = ModelConfig {
+        inputs,
+        layers,
+        hidden,
+        dropout: 0.0,
+        outputs: 8,
+        kernel: LstmKernel::Burn,
+    };
+    let reference = config.init(&device);
+    let mut fused = reference.clone();
+    fused.kernel = LstmKernel::Fused;
+    let x = Tensor::<3>::random([batch, time, inputs], Distribution::Normal(0.0, 1.0), &device);
+    let h0 = Tensor::<2>::random([batch, hidden], Distribution::Normal(0.0, 0.5), &device);
+    let c0 = Tensor::<2>::random([batch, hidden], Distribution::Normal(0.0, 0.5), &device);
+    let weights = Tensor::<3>::random([batch, time, 8], Distribution::Normal(0.0, 1.0), &device);
+    let state = StreamState {
+        layers: (0..layers)
+            .map(|_| burn::nn::LstmState::new(c0.clone(), h0.clone()))
+            .collect(),
+    };
+    let mut results = Vec::new();
+    for model in [&fused, &reference] {
+        let xg = x.clone().require_grad();
+        let (y, st) = model.forward_sequence(xg.clone(), Some(state.clone()));
+        let last = st.layers.last().unwrap();
+        // A loss that depends on every output step and on the final states.
+        let loss = (y.clone() * weights.clone()).sum()
+            + last.cell.clone().sum() * 0.3
+            + last.hidden.clone().sum() * 0.7;
+        let grads = loss.backward();
+        let mut grads_all = param_grads(model, &grads);
+        grads_all.push(values(xg.grad(&grads).unwrap()));
+        results.push((values(y), values(last.cell.clone()), grads_all));
+    }
+    let shape = format!("b{batch} t{time} i{inputs} h{hidden} l{layers}");
+    let (f, r) = (&results[0], &results[1]);
+    assert_close(&format!("{shape} outputs"), &f.0, &r.0, 1e-5);
+    assert_close(&format!("{shape} final cell"), &f.1, &r.1, 1e-5);
+    for (k, (gf, gr)) in f.2.iter().zip(&r.2).enumerate() {
+        assert_close(&format!("{shape} gradient #{k}"), gf, gr, 1e-4);
+    }
+}
+
+#[test]
+fn fused_matches_burn_lstm_on_flex() {
+    compare(Device::flex().autodiff(), 3, 7, 5, 4, 1);
+    compare(Device::flex().autodiff(), 5, 12, 5, 16, 2);
+    compare(Device::flex().autodiff(), 1, 30, 9, 8, 3);
+}
+
+#[test]
+#[allow(deprecated)] // ndarray stays a selectable backend
+fn fused_matches_burn_lstm_on_ndarray() {
+    compare(Device::ndarray().autodiff(), 4, 9, 5, 6, 2);
+}
+
+#[test]
+fn window_mode_matches_without_autodiff() {
+    let device = Device::flex();
+    device.seed(3);
+    let config = ModelConfig {
+        inputs: 5,
+        layers: 2,
+        hidden: 12,
+        dropout: 0.2,
+        outputs: 8,
+        kernel: LstmKernel::Burn,
+    };
+    let reference = config.init(&device);
+    let mut fused = reference.clone();
+    fused.kernel = LstmKernel::Fused;
+    let x = Tensor::<3>::random([6, 20, 5], Distribution::Normal(0.0, 1.0), &device);
+    let a = values(fused.forward(x.clone()));
+    let b = values(reference.forward(x));
+    assert_close("window outputs", &a, &b, 1e-5);
+}
