@@ -94,20 +94,27 @@ fn cell_forward_generic(
         let cn = &mut c[span.clone()];
         let tn = &mut tanh_c[span.clone()];
         let hn = &mut h[span];
-        for j in 0..hidden {
-            let i = sigmoid(gi[j] + bi[j]);
-            let f = sigmoid(gf[j] + bf[j]);
-            let gc = tanh(gg[j] + bg[j]);
-            let o = sigmoid(go[j] + bo[j]);
-            let cc = f * cp[j] + i * gc;
-            let tc = tanh(cc);
-            cn[j] = cc;
-            tn[j] = tc;
-            hn[j] = o * tc;
-            gi[j] = i;
-            gf[j] = f;
-            gg[j] = gc;
-            go[j] = o;
+        // Activations in place, one simple loop per gate (these vectorise).
+        for (v, b) in gi.iter_mut().zip(bi) {
+            *v = sigmoid(*v + b);
+        }
+        for (v, b) in gf.iter_mut().zip(bf) {
+            *v = sigmoid(*v + b);
+        }
+        for (v, b) in gg.iter_mut().zip(bg) {
+            *v = tanh(*v + b);
+        }
+        for (v, b) in go.iter_mut().zip(bo) {
+            *v = sigmoid(*v + b);
+        }
+        for (((cn, cp), (i, f)), g) in cn.iter_mut().zip(cp).zip(gi.iter().zip(gf.iter())).zip(gg.iter()) {
+            *cn = f * cp + i * g;
+        }
+        for (t, c) in tn.iter_mut().zip(cn.iter()) {
+            *t = tanh(*c);
+        }
+        for ((h, t), o) in hn.iter_mut().zip(tn.iter()).zip(go.iter()) {
+            *h = o * t;
         }
     }
 }
@@ -147,7 +154,11 @@ fn cell_backward_generic(
         let tc = &tanh_c[span.clone()];
         let dhr = &dh[span.clone()];
         let dcr = &mut dc[span];
-        for j in 0..hidden {
+        let n = hidden;
+        let (gi, gf, gg, go) = (&gi[..n], &gf[..n], &gg[..n], &go[..n]);
+        let (dai, daf, dag, dao) = (&mut dai[..n], &mut daf[..n], &mut dag[..n], &mut dao[..n]);
+        let (cp, tc, dhr, dcr) = (&cp[..n], &tc[..n], &dhr[..n], &mut dcr[..n]);
+        for j in 0..n {
             let (i, f, gc, o) = (gi[j], gf[j], gg[j], go[j]);
             let t = tc[j];
             let d_c = dcr[j] + dhr[j] * o * (1.0 - t * t);
