@@ -19,6 +19,28 @@ pub struct Timing {
     pub repeats: usize,
     /// A target from the issues, s, if there is one.
     pub target_s: Option<f64>,
+    /// Identifier shared with `scripts/bench_pytorch.py` for the side-by-side figures.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub key: Option<String>,
+    /// The same figure measured by the reference implementation (PyTorch), s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_s: Option<f64>,
+}
+
+impl Timing {
+    /// Divide the times by `n` (a figure per item of a batch).
+    pub fn per(mut self, n: f64) -> Timing {
+        for v in [&mut self.median_s, &mut self.min_s, &mut self.max_s] {
+            *v /= n;
+        }
+        self
+    }
+
+    /// Tag with the key the reference implementation reports the same figure under.
+    pub fn keyed(mut self, key: &str) -> Timing {
+        self.key = Some(key.into());
+        self
+    }
 }
 
 /// Run `f` `warmup` times untimed, then `repeats` times timed.
@@ -47,6 +69,8 @@ pub fn time<T>(
         max_s: samples[samples.len() - 1],
         repeats: samples.len(),
         target_s,
+        key: None,
+        reference_s: None,
     }
 }
 

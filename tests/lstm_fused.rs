@@ -121,3 +121,34 @@ fn window_mode_matches_without_autodiff() {
     let b = values(reference.forward(x));
     assert_close("window outputs", &a, &b, 1e-5);
 }
+
+/// The allocation-free streaming step against the estimator's own (tensor) streaming step.
+#[test]
+fn allocation_free_streaming_matches_tensor_step() {
+    use roadsense::model::stream::StreamingLstm;
+    let device = Device::flex();
+    device.seed(5);
+    let config = ModelConfig {
+        inputs: 5,
+        layers: 2,
+        hidden: 10,
+        dropout: 0.2,
+        outputs: 8,
+        kernel: LstmKernel::Burn,
+    };
+    let model = config.init(&device);
+    let mut stream = StreamingLstm::new(&model);
+    let xs = values(Tensor::<2>::random([50, 5], Distribution::Normal(0.0, 1.0), &device));
+    let mut state: Option<StreamState> = None;
+    let mut y = vec![0.0f32; 8];
+    for x in xs.chunks(5) {
+        let (yt, st) = model.step(Tensor::<2>::from_data(burn::tensor::TensorData::new(x.to_vec(), [1, 5]), &device), state);
+        state = Some(st);
+        stream.step(x, &mut y);
+        assert_close("streaming step", &y, &values(yt), 1e-5);
+    }
+    stream.reset();
+    stream.step(&xs[..5], &mut y);
+    let (y0, _) = model.step(Tensor::<2>::from_data(burn::tensor::TensorData::new(xs[..5].to_vec(), [1, 5]), &device), None);
+    assert_close("after reset", &y, &values(y0), 1e-5);
+}

@@ -20,92 +20,124 @@ struct Report {
     date: String,
     machine: Machine,
     command: String,
+    /// The PyTorch figures' file, when given.
+    reference: Option<String>,
     timings: Vec<Timing>,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let (warmup, repeats) = if args.quick { (1, 3) } else { (5, 51) };
+    let wanted = |group: &str| args.only.as_deref().is_none_or(|o| group.contains(o));
+    let reference = match &args.pytorch {
+        Some(path) => Some(read_reference(path)?),
+        None => None,
+    };
     let mut timings = Vec::new();
-    let road_config = RoadConfig::stationary(RoadClass::C);
-    timings.push(bench::time(
-        "road: 1 km of class C at 5 cm, two tracks",
-        warmup,
-        repeats,
-        Some(0.010),
-        || road_config.synthesize(1000.0, 7).expect("valid road"),
-    ));
+    if wanted("road") {
+        let road_config = RoadConfig::stationary(RoadClass::C);
+        timings.push(bench::time(
+            "road: 1 km of class C at 5 cm, two tracks",
+            warmup,
+            repeats,
+            Some(0.010),
+            || road_config.synthesize(1000.0, 7).expect("valid road"),
+        ));
+    }
     let mut config: SimConfig =
         serde_json::from_str("{\"speed_kmh\": 60, \"seed\": 1, \"plant\": \"linear\"}")?;
     config.validate("built-in c60 scenario")?;
     let road = sim::road_for(&config, None)?;
-    timings.push(bench::time(
-        "linear plant: 9 s at 1 kHz (RK4), sensors included",
-        warmup,
-        repeats,
-        Some(0.009),
-        || sim::simulate(&config, &road).expect("valid run"),
-    ));
-    config.plant = sim::PlantKind::Nonlinear;
-    timings.push(bench::time(
-        "nonlinear plant (MF 5.2): 9 s at 1 kHz (RK4), sensors included",
-        warmup,
-        repeats.min(21),
-        Some(0.050),
-        || sim::simulate(&config, &road).expect("valid run"),
-    ));
-    let tire = sim::tire_of(config.vehicle_params()?)?;
-    timings.push(bench::time(
-        "MF 5.2: 1000 combined-slip evaluations (Fx, Fy, Mz)",
-        warmup,
-        repeats,
-        Some(0.001),
-        || {
-            let mut sum = 0.0;
-            for i in 0..1000 {
-                let s = i as f64 * 1e-4;
-                let f = tire.forces(std::hint::black_box(4000.0 + s), s, 0.5 * s, 0.0);
-                sum += f.fx_n + f.fy_n + f.mz_nm;
-            }
-            sum
-        },
-    ));
-    let table = sim::simulate(&config, &road)?;
-    for (label, file) in [
-        ("paper (Table 4)", "configs/dkfui/paper.json"),
-        ("tuned", "configs/dkfui/tuned.json"),
-    ] {
-        let (dkf_config, vehicle) =
-            roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
-        let mut filter = roadsense::estimators::dkf_ui::DkfUi {
-            config: dkf_config,
-            vehicle,
-            noise: config.noise,
-        };
+    if wanted("plant") {
         timings.push(bench::time(
-            &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
+            "linear plant: 9 s at 1 kHz (RK4), sensors included",
+            warmup,
+            repeats,
+            Some(0.009),
+            || sim::simulate(&config, &road).expect("valid run"),
+        ));
+    }
+    config.plant = sim::PlantKind::Nonlinear;
+    if wanted("plant") {
+        timings.push(bench::time(
+            "nonlinear plant (MF 5.2): 9 s at 1 kHz (RK4), sensors included",
             warmup,
             repeats.min(21),
-            Some(0.020),
+            Some(0.050),
+            || sim::simulate(&config, &road).expect("valid run"),
+        ));
+    }
+    if wanted("tire") {
+        let tire = sim::tire_of(config.vehicle_params()?)?;
+        timings.push(bench::time(
+            "MF 5.2: 1000 combined-slip evaluations (Fx, Fy, Mz)",
+            warmup,
+            repeats,
+            Some(0.001),
             || {
-                use roadsense::estimators::Estimator;
-                filter.estimate(&table, "bench run").expect("valid run")
+                let mut sum = 0.0;
+                for i in 0..1000 {
+                    let s = i as f64 * 1e-4;
+                    let f = tire.forces(std::hint::black_box(4000.0 + s), s, 0.5 * s, 0.0);
+                    sum += f.fx_n + f.fy_n + f.mz_nm;
+                }
+                sum
             },
         ));
     }
-    timings.push(bench::time(
-        "run CSV: format the 9 s run (9001 rows, all columns)",
-        warmup,
-        repeats.min(11),
-        None,
-        || table.to_csv_bytes(),
-    ));
-    timings.extend(lstm_timings(args.quick));
+    let table = sim::simulate(&config, &road)?;
+    if wanted("dkf-ui") {
+        for (label, file) in [
+            ("paper (Table 4)", "configs/dkfui/paper.json"),
+            ("tuned", "configs/dkfui/tuned.json"),
+        ] {
+            let (dkf_config, vehicle) =
+                roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
+            let mut filter = roadsense::estimators::dkf_ui::DkfUi {
+                config: dkf_config,
+                vehicle,
+                noise: config.noise,
+            };
+            timings.push(bench::time(
+                &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
+                warmup,
+                repeats.min(21),
+                Some(0.020),
+                || {
+                    use roadsense::estimators::Estimator;
+                    filter.estimate(&table, "bench run").expect("valid run")
+                },
+            ));
+        }
+    }
+    if wanted("csv") {
+        timings.push(bench::time(
+            "run CSV: format the 9 s run (9001 rows, all columns)",
+            warmup,
+            repeats.min(11),
+            None,
+            || table.to_csv_bytes(),
+        ));
+    }
+    if wanted("lstm") {
+        timings.extend(lstm::timings(args.quick, &table)?);
+    }
+    if wanted("dataset") {
+        timings.push(dataset_timing(args.quick)?);
+    }
+    if let Some(reference) = &reference {
+        for t in &mut timings {
+            if let Some(key) = &t.key {
+                t.reference_s = reference.get(key).copied();
+            }
+        }
+    }
     let report = Report {
         roadsense_version: roadsense::VERSION,
         git_revision: roadsense::GIT_REVISION,
         date: bench::utc_date(),
         machine: Machine::current(),
         command: std::env::args().collect::<Vec<_>>().join(" "),
+        reference: args.pytorch.as_ref().map(|p| p.display().to_string()),
         timings,
     };
     let section = render(&report);
@@ -121,8 +153,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     write_atomic(&args.out.with_extension("json"), &to_json_bytes(&report))?;
     for t in &report.timings {
+        let reference = t
+            .reference_s
+            .map(|r| format!("  PyTorch {} ({:.2}× PyTorch speed)", bench::human(r), r / t.median_s))
+            .unwrap_or_default();
         println!(
-            "{:<55} median {:>10}  (min {}, max {})",
+            "{:<72} median {:>10}  (min {}, max {}){reference}",
             t.name,
             bench::human(t.median_s),
             bench::human(t.min_s),
@@ -130,6 +166,44 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The PyTorch figures: `{"timings": [{"key": ..., "median_s": ...}, ...]}`.
+fn read_reference(path: &std::path::Path) -> anyhow::Result<std::collections::BTreeMap<String, f64>> {
+    #[derive(serde::Deserialize)]
+    struct Entry {
+        key: String,
+        median_s: f64,
+    }
+    #[derive(serde::Deserialize)]
+    struct File {
+        timings: Vec<Entry>,
+    }
+    let file: File = roadsense::io::read_json(path)?;
+    Ok(file.timings.into_iter().map(|e| (e.key, e.median_s)).collect())
+}
+
+/// Dataset generation: runs simulated on the nonlinear plant, windows written to disk.
+fn dataset_timing(quick: bool) -> anyhow::Result<Timing> {
+    let runs = if quick { 2 } else { 8 };
+    let config: roadsense::dataset::DataConfig = serde_json::from_str(&format!(
+        r#"{{"input_set": "paper", "window": 120, "stride": 1,
+            "scenarios": [{{"name": "c60", "runs": {runs}, "duration_s": 9, "speed_kmh": 60}}],
+            "validation_fraction": 0.25, "test_fraction": 0.0, "seed": 1}}"#
+    ))?;
+    let dir = std::env::temp_dir().join(format!("roadsense-bench-ds-{}", std::process::id()));
+    let t = bench::time(
+        &format!("dataset: {runs} runs × 9 s, nonlinear plant, generated and written (per run)"),
+        0,
+        if quick { 1 } else { 3 },
+        None,
+        || {
+            let _ = std::fs::remove_dir_all(&dir);
+            roadsense::dataset::generate::generate(&config, &dir, &|_, _| {}).expect("dataset")
+        },
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(t.per(runs as f64))
 }
 
 fn render(r: &Report) -> String {
@@ -146,8 +220,14 @@ fn render(r: &Report) -> String {
         r.git_revision,
         r.command
     ));
+    if let Some(reference) = &r.reference {
+        s.push_str(&format!(
+            "PyTorch figures from `{reference}` (scripts/bench_pytorch.py, run just before on \
+             this machine); ratio = PyTorch time / roadsense time, > 1 means roadsense is faster.\n\n"
+        ));
+    }
     s.push_str(
-        "| benchmark | median | min | max | repeats | target |\n|---|---|---|---|---|---|\n",
+        "| benchmark | median | min | max | repeats | target | PyTorch | ratio |\n|---|---|---|---|---|---|---|---|\n",
     );
     for t in &r.timings {
         let target = match t.target_s {
@@ -162,104 +242,24 @@ fn render(r: &Report) -> String {
             ),
             None => "–".into(),
         };
+        let (pytorch, ratio) = match t.reference_s {
+            Some(p) => (bench::human(p), format!("{:.2}×", p / t.median_s)),
+            None => ("–".into(), "–".into()),
+        };
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
             t.name,
             bench::human(t.median_s),
             bench::human(t.min_s),
             bench::human(t.max_s),
             t.repeats,
-            target
+            target,
+            pytorch,
+            ratio
         ));
     }
     s.push_str(END);
     s
 }
 
-/// LSTM figures with randomly initialised models of the paper's size (5 inputs, window 120,
-/// mini-batch 100) and 2 × 128, on burn's built-in LSTM and the Flex backend.
-fn lstm_timings(quick: bool) -> Vec<Timing> {
-    use burn::Tensor;
-    use burn::module::Module;
-    use burn::optim::{AdamConfig, GradientsParams};
-    use burn::prelude::Device;
-    use burn::tensor::Distribution;
-    use roadsense::model::ModelConfig;
-    let (warmup, repeats) = if quick { (1, 2) } else { (2, 7) };
-    let mut out = Vec::new();
-    for hidden in [64usize, 128] {
-        let device = Device::flex().autodiff();
-        device.seed(1);
-        let config = ModelConfig {
-            inputs: 5,
-            layers: 2,
-            hidden,
-            dropout: 0.2,
-            outputs: 8,
-            kernel: Default::default(),
-        };
-        let mut model = config.init(&device);
-        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
-        let x = Tensor::<3>::random([100, 120, 5], Distribution::Normal(0.0, 1.0), &device);
-        let y = Tensor::<2>::random([100, 8], Distribution::Normal(0.0, 1.0), &device);
-        let mut t = bench::time(
-            &format!("LSTM 2×{hidden} training: one mini-batch of 100 windows of 120 (per window)"),
-            warmup,
-            repeats,
-            None,
-            || {
-                let diff = model.forward(x.clone()) - y.clone();
-                let loss = (diff.clone() * diff).mean();
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
-                model = optim.step(0.001, model.clone(), grads);
-            },
-        );
-        for v in [&mut t.median_s, &mut t.min_s, &mut t.max_s] {
-            *v /= 100.0;
-        }
-        t.name = format!("{} → {:.0} windows/s", t.name, 1.0 / t.median_s);
-        out.push(t);
-    }
-    let device = Device::flex();
-    let model = ModelConfig {
-        inputs: 5,
-        layers: 2,
-        hidden: 64,
-        dropout: 0.2,
-        outputs: 8,
-        kernel: Default::default(),
-    }
-    .init(&device)
-    .valid();
-    let batch = Tensor::<3>::random([1000, 120, 5], Distribution::Normal(0.0, 1.0), &device);
-    let mut t = bench::time(
-        "LSTM 2×64 batched inference, b = 1000 windows (per window)",
-        1,
-        repeats.min(3),
-        None,
-        || model.forward(batch.clone()).into_data(),
-    );
-    for v in [&mut t.median_s, &mut t.min_s, &mut t.max_s] {
-        *v /= 1000.0;
-    }
-    t.name = format!("{} → {:.0} windows/s", t.name, 1.0 / t.median_s);
-    out.push(t);
-    let one = Tensor::<3>::random([1, 120, 5], Distribution::Normal(0.0, 1.0), &device);
-    out.push(bench::time(
-        "LSTM 2×64 one window, batch 1",
-        warmup,
-        repeats * 3,
-        Some(0.0015),
-        || model.forward(one.clone()).into_data(),
-    ));
-    let step = Tensor::<2>::random([1, 5], Distribution::Normal(0.0, 1.0), &device);
-    let (_, state) = model.step(step.clone(), None);
-    out.push(bench::time(
-        "LSTM 2×64 one streaming step (state carried)",
-        warmup * 10,
-        repeats * 30,
-        Some(20e-6),
-        || model.step(step.clone(), Some(state.clone())).0.into_data(),
-    ));
-    out
-}
+mod lstm;

@@ -5,7 +5,8 @@
 use super::{Estimates, Estimator, sample_time_s};
 use crate::error::{Error, Result};
 use crate::io::Table;
-use crate::model::{LstmEstimator, StreamState};
+use crate::model::LstmEstimator;
+use crate::model::stream::StreamingLstm;
 use crate::train::Backend;
 use crate::train::checkpoint::Checkpoint;
 use burn::Tensor;
@@ -111,20 +112,23 @@ impl Estimator for LstmRunner {
         let mut out = Estimates::default();
         match self.mode {
             LstmMode::Streaming => {
-                let mut state: Option<StreamState> = None;
+                // The allocation-free deployment path; a model trained on decimated data
+                // steps every `decimation` samples and holds its estimate in between.
+                let mut stream = StreamingLstm::new(&self.model);
+                let dec = self.checkpoint.meta.decimation.max(1);
+                let mut x = vec![0.0f32; n_in];
+                let mut y = vec![0.0f32; stream.outputs()];
+                let mut rows = Vec::with_capacity(samples * y.len());
                 for k in 0..samples {
-                    let x: Vec<f32> = cols.iter().map(|c| c[k]).collect();
-                    let (y, s) = self.model.step(
-                        Tensor::from_data(TensorData::new(x, [1, n_in]), &self.device),
-                        state,
-                    );
-                    state = Some(s);
-                    let row: Vec<f32> = y
-                        .into_data()
-                        .try_to_vec::<f32>()
-                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
-                    self.denormalise(&row, &mut out);
+                    if k % dec == 0 {
+                        for (xi, c) in x.iter_mut().zip(&cols) {
+                            *xi = c[k];
+                        }
+                        stream.step(&x, &mut y);
+                    }
+                    rows.extend_from_slice(&y);
                 }
+                self.denormalise(&rows, &mut out);
             }
             LstmMode::Window => {
                 let (window, dec) = (self.checkpoint.meta.window, self.checkpoint.meta.decimation);

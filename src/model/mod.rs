@@ -5,6 +5,7 @@
 //! out, the LSTM state carried).
 
 pub mod fused;
+pub mod stream;
 
 use burn::Tensor;
 use burn::module::Module;

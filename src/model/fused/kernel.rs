@@ -126,6 +126,10 @@ fn gemm(
     }
 }
 
+/// Up to this many rows, the per-step recurrent product is a plain row-times-matrix loop
+/// rather than a blocked matrix product (which packs `w_hh` on every call).
+const SMALL_ROWS: usize = 4;
+
 /// Rows per chunk: one chunk per worker thread, never empty.
 fn chunk_rows(batch: usize) -> usize {
     let workers = rayon::current_num_threads().max(1);
@@ -221,7 +225,11 @@ fn forward_chunk(
         let g = &mut gates[t * rows * g4..(t + 1) * rows * g4];
         let (h_done, h_next) = h.split_at_mut((t + 1) * block);
         let h_prev = &h_done[t * block..];
-        gemm(rows, hidden, g4, h_prev, (hidden, 1), w.w_hh, (g4, 1), 1.0, g);
+        if rows <= SMALL_ROWS {
+            math::matmul_acc(hidden, h_prev, w.w_hh, g);
+        } else {
+            gemm(rows, hidden, g4, h_prev, (hidden, 1), w.w_hh, (g4, 1), 1.0, g);
+        }
         let (c_done, c_next) = c.split_at_mut((t + 1) * block);
         math::cell_forward(
             g,

@@ -173,6 +173,26 @@ fn cell_backward_generic(
 
 multiversion!(fn cell_backward(hidden: usize, gates: &[f32], c_prev: &[f32], tanh_c: &[f32], dh: &[f32], dc: &mut [f32], da: &mut [f32]) => cell_backward_generic);
 
+/// `c[m×n] += a[m×k] · b[k×n]`, all row-major: a row of `b` times a scalar added to a row of
+/// `c`, no packing. For the few-row products of streaming and single-window inference,
+/// where a blocked matrix product spends more time packing `b` than multiplying.
+#[inline(always)]
+fn matmul_acc_generic(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    let n = b.len() / k.max(1);
+    let m = a.len() / k.max(1);
+    assert!(b.len() == k * n && a.len() == m * k && c.len() == m * n);
+    for r in 0..m {
+        let crow = &mut c[r * n..(r + 1) * n];
+        for (kk, &av) in a[r * k..(r + 1) * k].iter().enumerate() {
+            for (cv, bv) in crow.iter_mut().zip(&b[kk * n..(kk + 1) * n]) {
+                *cv += av * bv;
+            }
+        }
+    }
+}
+
+multiversion!(fn matmul_acc(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) => matmul_acc_generic);
+
 #[cfg(test)]
 mod tests {
     use super::*;

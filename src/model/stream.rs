@@ -1,0 +1,127 @@
+//! Streaming inference for deployment: one sample in, one estimate out, the LSTM state
+//! carried, on plain `f32` buffers allocated once. [`StreamingLstm::step`] allocates
+//! nothing and calls no tensor framework, so a car can run it at 1 kHz at O(1) cost per
+//! sample. It computes the same function as [`LstmEstimator::step`] (checked in the tests).
+
+use super::fused::math;
+use super::{LstmEstimator, packed_weights};
+use burn::Tensor;
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 weights")
+}
+
+/// One layer's weights, packed as the fused kernel takes them.
+#[derive(Debug, Clone)]
+struct Layer {
+    input: usize,
+    /// `[input, 4·hidden]`.
+    w_ih: Vec<f32>,
+    /// `[hidden, 4·hidden]`.
+    w_hh: Vec<f32>,
+    /// `[4·hidden]`, input and hidden biases summed.
+    bias: Vec<f32>,
+}
+
+/// An estimator ready to stream, with its state.
+#[derive(Debug, Clone)]
+pub struct StreamingLstm {
+    hidden: usize,
+    layers: Vec<Layer>,
+    /// Head `[hidden, outputs]` (burn's layout) and bias.
+    head_w: Vec<f32>,
+    head_b: Vec<f32>,
+    /// Carried state per layer, `[hidden]` each.
+    h: Vec<Vec<f32>>,
+    c: Vec<Vec<f32>>,
+    // Scratch.
+    gates: Vec<f32>,
+    c_new: Vec<f32>,
+    h_new: Vec<f32>,
+    tanh_c: Vec<f32>,
+}
+
+impl StreamingLstm {
+    /// Copy the weights out of a (trained) estimator; the state starts at zero.
+    pub fn new(model: &LstmEstimator) -> StreamingLstm {
+        let layers: Vec<Layer> = model
+            .layers
+            .iter()
+            .map(|l| {
+                let (w_ih, w_hh, bias) = packed_weights(l);
+                let input = w_ih.dims()[0];
+                Layer {
+                    input,
+                    w_ih: values(w_ih),
+                    w_hh: values(w_hh),
+                    bias: values(bias),
+                }
+            })
+            .collect();
+        let hidden = layers[0].bias.len() / 4;
+        let head_b = match &model.head.bias {
+            Some(b) => values(b.val()),
+            None => vec![0.0; model.head.weight.dims()[1]],
+        };
+        StreamingLstm {
+            hidden,
+            h: vec![vec![0.0; hidden]; layers.len()],
+            c: vec![vec![0.0; hidden]; layers.len()],
+            layers,
+            head_w: values(model.head.weight.val()),
+            head_b,
+            gates: vec![0.0; 4 * hidden],
+            c_new: vec![0.0; hidden],
+            h_new: vec![0.0; hidden],
+            tanh_c: vec![0.0; hidden],
+        }
+    }
+
+    /// Number of inputs per sample.
+    pub fn inputs(&self) -> usize {
+        self.layers[0].input
+    }
+
+    /// Number of outputs per sample.
+    pub fn outputs(&self) -> usize {
+        self.head_b.len()
+    }
+
+    /// Back to the zero state.
+    pub fn reset(&mut self) {
+        for v in self.h.iter_mut().chain(self.c.iter_mut()) {
+            v.fill(0.0);
+        }
+    }
+
+    /// One sample `x` (normalised inputs) → `y` (normalised outputs); the state moves on.
+    pub fn step(&mut self, x: &[f32], y: &mut [f32]) {
+        assert_eq!(x.len(), self.inputs(), "streaming lstm: inputs");
+        assert_eq!(y.len(), self.outputs(), "streaming lstm: outputs");
+        for l in 0..self.layers.len() {
+            let (below, rest) = self.h.split_at_mut(l);
+            let h = &mut rest[0];
+            let input: &[f32] = if l == 0 { x } else { &below[l - 1] };
+            let layer = &self.layers[l];
+            self.gates.fill(0.0);
+            math::matmul_acc(layer.input, input, &layer.w_ih, &mut self.gates);
+            math::matmul_acc(self.hidden, h, &layer.w_hh, &mut self.gates);
+            math::cell_forward(
+                &mut self.gates,
+                &layer.bias,
+                &self.c[l],
+                &mut self.c_new,
+                &mut self.tanh_c,
+                &mut self.h_new,
+            );
+            std::mem::swap(&mut self.c[l], &mut self.c_new);
+            std::mem::swap(h, &mut self.h_new);
+        }
+        y.copy_from_slice(&self.head_b);
+        let last = self.h.last().expect("at least one layer");
+        math::matmul_acc(self.hidden, last, &self.head_w, y);
+    }
+}
