@@ -27,7 +27,13 @@ struct Report {
 
 pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let (warmup, repeats) = if args.quick { (1, 3) } else { (5, 51) };
-    let wanted = |group: &str| args.only.as_deref().is_none_or(|o| group.contains(o));
+    // A group runs when `--only` is absent or names it or a part of it (`lstm`,
+    // `lstm-train`, `lstm-train-fused-flex-h64`, ...).
+    let wanted = |group: &str| {
+        args.only
+            .as_deref()
+            .is_none_or(|o| group.contains(o) || o.starts_with(group))
+    };
     let reference = match &args.pytorch {
         Some(path) => Some(read_reference(path)?),
         None => None,
@@ -119,7 +125,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         ));
     }
     if wanted("lstm") {
-        timings.extend(lstm::timings(args.quick, &table)?);
+        timings.extend(lstm::timings(args.quick, &table, args.only.as_deref())?);
     }
     if wanted("dataset") {
         timings.push(dataset_timing(args.quick)?);

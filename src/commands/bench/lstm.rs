@@ -81,20 +81,34 @@ fn inference(kernel: LstmKernel, quick: bool) -> Timing {
 }
 
 /// All LSTM figures; `run` is a 9 s run with the Table 1 columns.
-pub fn timings(quick: bool, run: &Table) -> anyhow::Result<Vec<Timing>> {
+pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<Vec<Timing>> {
+    let wanted = |group: &str| only.is_none_or(|o| group.contains(o));
     let mut out = Vec::new();
     for hidden in [64usize, 128] {
-        out.push(
-            training("Flex", Device::flex().autodiff(), LstmKernel::Fused, hidden, quick)
-                .keyed(&format!("lstm_train_h{hidden}")),
-        );
-        #[allow(deprecated)] // ndarray stays a selectable backend
-        let ndarray = Device::ndarray().autodiff();
-        out.push(training("ndarray", ndarray, LstmKernel::Fused, hidden, quick));
-        out.push(training("Flex", Device::flex().autodiff(), LstmKernel::Burn, hidden, quick));
+        if wanted(&format!("lstm-train-fused-flex-h{hidden}")) {
+            out.push(
+                training("Flex", Device::flex().autodiff(), LstmKernel::Fused, hidden, quick)
+                    .keyed(&format!("lstm_train_h{hidden}")),
+            );
+        }
+        if wanted(&format!("lstm-train-fused-ndarray-h{hidden}")) {
+            #[allow(deprecated)] // ndarray stays a selectable backend
+            let ndarray = Device::ndarray().autodiff();
+            out.push(training("ndarray", ndarray, LstmKernel::Fused, hidden, quick));
+        }
+        if wanted(&format!("lstm-train-burn-flex-h{hidden}")) {
+            out.push(training("Flex", Device::flex().autodiff(), LstmKernel::Burn, hidden, quick));
+        }
     }
-    out.push(inference(LstmKernel::Fused, quick).keyed("lstm_infer_b1000"));
-    out.push(inference(LstmKernel::Burn, quick));
+    if wanted("lstm-infer-fused") {
+        out.push(inference(LstmKernel::Fused, quick).keyed("lstm_infer_b1000"));
+    }
+    if wanted("lstm-infer-burn") {
+        out.push(inference(LstmKernel::Burn, quick));
+    }
+    if !wanted("lstm-window-stream-run") && !["lstm-window", "lstm-stream", "lstm-run"].iter().any(|g| wanted(g)) {
+        return Ok(out);
+    }
 
     let (warmup, repeats) = if quick { (1, 3) } else { (5, 51) };
     let device = Device::flex();

@@ -152,6 +152,7 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
     assert_eq!(h0.len(), batch * hidden, "fused lstm: h0 size");
     assert_eq!(c0.len(), batch * hidden, "fused lstm: c0 size");
     let per = chunk_rows(batch);
+    let w_hh_packed = math::PackedMatrix::pack(hidden, 4 * hidden, w.w_hh, (4 * hidden, 1));
     let mut out = vec![0.0f32; batch * time * hidden];
     let mut cell = vec![0.0f32; batch * hidden];
     let chunks: Vec<Chunk> = if batch == 0 {
@@ -163,7 +164,7 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
             .map(|(k, (out, cell))| {
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
-                let chunk = forward_chunk(dims, start, rows, x, w, h0, c0);
+                let chunk = forward_chunk(dims, start, rows, x, w, &w_hh_packed, h0, c0);
                 // Back to batch-first.
                 for t in 0..time {
                     for r in 0..rows {
@@ -179,12 +180,14 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
     (Forward { out, cell }, Cache { dims, chunks })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn forward_chunk(
     dims: Dims,
     start: usize,
     rows: usize,
     x: &[f32],
     w: Weights,
+    w_hh_packed: &math::PackedMatrix,
     h0: &[f32],
     c0: &[f32],
 ) -> Chunk {
@@ -228,7 +231,7 @@ fn forward_chunk(
         if rows <= SMALL_ROWS {
             math::matmul_acc(hidden, h_prev, w.w_hh, g);
         } else {
-            gemm(rows, hidden, g4, h_prev, (hidden, 1), w.w_hh, (g4, 1), 1.0, g);
+            math::matmul_packed(h_prev, w_hh_packed, g, true);
         }
         let (c_done, c_next) = c.split_at_mut((t + 1) * block);
         math::cell_forward(
@@ -270,10 +273,12 @@ pub fn backward(
     } = dims;
     let g4 = dims.gates();
     assert_eq!(grad_out.len(), batch * time * hidden, "fused lstm: grad size");
+    // W_hhᵀ [4·hidden × hidden], packed once for every step's dA_t · W_hhᵀ.
+    let w_hh_t = math::PackedMatrix::pack(g4, hidden, w.w_hh, (1, g4));
     let parts: Vec<ChunkGrads> = cache
         .chunks
         .par_iter()
-        .map(|chunk| backward_chunk(dims, chunk, w, grad_out, grad_cell, want_x))
+        .map(|chunk| backward_chunk(dims, chunk, w, &w_hh_t, grad_out, grad_cell, want_x))
         .collect();
     let mut grads = Gradients {
         x: want_x.then(|| vec![0.0f32; batch * time * input]),
@@ -321,6 +326,7 @@ fn backward_chunk(
     dims: Dims,
     chunk: &Chunk,
     w: Weights,
+    w_hh_t: &math::PackedMatrix,
     grad_out: &[f32],
     grad_cell: Option<&[f32]>,
     want_x: bool,
@@ -359,7 +365,7 @@ fn backward_chunk(
             dat,
         );
         // dh_{t-1} = dA_t · W_hhᵀ
-        gemm(rows, g4, hidden, dat, (g4, 1), w.w_hh, (1, g4), 0.0, &mut dh);
+        math::matmul_packed(dat, w_hh_t, &mut dh, false);
     }
     let steps = time * rows;
     let mut w_hh = vec![0.0f32; hidden * g4];

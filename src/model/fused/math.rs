@@ -2,8 +2,8 @@
 //! vectorises it: `exp` by Cephes' `expf` (range reduction by ln 2, degree-6 polynomial,
 //! relative error ≈ 1e-7) instead of libm calls, which cost 40 % of a training step when
 //! profiled. Each function runs on AVX2 + FMA when the CPU has them (checked at run
-//! time) and on baseline x86-64 / other targets otherwise; no fused multiply-adds are
-//! written, so both paths give the same bits.
+//! time) and on baseline x86-64 / other targets otherwise; both give the same bits (the
+//! only fused multiply-adds are explicit `mul_add`, correctly rounded on either path).
 
 /// `e^x` for f32, Cephes `expf` (Moshier), clamped to the normal range.
 #[inline(always)]
@@ -193,6 +193,106 @@ fn matmul_acc_generic(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
 
 multiversion!(fn matmul_acc(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) => matmul_acc_generic);
 
+/// Columns per panel of a [`PackedMatrix`]: two AVX2 registers.
+const NR: usize = 16;
+/// Rows of `c` per register block of the matrix-product kernel.
+const MR: usize = 6;
+
+/// The right operand of the recurrent products (`w_hh` or its transpose), packed once per
+/// call into panels of [`NR`] columns, each `k × NR` contiguous (the last one zero-padded),
+/// so the per-step products do not re-pack it on every time step as a general matrix
+/// product does (packing was 14 % of a training step when profiled).
+#[derive(Debug, Clone)]
+pub struct PackedMatrix {
+    k: usize,
+    n: usize,
+    data: Vec<f32>,
+}
+
+impl PackedMatrix {
+    /// Pack `b[k×n]` given with row stride `rs` and column stride `cs`.
+    pub fn pack(k: usize, n: usize, b: &[f32], (rs, cs): (usize, usize)) -> PackedMatrix {
+        let panels = n.div_ceil(NR);
+        let mut data = vec![0.0f32; panels * k * NR];
+        for p in 0..panels {
+            let cols = NR.min(n - p * NR);
+            for kk in 0..k {
+                let dst = &mut data[(p * k + kk) * NR..][..cols];
+                for (j, d) in dst.iter_mut().enumerate() {
+                    *d = b[kk * rs + (p * NR + j) * cs];
+                }
+            }
+        }
+        PackedMatrix { k, n, data }
+    }
+
+    /// Columns.
+    pub fn cols(&self) -> usize {
+        self.n
+    }
+}
+
+/// One `R × NR` block: `c[r][..cols] (+)= Σ_kk a[r][kk] · panel[kk][..]`.
+#[inline(always)]
+fn block<const R: usize>(
+    k: usize,
+    a: &[f32],
+    panel: &[f32],
+    c: &mut [f32],
+    ldc: usize,
+    cols: usize,
+    accumulate: bool,
+) {
+    assert!(a.len() >= (R - 1) * k + k && panel.len() >= k * NR);
+    let mut acc = [[0.0f32; NR]; R];
+    for kk in 0..k {
+        // SAFETY: kk < k and r < R, so r·k + kk < R·k ≤ a.len() and (kk + 1)·NR ≤
+        // panel.len() (asserted above); unchecked so the accumulators stay in registers.
+        let b: &[f32; NR] = unsafe { &*(panel.as_ptr().add(kk * NR) as *const [f32; NR]) };
+        for r in 0..R {
+            let av = unsafe { *a.get_unchecked(r * k + kk) };
+            for j in 0..NR {
+                // An explicit fused multiply-add: one instruction on FMA hardware, and
+                // the same correctly rounded result from libm's `fmaf` elsewhere.
+                acc[r][j] = av.mul_add(b[j], acc[r][j]);
+            }
+        }
+    }
+    for r in 0..R {
+        let row = &mut c[r * ldc..r * ldc + cols];
+        if accumulate {
+            for (cv, v) in row.iter_mut().zip(&acc[r]) {
+                *cv += v;
+            }
+        } else {
+            row.copy_from_slice(&acc[r][..cols]);
+        }
+    }
+}
+
+/// `c[m×n] (+)= a[m×k] · b` with `a` and `c` row-major (`c`'s row stride `n`), `b` packed.
+#[inline(always)]
+fn matmul_packed_generic(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+    let (k, n) = (b.k, b.n);
+    let m = a.len() / k.max(1);
+    assert!(a.len() == m * k && c.len() == m * n);
+    for p in 0..n.div_ceil(NR) {
+        let panel = &b.data[p * k * NR..(p + 1) * k * NR];
+        let cols = NR.min(n - p * NR);
+        let mut r = 0;
+        while r + MR <= m {
+            block::<MR>(k, &a[r * k..], panel, &mut c[r * n + p * NR..], n, cols, accumulate);
+            r += MR;
+        }
+        while r < m {
+            block::<1>(k, &a[r * k..], panel, &mut c[r * n + p * NR..], n, cols, accumulate);
+            r += 1;
+        }
+    }
+}
+
+multiversion!(fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) => matmul_packed_generic);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,5 +311,36 @@ mod tests {
         assert!(exp(200.0).is_finite());
         assert_eq!(tanh(1e4), 1.0);
         assert!((0.0..1e-37).contains(&sigmoid(-1e4)));
+    }
+
+    /// The packed product against the textbook triple loop, odd sizes included.
+    #[test]
+    fn packed_matmul_matches_naive() {
+        for (m, k, n) in [(1, 3, 5), (7, 64, 256), (13, 17, 33), (6, 256, 64)] {
+            let a: Vec<f32> = (0..m * k).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5).collect();
+            let mut naive = vec![0.25f32; m * n];
+            for r in 0..m {
+                for j in 0..n {
+                    for kk in 0..k {
+                        naive[r * n + j] += a[r * k + kk] * b[kk * n + j];
+                    }
+                }
+            }
+            let packed = PackedMatrix::pack(k, n, &b, (n, 1));
+            let mut c = vec![0.25f32; m * n];
+            matmul_packed(&a, &packed, &mut c, true);
+            for (x, y) in c.iter().zip(&naive) {
+                assert!((x - y).abs() < 1e-4, "{m}x{k}x{n}: {x} vs {y}");
+            }
+            // Transposed operand through the strides, without accumulation.
+            let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
+            let packed_t = PackedMatrix::pack(k, n, &bt, (1, k));
+            let mut c2 = vec![9.0f32; m * n];
+            matmul_packed(&a, &packed_t, &mut c2, false);
+            for (x, y) in c2.iter().zip(&naive) {
+                assert!((x - (y - 0.25)).abs() < 1e-4);
+            }
+        }
     }
 }
