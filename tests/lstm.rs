@@ -255,3 +255,42 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Sequence training (truncated BPTT over whole runs): deterministic, learns (validation
+/// loss falls below the untrained model's), refuses window-mode inference and streams.
+#[test]
+fn sequence_training_learns_and_streams() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("sequence");
+    let ds = tiny_dataset(&dir);
+    let mut config = tiny_train(&ds, &dir.join("ck"), 6);
+    config.training_mode = train::TrainingMode::Sequence;
+    config.sequence_segment_samples = 200;
+    config.mini_batch_size = 3;
+    config.validate("tiny sequence").unwrap();
+    let logs = train::train(&config, Path::new("tiny.json"), false, None, &Quiet).unwrap();
+    assert_eq!(logs.len(), 6);
+    let mut again = config.clone();
+    again.checkpoint = dir.join("ck2").display().to_string();
+    let logs2 = train::train(&again, Path::new("tiny.json"), false, None, &Quiet).unwrap();
+    assert_eq!(
+        logs.iter().map(|l| l.validation_loss).collect::<Vec<_>>(),
+        logs2.iter().map(|l| l.validation_loss).collect::<Vec<_>>(),
+        "same config and seed, same losses"
+    );
+    let first = logs[0].validation_loss;
+    let best = logs.iter().map(|l| l.validation_loss).fold(f64::INFINITY, f64::min);
+    assert!(best < first, "validation loss never improved: {logs:?}");
+    let ck = dir.join("ck");
+    let err = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window).err().expect("refused");
+    assert!(err.to_string().contains("streaming"), "{err}");
+    let mut runner = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    let sim: roadsense::sim::SimConfig =
+        serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
+    sim.validate("t").unwrap();
+    let road = roadsense::sim::road_for(&sim, None).unwrap();
+    let run = roadsense::sim::simulate(&sim, &road).unwrap();
+    let est = runner.estimate(&run, "sample run").unwrap();
+    assert_eq!(est.fz_n[0].len(), run.rows());
+    assert!(est.fz_n.iter().flatten().all(|v| v.is_finite()));
+}

@@ -38,6 +38,15 @@ impl LstmRunner {
     /// Load the best weights of a checkpoint on `backend`.
     pub fn load(dir: &Path, backend: Backend, mode: LstmMode) -> Result<LstmRunner> {
         let checkpoint = Checkpoint::read(dir)?;
+        if mode == LstmMode::Window
+            && checkpoint.meta.train.training_mode == crate::train::TrainingMode::Sequence
+        {
+            return Err(Error::Invalid(format!(
+                "{}: trained on whole runs (training_mode sequence), so its state carries the \
+                 whole past; run it in streaming mode (--mode streaming, or \"mode\": \"streaming\" in an eval config)",
+                dir.display()
+            )));
+        }
         let device = backend.device();
         let model = checkpoint
             .load_model_best(checkpoint.model.init(&device))?

@@ -7,7 +7,7 @@ pub mod export;
 
 use crate::dataset::{Dataset, Split, Window};
 use crate::error::{Error, Result};
-use crate::model::{LstmEstimator, ModelConfig};
+use crate::model::{LstmEstimator, ModelConfig, StreamState};
 use burn::Tensor;
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
@@ -50,6 +50,25 @@ impl Backend {
             Backend::Ndarray => Device::ndarray(),
         }
     }
+}
+
+/// How training presents the data to the LSTM.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainingMode {
+    /// The paper's: each example is a window of past samples, the loss at its last sample,
+    /// the state starting from zero in every window.
+    #[default]
+    Window,
+    /// Truncated back-propagation through time over whole runs: `mini_batch_size` runs side
+    /// by side, cut into segments of `sequence_segment_samples`, the state carried (and
+    /// detached) from one segment to the next, the loss at every sample after the first
+    /// `sequence_warmup_samples` of a run. The model then runs in streaming mode.
+    Sequence,
+}
+
+fn default_segment() -> usize {
+    1000
 }
 
 fn default_backend() -> Backend {
@@ -103,6 +122,16 @@ pub struct TrainConfig {
     /// Use at most this many training windows per epoch (a random subset each epoch); default all.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_windows_per_epoch: Option<usize>,
+    /// `window` (default, the paper's) or `sequence` (truncated BPTT over whole runs).
+    #[serde(default)]
+    pub training_mode: TrainingMode,
+    /// Sequence mode: samples per truncated back-propagation segment; default 1000.
+    #[serde(default = "default_segment")]
+    pub sequence_segment_samples: usize,
+    /// Sequence mode: samples at the start of each run left out of the loss while the state
+    /// settles; default the dataset's window length.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sequence_warmup_samples: Option<usize>,
     /// Backend; default flex.
     #[serde(default = "default_backend")]
     pub backend: Backend,
@@ -152,6 +181,9 @@ impl TrainConfig {
         }
         if self.mini_batch_size == 0 {
             return Err(bad("mini_batch_size", "must be at least 1".into()));
+        }
+        if self.sequence_segment_samples == 0 {
+            return Err(bad("sequence_segment_samples", "must be at least 1".into()));
         }
         Ok(())
     }
@@ -236,6 +268,122 @@ fn loss_weights(config: &TrainConfig, device: &Device) -> Tensor<2> {
 fn weighted_mse(pred: Tensor<2>, target: Tensor<2>, weights: Tensor<2>) -> Tensor<1> {
     let diff = pred - target;
     (diff.clone() * diff * weights).mean()
+}
+
+/// A run's normalised inputs `[steps × n_in]` and targets `[steps × n_out]` at the dataset's
+/// decimation (every `decimation`-th sample), and the number of steps.
+fn run_sequence(ds: &Dataset, run: usize) -> (Vec<f32>, Vec<f32>, usize) {
+    let r = &ds.runs[run];
+    let n = &ds.manifest.normalization;
+    let dec = ds.manifest.config.decimation.max(1);
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    let mut steps = 0;
+    for k in (0..r.samples).step_by(dec) {
+        for (j, v) in r.input(k).iter().enumerate() {
+            x.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
+        }
+        for (j, v) in r.output(k).iter().enumerate() {
+            y.push(((*v as f64 - n.output_mean[j]) / n.output_std[j]) as f32);
+        }
+        steps += 1;
+    }
+    (x, y, steps)
+}
+
+/// The runs of a split, for sequence mode (which needs the by-run split).
+fn split_runs(ds: &Dataset, split: Split) -> Result<Vec<usize>> {
+    if ds.manifest.config.split != crate::dataset::config::SplitMode::ByRun {
+        return Err(Error::Invalid(
+            "training_mode sequence needs a dataset split by run (dataset config split \"by-run\"); this one splits shuffled windows".into(),
+        ));
+    }
+    Ok(ds
+        .manifest
+        .runs
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.split == split)
+        .map(|(i, _)| i)
+        .collect())
+}
+
+/// Warm-up steps (at the dataset's decimation) left out of a sequence's loss.
+fn warmup_steps(config: &TrainConfig, ds: &Dataset) -> usize {
+    let dec = ds.manifest.config.decimation.max(1);
+    config
+        .sequence_warmup_samples
+        .map_or(ds.manifest.config.window, |w| w.div_ceil(dec))
+}
+
+/// `[lanes, len, features]` slices `t0..t0 + len` of several sequences.
+fn lanes_tensor(
+    seqs: &[&[f32]],
+    features: usize,
+    t0: usize,
+    len: usize,
+    device: &Device,
+) -> Tensor<3> {
+    let mut data = Vec::with_capacity(seqs.len() * len * features);
+    for s in seqs {
+        data.extend_from_slice(&s[t0 * features..(t0 + len) * features]);
+    }
+    Tensor::from_data(TensorData::new(data, [seqs.len(), len, features]), device)
+}
+
+fn detach(state: StreamState) -> StreamState {
+    StreamState {
+        layers: state
+            .layers
+            .into_iter()
+            .map(|s| burn::nn::LstmState::new(s.cell.detach(), s.hidden.detach()))
+            .collect(),
+    }
+}
+
+/// Weighted squared error summed over the steps from `from` on, and the number of
+/// (step, lane) terms; `pred` and `target` are `[lanes, len, 8]`.
+fn sequence_loss_sum(
+    pred: Tensor<3>,
+    target: Tensor<3>,
+    weights: Tensor<2>,
+    from: usize,
+) -> Option<(Tensor<1>, usize)> {
+    let [lanes, len, outs] = pred.dims();
+    if from >= len {
+        return None;
+    }
+    let pred = pred.slice([0..lanes, from..len, 0..outs]);
+    let target = target.slice([0..lanes, from..len, 0..outs]);
+    let diff = pred - target;
+    let w = weights.reshape([1, 1, outs]);
+    Some(((diff.clone() * diff * w).sum(), lanes * (len - from)))
+}
+
+/// Validation loss of sequence mode: each run of the split streamed from the zero state,
+/// the loss averaged over the steps after the warm-up.
+pub fn evaluate_sequence_loss(
+    model: &LstmEstimator,
+    ds: &Dataset,
+    split: Split,
+    config: &TrainConfig,
+    device: &Device,
+) -> Result<f64> {
+    let runs = split_runs(ds, split)?;
+    let weights = loss_weights(config, device);
+    let warmup = warmup_steps(config, ds);
+    let (n_in, n_out) = (ds.manifest.input_names.len(), ds.manifest.output_names.len());
+    let (mut total, mut count) = (0.0, 0usize);
+    for run in runs {
+        let (x, y, steps) = run_sequence(ds, run);
+        let xt = lanes_tensor(&[&x], n_in, 0, steps, device);
+        let yt = lanes_tensor(&[&y], n_out, 0, steps, device);
+        let (pred, _) = model.forward_sequence(xt, None);
+        if let Some((sum, n)) = sequence_loss_sum(pred, yt, weights.clone(), warmup) {
+            total += sum.into_scalar::<f32>() as f64;
+            count += n * n_out;
+        }
+    }
+    Ok(if count == 0 { f64::NAN } else { total / count as f64 })
 }
 
 /// Validation loss (no dropout, no autodiff) over all windows of a split.
@@ -344,33 +492,98 @@ pub fn train(
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             config.seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
         );
-        let mut order = train_windows.clone();
-        order.shuffle(&mut rng);
-        if let Some(limit) = config.max_windows_per_epoch {
-            order.truncate(limit.max(1));
-        }
-        let batches = order.len().div_ceil(config.mini_batch_size);
-        let mut train_loss = 0.0;
-        for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
-            let (x, y) = batch_tensors(&ds, chunk, &device);
-            let loss = weighted_mse(model.forward(x), y, weights.clone());
-            let value = loss.clone().into_scalar::<f32>() as f64;
-            if !value.is_finite() {
-                return Err(Error::Invalid(format!(
-                    "training diverged at epoch {} (loss {value})",
-                    epoch + 1
-                )));
+        let (train_loss, examples, validation_loss) = match config.training_mode {
+            TrainingMode::Window => {
+                let mut order = train_windows.clone();
+                order.shuffle(&mut rng);
+                if let Some(limit) = config.max_windows_per_epoch {
+                    order.truncate(limit.max(1));
+                }
+                let batches = order.len().div_ceil(config.mini_batch_size);
+                let mut train_loss = 0.0;
+                for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
+                    let (x, y) = batch_tensors(&ds, chunk, &device);
+                    let loss = weighted_mse(model.forward(x), y, weights.clone());
+                    let value = loss.clone().into_scalar::<f32>() as f64;
+                    if !value.is_finite() {
+                        return Err(Error::Invalid(format!(
+                            "training diverged at epoch {} (loss {value})",
+                            epoch + 1
+                        )));
+                    }
+                    train_loss += value * chunk.len() as f64;
+                    let grads = GradientsParams::from_grads(loss.backward(), &model);
+                    model = optim.step(lr, model, grads);
+                    observer.batch(epoch, b + 1, batches);
+                }
+                let validation_loss =
+                    evaluate_loss(&model.valid(), &ds, Split::Validation, config, &plain);
+                (train_loss, order.len() as f64, validation_loss)
             }
-            train_loss += value * chunk.len() as f64;
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optim.step(lr, model, grads);
-            observer.batch(epoch, b + 1, batches);
-        }
-        let validation_loss = evaluate_loss(&model.valid(), &ds, Split::Validation, config, &plain);
+            TrainingMode::Sequence => {
+                let mut runs = split_runs(&ds, Split::Train)?;
+                runs.shuffle(&mut rng);
+                let (n_in, n_out) = (ds.manifest.input_names.len(), ds.manifest.output_names.len());
+                let warmup = warmup_steps(config, &ds);
+                let groups: Vec<&[usize]> = runs.chunks(config.mini_batch_size).collect();
+                let seg = config.sequence_segment_samples;
+                let batches: usize = groups
+                    .iter()
+                    .map(|g| {
+                        let steps = g.iter().map(|&r| ds.runs[r].samples).min().unwrap_or(0)
+                            / ds.manifest.config.decimation.max(1);
+                        steps.div_ceil(seg)
+                    })
+                    .sum();
+                let (mut total, mut count, mut b) = (0.0, 0usize, 0);
+                for group in groups {
+                    let seqs: Vec<(Vec<f32>, Vec<f32>, usize)> =
+                        group.iter().map(|&r| run_sequence(&ds, r)).collect();
+                    let steps = seqs.iter().map(|s| s.2).min().unwrap_or(0);
+                    let xs: Vec<&[f32]> = seqs.iter().map(|s| s.0.as_slice()).collect();
+                    let ys: Vec<&[f32]> = seqs.iter().map(|s| s.1.as_slice()).collect();
+                    let mut state: Option<StreamState> = None;
+                    let mut t0 = 0;
+                    while t0 < steps {
+                        let len = seg.min(steps - t0);
+                        let x = lanes_tensor(&xs, n_in, t0, len, &device);
+                        let y = lanes_tensor(&ys, n_out, t0, len, &device);
+                        let (pred, st) = model.forward_sequence(x, state);
+                        state = Some(detach(st));
+                        let from = warmup.saturating_sub(t0);
+                        if let Some((sum, n)) = sequence_loss_sum(pred, y, weights.clone(), from) {
+                            let loss = sum / (n * n_out) as f32;
+                            let value = loss.clone().into_scalar::<f32>() as f64;
+                            if !value.is_finite() {
+                                return Err(Error::Invalid(format!(
+                                    "training diverged at epoch {} (loss {value})",
+                                    epoch + 1
+                                )));
+                            }
+                            total += value * n as f64;
+                            count += n;
+                            let grads = GradientsParams::from_grads(loss.backward(), &model);
+                            model = optim.step(lr, model, grads);
+                        }
+                        t0 += len;
+                        b += 1;
+                        observer.batch(epoch, b, batches);
+                    }
+                }
+                let validation_loss = evaluate_sequence_loss(
+                    &model.valid(),
+                    &ds,
+                    Split::Validation,
+                    config,
+                    &plain,
+                )?;
+                (total, count as f64, validation_loss)
+            }
+        };
         let log = EpochLog {
             epoch: epoch + 1,
             learning_rate: lr,
-            train_loss: train_loss / order.len() as f64,
+            train_loss: train_loss / examples.max(1.0),
             validation_loss,
             seconds: start.elapsed().as_secs_f64(),
         };
