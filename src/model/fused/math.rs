@@ -195,8 +195,6 @@ multiversion!(fn matmul_acc(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) => ma
 
 /// Columns per panel of a [`PackedMatrix`]: two AVX2 registers.
 const NR: usize = 16;
-/// Rows of `c` per register block of the matrix-product kernel.
-const MR: usize = 6;
 
 /// The right operand of the recurrent products (`w_hh` or its transpose), packed once per
 /// call into panels of [`NR`] columns, each `k × NR` contiguous (the last one zero-padded),
@@ -270,9 +268,10 @@ fn block<const R: usize>(
     }
 }
 
-/// `c[m×n] (+)= a[m×k] · b` with `a` and `c` row-major (`c`'s row stride `n`), `b` packed.
+/// `c[m×n] (+)= a[m×k] · b` with `a` and `c` row-major (`c`'s row stride `n`), `b` packed,
+/// in register blocks of `MR` rows.
 #[inline(always)]
-fn matmul_packed_generic(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+fn matmul_packed_generic<const MR: usize>(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
     let (k, n) = (b.k, b.n);
     let m = a.len() / k.max(1);
     assert!(a.len() == m * k && c.len() == m * n);
@@ -291,7 +290,33 @@ fn matmul_packed_generic(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate:
     }
 }
 
-multiversion!(fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) => matmul_packed_generic);
+/// `c (+)= a · b` for a packed `b`: AVX-512 (12 rows of one 16-lane register each), AVX2 +
+/// FMA (6 rows of two 8-lane registers) or baseline, chosen at run time. Every element is
+/// the same ordered sum of fused multiply-adds on each path, so all give the same bits.
+pub fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        unsafe fn avx512(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+            matmul_packed_generic::<12>(a, b, c, accumulate)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+            matmul_packed_generic::<6>(a, b, c, accumulate)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function was compiled for.
+            unsafe { avx512(a, b, c, accumulate) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            unsafe { avx2(a, b, c, accumulate) };
+            return;
+        }
+    }
+    matmul_packed_generic::<6>(a, b, c, accumulate)
+}
 
 #[cfg(test)]
 mod tests {
