@@ -139,6 +139,24 @@ fn chunk_rows(batch: usize) -> usize {
 /// Forward pass over whole sequences. `x` is `[batch, time, input]`, `h0`/`c0` are
 /// `[batch, hidden]`. Returns the outputs and the cache for [`backward`].
 pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Forward, Cache) {
+    let (f, chunks) = run_forward(dims, x, w, h0, c0, true);
+    (f, Cache { dims, chunks })
+}
+
+/// Forward pass for inference: the same outputs as [`forward`], without storing the gates
+/// for a backward pass (a step's buffers only, so a large batch stays in cache).
+pub fn forward_inference(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> Forward {
+    run_forward(dims, x, w, h0, c0, false).0
+}
+
+fn run_forward(
+    dims: Dims,
+    x: &[f32],
+    w: Weights,
+    h0: &[f32],
+    c0: &[f32],
+    keep: bool,
+) -> (Forward, Vec<Chunk>) {
     let Dims {
         batch,
         time,
@@ -153,6 +171,8 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
     assert_eq!(c0.len(), batch * hidden, "fused lstm: c0 size");
     let per = chunk_rows(batch);
     let w_hh_packed = math::PackedMatrix::pack(hidden, 4 * hidden, w.w_hh, (4 * hidden, 1));
+    let w_ih_packed =
+        (!keep).then(|| math::PackedMatrix::pack(input, 4 * hidden, w.w_ih, (4 * hidden, 1)));
     let mut out = vec![0.0f32; batch * time * hidden];
     let mut cell = vec![0.0f32; batch * hidden];
     let chunks: Vec<Chunk> = if batch == 0 {
@@ -161,9 +181,13 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
         out.par_chunks_mut(per * time * hidden)
             .zip(cell.par_chunks_mut(per * hidden))
             .enumerate()
-            .map(|(k, (out, cell))| {
+            .filter_map(|(k, (out, cell))| {
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
+                if let Some(w_ih_packed) = &w_ih_packed {
+                    stream_chunk(dims, start, rows, x, w, w_ih_packed, &w_hh_packed, h0, c0, out, cell);
+                    return None;
+                }
                 let chunk = forward_chunk(dims, start, rows, x, w, &w_hh_packed, h0, c0);
                 // Back to batch-first.
                 for t in 0..time {
@@ -173,11 +197,57 @@ pub fn forward(dims: Dims, x: &[f32], w: Weights, h0: &[f32], c0: &[f32]) -> (Fo
                     }
                 }
                 cell.copy_from_slice(&chunk.c[time * rows * hidden..]);
-                chunk
+                Some(chunk)
             })
             .collect()
     };
-    (Forward { out, cell }, Cache { dims, chunks })
+    (Forward { out, cell }, chunks)
+}
+
+/// Inference for one chunk, step by step with one step's buffers, writing `out`
+/// (`[rows, time, hidden]`) and the final `cell` (`[rows, hidden]`).
+#[allow(clippy::too_many_arguments)]
+fn stream_chunk(
+    dims: Dims,
+    start: usize,
+    rows: usize,
+    x: &[f32],
+    w: Weights,
+    w_ih_packed: &math::PackedMatrix,
+    w_hh_packed: &math::PackedMatrix,
+    h0: &[f32],
+    c0: &[f32],
+    out: &mut [f32],
+    cell: &mut [f32],
+) {
+    let Dims {
+        time,
+        input,
+        hidden,
+        ..
+    } = dims;
+    let g4 = dims.gates();
+    let block = rows * hidden;
+    let mut xt = vec![0.0f32; rows * input];
+    let mut g = vec![0.0f32; rows * g4];
+    let mut h = h0[start * hidden..(start + rows) * hidden].to_vec();
+    let mut c = c0[start * hidden..(start + rows) * hidden].to_vec();
+    let (mut h_new, mut c_new, mut tanh_c) = (vec![0.0f32; block], vec![0.0f32; block], vec![0.0f32; block]);
+    for t in 0..time {
+        for r in 0..rows {
+            xt[r * input..(r + 1) * input]
+                .copy_from_slice(&x[((start + r) * time + t) * input..][..input]);
+        }
+        math::matmul_packed(&xt, w_ih_packed, &mut g, false);
+        math::matmul_packed(&h, w_hh_packed, &mut g, true);
+        math::cell_forward(&mut g, w.bias, &c, &mut c_new, &mut tanh_c, &mut h_new);
+        std::mem::swap(&mut h, &mut h_new);
+        std::mem::swap(&mut c, &mut c_new);
+        for r in 0..rows {
+            out[(r * time + t) * hidden..][..hidden].copy_from_slice(&h[r * hidden..(r + 1) * hidden]);
+        }
+    }
+    cell.copy_from_slice(&c);
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -415,6 +485,28 @@ mod tests {
         let s1: f64 = f.out.iter().zip(a).map(|(o, a)| (*o as f64) * (*a as f64)).sum();
         let s2: f64 = f.cell.iter().zip(b).map(|(o, b)| (*o as f64) * (*b as f64)).sum();
         s1 + s2
+    }
+
+    /// The inference path (one step's buffers) against the training path (full cache).
+    #[test]
+    fn inference_path_matches_training_path() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (batch, time, input, hidden) in [(1, 9, 5, 8), (13, 20, 5, 16), (7, 4, 3, 5)] {
+            let dims = Dims { batch, time, input, hidden };
+            let g4 = 4 * hidden;
+            let x = random(&mut rng, batch * time * input, 1.0);
+            let w_ih = random(&mut rng, input * g4, 0.5);
+            let w_hh = random(&mut rng, hidden * g4, 0.5);
+            let bias = random(&mut rng, g4, 0.3);
+            let h0 = random(&mut rng, batch * hidden, 0.5);
+            let c0 = random(&mut rng, batch * hidden, 0.5);
+            let w = Weights { w_ih: &w_ih, w_hh: &w_hh, bias: &bias };
+            let (a, _) = forward(dims, &x, w, &h0, &c0);
+            let b = forward_inference(dims, &x, w, &h0, &c0);
+            for (u, v) in a.out.iter().chain(&a.cell).zip(b.out.iter().chain(&b.cell)) {
+                assert!((u - v).abs() < 1e-5, "{u} vs {v}");
+            }
+        }
     }
 
     /// Central finite differences (an independent check of the hand-written backward pass).

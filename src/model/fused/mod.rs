@@ -130,7 +130,7 @@ fn forward_cpu<B: Backend>(
     let like = x.clone();
     let inputs = read_inputs::<B>(x, w_ih, w_hh, bias, h0, c0);
     let dims = inputs.dims;
-    let (f, _) = kernel::forward(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
+    let f = kernel::forward_inference(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
     from_vec::<B>(
         pack(dims, f),
         vec![dims.batch, dims.time + 1, dims.hidden],
@@ -251,15 +251,12 @@ impl<B: Backend, C: CheckpointStrategy> FusedLstmBackend for Autodiff<B, C> {
             c0.into_primitive(),
         );
         let dims = inputs.dims;
-        let (f, cache) =
-            kernel::forward(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
-        let output = from_vec::<B>(
-            pack(dims, f),
-            vec![dims.batch, dims.time + 1, dims.hidden],
-            &like,
-        );
+        let shape = vec![dims.batch, dims.time + 1, dims.hidden];
         match FusedLstmStep.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
+                let (f, cache) =
+                    kernel::forward(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
+                let output = from_vec::<B>(pack(dims, f), shape, &like);
                 let saved = Saved {
                     cache: Arc::new(cache),
                     w_ih: Arc::new(inputs.w_ih),
@@ -269,7 +266,16 @@ impl<B: Backend, C: CheckpointStrategy> FusedLstmBackend for Autodiff<B, C> {
                 };
                 prep.finish(saved, output)
             }
-            OpsKind::UnTracked(prep) => prep.finish(output),
+            OpsKind::UnTracked(prep) => {
+                let f = kernel::forward_inference(
+                    dims,
+                    &inputs.x,
+                    inputs.weights(),
+                    &inputs.h0,
+                    &inputs.c0,
+                );
+                prep.finish(from_vec::<B>(pack(dims, f), shape, &like))
+            }
         }
     }
 }
