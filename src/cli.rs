@@ -48,11 +48,11 @@ pub enum Command {
         after_help = "Example:\n  roadsense eval --config configs/eval/table6.json --checkpoint checkpoints/paper --out reports/table6"
     )]
     Eval(EvalArgs),
-    /// Random hyper-parameter search over the paper's Table 5 ranges (not built yet).
+    /// Random hyper-parameter search over the paper's Table 5 ranges: parallel, resumable, splittable.
     #[command(
-        after_help = "Example:\n  roadsense search --config configs/search/table5.json --out search/table5"
+        after_help = "Examples:\n  roadsense search --config configs/search/table5.json --out search/table5\n  roadsense search --config configs/search/table5.json --out search/table5 --trial-index 7\n  roadsense search --summarize search/table5 other-machine/table5"
     )]
-    Search(PendingArgs),
+    Search(SearchArgs),
     /// Export a checkpoint's weights as safetensors in PyTorch's nn.LSTM layout (+ normalisation JSON).
     #[command(
         after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors"
@@ -66,13 +66,6 @@ pub enum Command {
     Bench(BenchArgs),
 }
 
-/// Arguments of a command that is not built yet: accepted and ignored, so that `--help`
-/// works and a call says plainly that the command does not exist yet.
-#[derive(Debug, Args)]
-pub struct PendingArgs {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    pub rest: Vec<String>,
-}
 
 #[derive(Debug, Args)]
 pub struct RoadArgs {
@@ -119,6 +112,25 @@ pub struct SimulateArgs {
     /// Output CSV; the sidecar goes beside it with extension .json.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct SearchArgs {
+    /// Search config (JSON: base train config, trials, seed, space, budget, halving).
+    #[arg(long, required_unless_present = "summarize")]
+    pub config: Option<PathBuf>,
+    /// Output folder (trials/, rungs/); shared by every machine of a split search.
+    #[arg(long, required_unless_present = "summarize")]
+    pub out: Option<PathBuf>,
+    /// Run only trial K (for a job array); without it, all trials on a local worker pool.
+    #[arg(long, value_name = "K")]
+    pub trial_index: Option<usize>,
+    /// Parallel trials on this machine, each a single-threaded process; default the core count.
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Merge the results in these search folders into a leaderboard (written to the first).
+    #[arg(long, num_args = 1.., value_name = "DIR", conflicts_with_all = ["config", "trial_index", "jobs"])]
+    pub summarize: Option<Vec<PathBuf>>,
 }
 
 #[derive(Debug, Args)]

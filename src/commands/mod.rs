@@ -1,6 +1,7 @@
 //! One module per subcommand: read the config, call the library, write files.
 
 mod bench;
+mod search;
 mod dataset;
 mod eval;
 mod export;
@@ -26,11 +27,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Infer(args) => infer::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Reproduce(args) => eval::reproduce(args),
-        Command::Search(_) => not_built("search", 9),
+        Command::Search(args) => search::run(args),
     }
 }
 
-fn not_built(name: &str, issue: u32) -> anyhow::Result<ExitCode> {
-    eprintln!("roadsense: `{name}` is not built yet (issue {issue}); nothing was done");
-    Ok(ExitCode::from(2))
-}

@@ -341,3 +341,39 @@ pub fn relative_error_bars(
         Ok(())
     })
 }
+
+/// Search summary: validation loss of each finished trial against one hyper-parameter
+/// (log axis for the loss), pruned trials in grey.
+pub fn search_scatter(
+    parameter: &str,
+    points: &[(f64, f64, bool)],
+    log_x: bool,
+    path: &Path,
+) -> Result<()> {
+    with_png(path, (640, 420), |root| {
+        let tx = |v: f64| if log_x { v.max(1e-300).log10() } else { v };
+        let (x0, x1) = range(points.iter().map(|p| tx(p.0)));
+        let (y0, y1) = range(points.iter().map(|p| p.1.max(1e-12).log10()));
+        let mut chart = ChartBuilder::on(root)
+            .caption(format!("validation loss vs {parameter}"), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(err(path))?;
+        chart
+            .configure_mesh()
+            .x_desc(if log_x { format!("log10 {parameter}") } else { parameter.to_string() })
+            .y_desc("log10 validation loss")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(err(path))?;
+        chart
+            .draw_series(points.iter().map(|&(x, y, pruned)| {
+                let color = if pruned { RGBColor(160, 160, 160) } else { COLORS[2] };
+                Circle::new((tx(x), y.max(1e-12).log10()), 4, color.filled())
+            }))
+            .map_err(err(path))?;
+        Ok(())
+    })
+}

@@ -4,6 +4,7 @@
 
 pub mod checkpoint;
 pub mod export;
+pub mod search;
 
 use crate::dataset::{Dataset, Split, Window};
 use crate::error::{Error, Result};
@@ -122,6 +123,10 @@ pub struct TrainConfig {
     /// Use at most this many training windows per epoch (a random subset each epoch); default all.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_windows_per_epoch: Option<usize>,
+    /// Window length in samples, overriding the dataset's (windows are views on whole runs,
+    /// so any length works without regenerating data); default the dataset's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window: Option<usize>,
     /// `window` (default, the paper's) or `sequence` (truncated BPTT over whole runs).
     #[serde(default)]
     pub training_mode: TrainingMode,
@@ -416,7 +421,16 @@ pub fn train(
     init_from: Option<&Path>,
     observer: &dyn TrainObserver,
 ) -> Result<Vec<EpochLog>> {
-    let ds = Dataset::load(Path::new(&config.dataset))?;
+    let mut ds = Dataset::load(Path::new(&config.dataset))?;
+    if let Some(w) = config.window {
+        if w == 0 {
+            return Err(Error::field(
+                format!("{}: field window", config_path.display()),
+                "must be at least 1",
+            ));
+        }
+        ds.manifest.config.window = w;
+    }
     if ds.manifest.input_names.len() != config.model.inputs {
         return Err(Error::field(
             format!("{}: field model.inputs", config_path.display()),
