@@ -66,7 +66,6 @@ pub enum Command {
     Bench(BenchArgs),
 }
 
-
 #[derive(Debug, Args)]
 pub struct RoadArgs {
     /// ISO 8608 class, A to H.

@@ -46,9 +46,10 @@ fn help_lists_every_subcommand_and_unbuilt_ones_exit_2() {
     ] {
         assert!(text.contains(&format!("  {cmd} ")), "--help lacks {cmd}");
     }
+    // A usage error (a required argument missing) exits 2 and names the argument.
     let out = roadsense(&["search", "--config", "x.json"]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(stderr(&out).contains("not built yet"));
+    assert!(stderr(&out).contains("--out"), "{}", stderr(&out));
 }
 
 #[test]

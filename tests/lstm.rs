@@ -279,10 +279,15 @@ fn sequence_training_learns_and_streams() {
         "same config and seed, same losses"
     );
     let first = logs[0].validation_loss;
-    let best = logs.iter().map(|l| l.validation_loss).fold(f64::INFINITY, f64::min);
+    let best = logs
+        .iter()
+        .map(|l| l.validation_loss)
+        .fold(f64::INFINITY, f64::min);
     assert!(best < first, "validation loss never improved: {logs:?}");
     let ck = dir.join("ck");
-    let err = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window).err().expect("refused");
+    let err = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
+        .err()
+        .expect("refused");
     assert!(err.to_string().contains("streaming"), "{err}");
     let mut runner = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
     let sim: roadsense::sim::SimConfig =

@@ -9,7 +9,10 @@ use burn::tensor::Distribution;
 use roadsense::model::{LstmEstimator, LstmKernel, ModelConfig, StreamState};
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap()
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap()
 }
 
 fn assert_close(name: &str, a: &[f32], b: &[f32], tol: f32) {
@@ -35,7 +38,9 @@ fn param_grads(model: &LstmEstimator, grads: &burn::tensor::Gradients) -> Vec<Ve
         ] {
             for lin in [&gate.input_transform, &gate.hidden_transform] {
                 out.push(values(lin.weight.val().grad(grads).unwrap()));
-                out.push(values(lin.bias.as_ref().unwrap().val().grad(grads).unwrap()));
+                out.push(values(
+                    lin.bias.as_ref().unwrap().val().grad(grads).unwrap(),
+                ));
             }
         }
     }
@@ -56,7 +61,11 @@ fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usi
     let reference = config.init(&device);
     let mut fused = reference.clone();
     fused.kernel = LstmKernel::Fused;
-    let x = Tensor::<3>::random([batch, time, inputs], Distribution::Normal(0.0, 1.0), &device);
+    let x = Tensor::<3>::random(
+        [batch, time, inputs],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let h0 = Tensor::<2>::random([batch, hidden], Distribution::Normal(0.0, 0.5), &device);
     let c0 = Tensor::<2>::random([batch, hidden], Distribution::Normal(0.0, 0.5), &device);
     let weights = Tensor::<3>::random([batch, time, 8], Distribution::Normal(0.0, 1.0), &device);
@@ -138,17 +147,30 @@ fn allocation_free_streaming_matches_tensor_step() {
     };
     let model = config.init(&device);
     let mut stream = StreamingLstm::new(&model);
-    let xs = values(Tensor::<2>::random([50, 5], Distribution::Normal(0.0, 1.0), &device));
+    let xs = values(Tensor::<2>::random(
+        [50, 5],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    ));
     let mut state: Option<StreamState> = None;
     let mut y = vec![0.0f32; 8];
     for x in xs.chunks(5) {
-        let (yt, st) = model.step(Tensor::<2>::from_data(burn::tensor::TensorData::new(x.to_vec(), [1, 5]), &device), state);
+        let (yt, st) = model.step(
+            Tensor::<2>::from_data(burn::tensor::TensorData::new(x.to_vec(), [1, 5]), &device),
+            state,
+        );
         state = Some(st);
         stream.step(x, &mut y);
         assert_close("streaming step", &y, &values(yt), 1e-5);
     }
     stream.reset();
     stream.step(&xs[..5], &mut y);
-    let (y0, _) = model.step(Tensor::<2>::from_data(burn::tensor::TensorData::new(xs[..5].to_vec(), [1, 5]), &device), None);
+    let (y0, _) = model.step(
+        Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(xs[..5].to_vec(), [1, 5]),
+            &device,
+        ),
+        None,
+    );
     assert_close("after reset", &y, &values(y0), 1e-5);
 }

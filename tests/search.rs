@@ -74,12 +74,19 @@ fn pool_runs_all_trials_rerun_skips_and_summary_ranks() {
     let out = dir.join("out");
     let (s, o) = (search.to_str().unwrap(), out.to_str().unwrap());
     let first = roadsense(&["search", "--config", s, "--out", o, "--jobs", "2"]);
-    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
     for k in 0..4 {
         let r = roadsense::train::search::read_result(&out, k).expect("result written");
         assert_eq!(r.trial, k);
         assert!(r.epochs <= 3, "budget caps epochs");
-        assert_eq!(r.config.window, Some(r.params["window"].as_u64().unwrap() as usize));
+        assert_eq!(
+            r.config.window,
+            Some(r.params["window"].as_u64().unwrap() as usize)
+        );
     }
     let board = std::fs::read_to_string(out.join("leaderboard.csv")).unwrap();
     assert_eq!(board.lines().count(), 5, "{board}");
@@ -89,7 +96,10 @@ fn pool_runs_all_trials_rerun_skips_and_summary_ranks() {
     let again = roadsense(&["search", "--config", s, "--out", o]);
     assert!(again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("4 trials already finished"));
-    assert_eq!(before, std::fs::read(out.join("trials/trial-0002/result.json")).unwrap());
+    assert_eq!(
+        before,
+        std::fs::read(out.join("trials/trial-0002/result.json")).unwrap()
+    );
     let summary = roadsense(&["search", "--summarize", o]);
     assert!(summary.status.success());
 }
@@ -100,12 +110,27 @@ fn bad_search_configs_are_refused_naming_the_field() {
     let search = setup(&dir);
     let text = std::fs::read_to_string(&search).unwrap();
     for (bad, field) in [
-        (text.replace(r#""min": 8, "max": 20"#, r#""min": 20, "max": 8"#), "space.window"),
+        (
+            text.replace(r#""min": 8, "max": 20"#, r#""min": 20, "max": 8"#),
+            "space.window",
+        ),
         (text.replace(r#""hidden""#, r#""hiden""#), "space.hiden"),
-        (text.replace(r#""min": 0.001, "max": 0.02"#, r#""min": 0.02, "max": 0.02"#), "space.initial_learning_rate"),
+        (
+            text.replace(
+                r#""min": 0.001, "max": 0.02"#,
+                r#""min": 0.02, "max": 0.02"#,
+            ),
+            "space.initial_learning_rate",
+        ),
     ] {
         std::fs::write(&search, bad).unwrap();
-        let o = roadsense(&["search", "--config", search.to_str().unwrap(), "--out", dir.join("o").to_str().unwrap()]);
+        let o = roadsense(&[
+            "search",
+            "--config",
+            search.to_str().unwrap(),
+            "--out",
+            dir.join("o").to_str().unwrap(),
+        ]);
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(field), "{field}: {err}");

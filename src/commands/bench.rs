@@ -161,7 +161,13 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     for t in &report.timings {
         let reference = t
             .reference_s
-            .map(|r| format!("  PyTorch {} ({:.2}× PyTorch speed)", bench::human(r), r / t.median_s))
+            .map(|r| {
+                format!(
+                    "  PyTorch {} ({:.2}× PyTorch speed)",
+                    bench::human(r),
+                    r / t.median_s
+                )
+            })
             .unwrap_or_default();
         println!(
             "{:<72} median {:>10}  (min {}, max {}){reference}",
@@ -175,7 +181,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// The PyTorch figures: `{"timings": [{"key": ..., "median_s": ...}, ...]}`.
-fn read_reference(path: &std::path::Path) -> anyhow::Result<std::collections::BTreeMap<String, f64>> {
+fn read_reference(
+    path: &std::path::Path,
+) -> anyhow::Result<std::collections::BTreeMap<String, f64>> {
     #[derive(serde::Deserialize)]
     struct Entry {
         key: String,
@@ -186,7 +194,11 @@ fn read_reference(path: &std::path::Path) -> anyhow::Result<std::collections::BT
         timings: Vec<Entry>,
     }
     let file: File = roadsense::io::read_json(path)?;
-    Ok(file.timings.into_iter().map(|e| (e.key, e.median_s)).collect())
+    Ok(file
+        .timings
+        .into_iter()
+        .map(|e| (e.key, e.median_s))
+        .collect())
 }
 
 /// Dataset generation: runs simulated on the nonlinear plant, windows written to disk.

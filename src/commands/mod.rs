@@ -1,12 +1,12 @@
 //! One module per subcommand: read the config, call the library, write files.
 
 mod bench;
-mod search;
 mod dataset;
 mod eval;
 mod export;
 mod infer;
 mod road;
+mod search;
 mod simulate;
 mod tire;
 mod train;
@@ -30,4 +30,3 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Search(args) => search::run(args),
     }
 }
-

@@ -61,16 +61,17 @@ pub fn run(args: SearchArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn print_result(r: &TrialResult) {
-    let loss = r
-        .validation_loss
-        .map_or("–".into(), |v| format!("{v:.5}"));
+    let loss = r.validation_loss.map_or("–".into(), |v| format!("{v:.5}"));
     println!(
         "trial {:>4}: {:?}, validation loss {loss}, {} epochs, {:.0} s{}",
         r.trial,
         r.status,
         r.epochs,
         r.wall_s,
-        r.reason.as_ref().map(|m| format!(" ({m})")).unwrap_or_default()
+        r.reason
+            .as_ref()
+            .map(|m| format!(" ({m})"))
+            .unwrap_or_default()
     );
 }
 
@@ -91,13 +92,18 @@ fn pool(
     let done = search.trials - todo.len();
     let bar = ProgressBar::new(search.trials as u64);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} trials {elapsed} (eta {eta}) {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{spinner} [{bar:30}] {pos}/{len} trials {elapsed} (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     bar.set_position(done as u64);
     if done > 0 {
-        eprintln!("{done} trials already finished in {}; skipping them", out.display());
+        eprintln!(
+            "{done} trials already finished in {}; skipping them",
+            out.display()
+        );
     }
     let stop = ctrl_c();
     let mut queue = todo.into_iter();
@@ -150,9 +156,10 @@ fn pool(
                         None => {
                             // The process died without a result (crash, killed): record it.
                             let (params, seed) = search.trial(k);
-                            let config = search::trial_config(search, out, k, true).or_else(|_| {
-                                roadsense::train::TrainConfig::load(Path::new(&search.base))
-                            })?;
+                            let config =
+                                search::trial_config(search, out, k, true).or_else(|_| {
+                                    roadsense::train::TrainConfig::load(Path::new(&search.base))
+                                })?;
                             let r = TrialResult {
                                 trial: k,
                                 status: TrialStatus::Failed,
@@ -197,7 +204,10 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     if results.is_empty() {
         anyhow::bail!(
             "{}: no trial results under trials/*/result.json",
-            dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+            dirs.iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     let search_cfg: Option<SearchConfig> = roadsense::io::read_json(&out.join("search.json")).ok();
@@ -207,7 +217,9 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
-    let mut csv = String::from("rank,trial,status,validation_loss,test_force_rmse_n,test_road_rmse_mm,epochs,wall_s");
+    let mut csv = String::from(
+        "rank,trial,status,validation_loss,test_force_rmse_n,test_road_rmse_mm,epochs,wall_s",
+    );
     for n in &names {
         csv.push(',');
         csv.push_str(n);
@@ -216,7 +228,10 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     let mut md = format!(
         "# Search leaderboard\n\n{} trials from {}; ranked by best validation loss (normalised units).\n\n| rank | trial | status | validation loss | test force RMSE, N | test road RMSE, mm | epochs |",
         results.len(),
-        dirs.iter().map(|d| format!("`{}`", d.display())).collect::<Vec<_>>().join(", ")
+        dirs.iter()
+            .map(|d| format!("`{}`", d.display()))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     for n in &names {
         md.push_str(&format!(" {n} |"));
@@ -242,7 +257,10 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
             csv.push(',');
             csv.push_str(&param(n));
         }
-        csv.push_str(&format!(",\"{}\"\n", r.reason.clone().unwrap_or_default().replace('"', "'")));
+        csv.push_str(&format!(
+            ",\"{}\"\n",
+            r.reason.clone().unwrap_or_default().replace('"', "'")
+        ));
         md.push_str(&format!(
             "| {} | {} | {status} | {} | {} | {} | {} |",
             rank + 1,
@@ -262,7 +280,9 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     if let Some(best) = results.iter().find(|r| r.validation_loss.is_some()) {
         // The best trial's full (unbudgeted) config when the search config is at hand.
         let mut config = match &search_cfg {
-            Some(s) => search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone()),
+            Some(s) => {
+                search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone())
+            }
             None => best.config.clone(),
         };
         config.checkpoint = format!("checkpoints/search-best-trial-{:04}", best.trial);
@@ -280,7 +300,11 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         let points: Vec<(f64, f64, bool)> = results
             .iter()
             .filter_map(|r| {
-                Some((r.params.get(n)?.as_f64()?, r.validation_loss?, r.status == TrialStatus::Pruned))
+                Some((
+                    r.params.get(n)?.as_f64()?,
+                    r.validation_loss?,
+                    r.status == TrialStatus::Pruned,
+                ))
             })
             .collect();
         if points.is_empty() {

@@ -135,11 +135,17 @@ fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
     ];
     let bias = |l: &Linear| l.bias.as_ref().expect("LSTM gates have biases").val();
     let w_ih = Tensor::cat(
-        gates.iter().map(|g| g.input_transform.weight.val()).collect(),
+        gates
+            .iter()
+            .map(|g| g.input_transform.weight.val())
+            .collect(),
         1,
     );
     let w_hh = Tensor::cat(
-        gates.iter().map(|g| g.hidden_transform.weight.val()).collect(),
+        gates
+            .iter()
+            .map(|g| g.hidden_transform.weight.val())
+            .collect(),
         1,
     );
     let b = Tensor::cat(

@@ -355,7 +355,10 @@ pub fn search_scatter(
         let (x0, x1) = range(points.iter().map(|p| tx(p.0)));
         let (y0, y1) = range(points.iter().map(|p| p.1.max(1e-12).log10()));
         let mut chart = ChartBuilder::on(root)
-            .caption(format!("validation loss vs {parameter}"), ("sans-serif", 18))
+            .caption(
+                format!("validation loss vs {parameter}"),
+                ("sans-serif", 18),
+            )
             .margin(10)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -363,14 +366,22 @@ pub fn search_scatter(
             .map_err(err(path))?;
         chart
             .configure_mesh()
-            .x_desc(if log_x { format!("log10 {parameter}") } else { parameter.to_string() })
+            .x_desc(if log_x {
+                format!("log10 {parameter}")
+            } else {
+                parameter.to_string()
+            })
             .y_desc("log10 validation loss")
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(err(path))?;
         chart
             .draw_series(points.iter().map(|&(x, y, pruned)| {
-                let color = if pruned { RGBColor(160, 160, 160) } else { COLORS[2] };
+                let color = if pruned {
+                    RGBColor(160, 160, 160)
+                } else {
+                    COLORS[2]
+                };
                 Circle::new((tx(x), y.max(1e-12).log10()), 4, color.filled())
             }))
             .map_err(err(path))?;

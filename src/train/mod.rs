@@ -376,7 +376,10 @@ pub fn evaluate_sequence_loss(
     let runs = split_runs(ds, split)?;
     let weights = loss_weights(config, device);
     let warmup = warmup_steps(config, ds);
-    let (n_in, n_out) = (ds.manifest.input_names.len(), ds.manifest.output_names.len());
+    let (n_in, n_out) = (
+        ds.manifest.input_names.len(),
+        ds.manifest.output_names.len(),
+    );
     let (mut total, mut count) = (0.0, 0usize);
     for run in runs {
         let (x, y, steps) = run_sequence(ds, run);
@@ -388,7 +391,11 @@ pub fn evaluate_sequence_loss(
             count += n * n_out;
         }
     }
-    Ok(if count == 0 { f64::NAN } else { total / count as f64 })
+    Ok(if count == 0 {
+        f64::NAN
+    } else {
+        total / count as f64
+    })
 }
 
 /// Validation loss (no dropout, no autodiff) over all windows of a split.
@@ -537,7 +544,10 @@ pub fn train(
             TrainingMode::Sequence => {
                 let mut runs = split_runs(&ds, Split::Train)?;
                 runs.shuffle(&mut rng);
-                let (n_in, n_out) = (ds.manifest.input_names.len(), ds.manifest.output_names.len());
+                let (n_in, n_out) = (
+                    ds.manifest.input_names.len(),
+                    ds.manifest.output_names.len(),
+                );
                 let warmup = warmup_steps(config, &ds);
                 let groups: Vec<&[usize]> = runs.chunks(config.mini_batch_size).collect();
                 let seg = config.sequence_segment_samples;
@@ -584,13 +594,8 @@ pub fn train(
                         observer.batch(epoch, b, batches);
                     }
                 }
-                let validation_loss = evaluate_sequence_loss(
-                    &model.valid(),
-                    &ds,
-                    Split::Validation,
-                    config,
-                    &plain,
-                )?;
+                let validation_loss =
+                    evaluate_sequence_loss(&model.valid(), &ds, Split::Validation, config, &plain)?;
                 (total, count as f64, validation_loss)
             }
         };

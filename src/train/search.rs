@@ -108,7 +108,9 @@ impl SearchConfig {
     pub fn load(path: &Path) -> Result<SearchConfig> {
         let mut c: SearchConfig = crate::io::read_json(path)?;
         let dir = path.parent().unwrap_or(Path::new("."));
-        c.base = crate::io::normalize(&dir.join(&c.base)).display().to_string();
+        c.base = crate::io::normalize(&dir.join(&c.base))
+            .display()
+            .to_string();
         c.validate(&path.display().to_string())?;
         Ok(c)
     }
@@ -143,7 +145,10 @@ impl SearchConfig {
                         return Err(bad(&field, format!("log-uniform needs min > 0, got {min}")));
                     }
                     if integer {
-                        return Err(bad(&field, "is an integer: use \"int\" or \"choice\"".into()));
+                        return Err(bad(
+                            &field,
+                            "is an integer: use \"int\" or \"choice\"".into(),
+                        ));
                     }
                 }
                 Dimension::Int { min, max } => {
@@ -175,7 +180,10 @@ impl SearchConfig {
         if let Some(s) = self.budget.max_seconds
             && !(s > 0.0)
         {
-            return Err(bad("budget.max_seconds", format!("must be positive, got {s}")));
+            return Err(bad(
+                "budget.max_seconds",
+                format!("must be positive, got {s}"),
+            ));
         }
         if self.budget.max_epochs == Some(0) {
             return Err(bad("budget.max_epochs", "must be at least 1".into()));
@@ -230,8 +238,8 @@ pub fn trial_config(
     }
     v["seed"] = Value::from(seed);
     v["checkpoint"] = Value::from(trial_dir(out, k).join("checkpoint").display().to_string());
-    let mut c: TrainConfig = serde_json::from_value(v)
-        .map_err(|e| Error::Invalid(format!("trial {k}: {e}")))?;
+    let mut c: TrainConfig =
+        serde_json::from_value(v).map_err(|e| Error::Invalid(format!("trial {k}: {e}")))?;
     if budgeted
         && let Some(cap) = search.budget.max_epochs
         && cap < c.max_epochs
@@ -325,11 +333,16 @@ impl TrainObserver for TrialObserver<'_> {
             && h.rungs_epochs.contains(&log.epoch)
             && log.validation_loss.is_finite()
         {
-            let rung = self.out.join("rungs").join(format!("epoch-{:04}", log.epoch));
+            let rung = self
+                .out
+                .join("rungs")
+                .join(format!("epoch-{:04}", log.epoch));
             if std::fs::create_dir_all(&rung).is_ok() {
                 let _ = write_atomic(
                     &rung.join(format!("trial-{:04}.json", self.k)),
-                    &to_json_bytes(&serde_json::json!({"trial": self.k, "validation_loss": log.validation_loss})),
+                    &to_json_bytes(
+                        &serde_json::json!({"trial": self.k, "validation_loss": log.validation_loss}),
+                    ),
                 );
                 let mut losses: Vec<f64> = std::fs::read_dir(&rung)
                     .into_iter()
@@ -352,9 +365,12 @@ impl TrainObserver for TrialObserver<'_> {
         if let Some(d) = self.deadline
             && std::time::Instant::now() >= d
         {
-            let _ = self
-                .stop
-                .compare_exchange(RUNNING, OUT_OF_TIME, Ordering::SeqCst, Ordering::SeqCst);
+            let _ = self.stop.compare_exchange(
+                RUNNING,
+                OUT_OF_TIME,
+                Ordering::SeqCst,
+                Ordering::SeqCst,
+            );
         }
     }
 
@@ -381,9 +397,13 @@ fn test_rmse(config: &TrainConfig) -> Result<BTreeMap<String, f64>> {
     for chunk in windows.chunks(1000) {
         let (x, y) = super::batch_tensors(&ds, chunk, &device);
         let pred = model.forward(x).into_data().convert::<f32>();
-        let pred = pred.as_slice::<f32>().map_err(|e| Error::Invalid(format!("{e:?}")))?;
+        let pred = pred
+            .as_slice::<f32>()
+            .map_err(|e| Error::Invalid(format!("{e:?}")))?;
         let y = y.into_data().convert::<f32>();
-        let y = y.as_slice::<f32>().map_err(|e| Error::Invalid(format!("{e:?}")))?;
+        let y = y
+            .as_slice::<f32>()
+            .map_err(|e| Error::Invalid(format!("{e:?}")))?;
         for (p, t) in pred.chunks(names.len()).zip(y.chunks(names.len())) {
             for j in 0..names.len() {
                 let d = (p[j] as f64 - t[j] as f64) * n.output_std[j];
@@ -395,7 +415,16 @@ fn test_rmse(config: &TrainConfig) -> Result<BTreeMap<String, f64>> {
     Ok(names
         .into_iter()
         .zip(sums)
-        .map(|(name, s)| (name, if count == 0 { f64::NAN } else { (s / count as f64).sqrt() }))
+        .map(|(name, s)| {
+            (
+                name,
+                if count == 0 {
+                    f64::NAN
+                } else {
+                    (s / count as f64).sqrt()
+                },
+            )
+        })
         .filter(|(_, v)| v.is_finite())
         .collect())
 }
@@ -460,7 +489,9 @@ pub fn run_trial(
     let outcome = super::train(&config, &dir.join("train.json"), resume, None, &trial_obs);
     if observer.should_stop() {
         // Interrupted (Ctrl-C): no result, so a re-run resumes from the checkpoint.
-        return Err(Error::Invalid(format!("trial {k} interrupted; run the search again to resume it")));
+        return Err(Error::Invalid(format!(
+            "trial {k} interrupted; run the search again to resume it"
+        )));
     }
     let mut r = TrialResult {
         trial: k,

@@ -43,7 +43,10 @@ fn training(label: &str, device: Device, kernel: LstmKernel, hidden: usize, quic
     let x = Tensor::<3>::random([100, 120, 5], Distribution::Normal(0.0, 1.0), &device);
     let y = Tensor::<2>::random([100, 8], Distribution::Normal(0.0, 1.0), &device);
     let t = bench::time(
-        &format!("LSTM 2×{hidden} training, {}, {label}: mini-batch 100 × 120 (per window)", kernel_label(kernel)),
+        &format!(
+            "LSTM 2×{hidden} training, {}, {label}: mini-batch 100 × 120 (per window)",
+            kernel_label(kernel)
+        ),
         warmup,
         repeats,
         None,
@@ -67,7 +70,10 @@ fn inference(kernel: LstmKernel, quick: bool) -> Timing {
     let model = config(64, kernel).init(&device).valid();
     let batch = Tensor::<3>::random([1000, 120, 5], Distribution::Normal(0.0, 1.0), &device);
     let t = bench::time(
-        &format!("LSTM 2×64 batched inference, {}, Flex: b = 1000 windows (per window)", kernel_label(kernel)),
+        &format!(
+            "LSTM 2×64 batched inference, {}, Flex: b = 1000 windows (per window)",
+            kernel_label(kernel)
+        ),
         1,
         if quick { 2 } else { 7 },
         None,
@@ -87,17 +93,35 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
     for hidden in [64usize, 128] {
         if wanted(&format!("lstm-train-fused-flex-h{hidden}")) {
             out.push(
-                training("Flex", Device::flex().autodiff(), LstmKernel::Fused, hidden, quick)
-                    .keyed(&format!("lstm_train_h{hidden}")),
+                training(
+                    "Flex",
+                    Device::flex().autodiff(),
+                    LstmKernel::Fused,
+                    hidden,
+                    quick,
+                )
+                .keyed(&format!("lstm_train_h{hidden}")),
             );
         }
         if wanted(&format!("lstm-train-fused-ndarray-h{hidden}")) {
             #[allow(deprecated)] // ndarray stays a selectable backend
             let ndarray = Device::ndarray().autodiff();
-            out.push(training("ndarray", ndarray, LstmKernel::Fused, hidden, quick));
+            out.push(training(
+                "ndarray",
+                ndarray,
+                LstmKernel::Fused,
+                hidden,
+                quick,
+            ));
         }
         if wanted(&format!("lstm-train-burn-flex-h{hidden}")) {
-            out.push(training("Flex", Device::flex().autodiff(), LstmKernel::Burn, hidden, quick));
+            out.push(training(
+                "Flex",
+                Device::flex().autodiff(),
+                LstmKernel::Burn,
+                hidden,
+                quick,
+            ));
         }
     }
     if wanted("lstm-infer-fused") {
@@ -106,7 +130,11 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
     if wanted("lstm-infer-burn") {
         out.push(inference(LstmKernel::Burn, quick));
     }
-    if !wanted("lstm-window-stream-run") && !["lstm-window", "lstm-stream", "lstm-run"].iter().any(|g| wanted(g)) {
+    if !wanted("lstm-window-stream-run")
+        && !["lstm-window", "lstm-stream", "lstm-run"]
+            .iter()
+            .any(|g| wanted(g))
+    {
         return Ok(out);
     }
 
@@ -152,14 +180,29 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
         warmup,
         repeats,
         None,
-        || model.step(step_in.clone(), Some(state.clone())).0.into_data(),
+        || {
+            model
+                .step(step_in.clone(), Some(state.clone()))
+                .0
+                .into_data()
+        },
     ));
 
     let dir = std::path::Path::new("checkpoints/paper");
     if dir.join("checkpoint.json").exists() {
         for (mode, label, key, target) in [
-            (LstmMode::Window, "window mode (the paper's; MATLAB: 0.921 s)", "lstm_run9s_window", None),
-            (LstmMode::Streaming, "streaming mode", "lstm_run9s_stream", Some(0.05)),
+            (
+                LstmMode::Window,
+                "window mode (the paper's; MATLAB: 0.921 s)",
+                "lstm_run9s_window",
+                None,
+            ),
+            (
+                LstmMode::Streaming,
+                "streaming mode",
+                "lstm_run9s_stream",
+                Some(0.05),
+            ),
         ] {
             let mut runner = LstmRunner::load(dir, Backend::Flex, mode)?;
             out.push(

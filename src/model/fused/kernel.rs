@@ -101,8 +101,14 @@ fn gemm(
     if m == 0 || n == 0 {
         return;
     }
-    assert!(k == 0 || (m - 1) * rsa + (k - 1) * csa < a.len(), "gemm: a too short");
-    assert!(k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len(), "gemm: b too short");
+    assert!(
+        k == 0 || (m - 1) * rsa + (k - 1) * csa < a.len(),
+        "gemm: a too short"
+    );
+    assert!(
+        k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len(),
+        "gemm: b too short"
+    );
     assert!(m * n <= c.len(), "gemm: c too short");
     // SAFETY: the asserts above keep every index the product touches inside the slices;
     // `c` is exclusively borrowed and does not alias `a` or `b`.
@@ -185,7 +191,19 @@ fn run_forward(
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
                 if let Some(w_ih_packed) = &w_ih_packed {
-                    stream_chunk(dims, start, rows, x, w, w_ih_packed, &w_hh_packed, h0, c0, out, cell);
+                    stream_chunk(
+                        dims,
+                        start,
+                        rows,
+                        x,
+                        w,
+                        w_ih_packed,
+                        &w_hh_packed,
+                        h0,
+                        c0,
+                        out,
+                        cell,
+                    );
                     return None;
                 }
                 let chunk = forward_chunk(dims, start, rows, x, w, &w_hh_packed, h0, c0);
@@ -232,7 +250,11 @@ fn stream_chunk(
     let mut g = vec![0.0f32; rows * g4];
     let mut h = h0[start * hidden..(start + rows) * hidden].to_vec();
     let mut c = c0[start * hidden..(start + rows) * hidden].to_vec();
-    let (mut h_new, mut c_new, mut tanh_c) = (vec![0.0f32; block], vec![0.0f32; block], vec![0.0f32; block]);
+    let (mut h_new, mut c_new, mut tanh_c) = (
+        vec![0.0f32; block],
+        vec![0.0f32; block],
+        vec![0.0f32; block],
+    );
     for t in 0..time {
         for r in 0..rows {
             xt[r * input..(r + 1) * input]
@@ -244,7 +266,8 @@ fn stream_chunk(
         std::mem::swap(&mut h, &mut h_new);
         std::mem::swap(&mut c, &mut c_new);
         for r in 0..rows {
-            out[(r * time + t) * hidden..][..hidden].copy_from_slice(&h[r * hidden..(r + 1) * hidden]);
+            out[(r * time + t) * hidden..][..hidden]
+                .copy_from_slice(&h[r * hidden..(r + 1) * hidden]);
         }
     }
     cell.copy_from_slice(&c);
@@ -342,7 +365,11 @@ pub fn backward(
         hidden,
     } = dims;
     let g4 = dims.gates();
-    assert_eq!(grad_out.len(), batch * time * hidden, "fused lstm: grad size");
+    assert_eq!(
+        grad_out.len(),
+        batch * time * hidden,
+        "fused lstm: grad size"
+    );
     // W_hhᵀ [4·hidden × hidden], packed once for every step's dA_t · W_hhᵀ.
     let w_hh_t = math::PackedMatrix::pack(g4, hidden, w.w_hh, (1, g4));
     let parts: Vec<ChunkGrads> = cache
@@ -439,16 +466,46 @@ fn backward_chunk(
     }
     let steps = time * rows;
     let mut w_hh = vec![0.0f32; hidden * g4];
-    gemm(hidden, steps, g4, &chunk.h, (1, hidden), &da, (g4, 1), 0.0, &mut w_hh);
+    gemm(
+        hidden,
+        steps,
+        g4,
+        &chunk.h,
+        (1, hidden),
+        &da,
+        (g4, 1),
+        0.0,
+        &mut w_hh,
+    );
     let mut w_ih = vec![0.0f32; input * g4];
-    gemm(input, steps, g4, &chunk.x, (1, input), &da, (g4, 1), 0.0, &mut w_ih);
+    gemm(
+        input,
+        steps,
+        g4,
+        &chunk.x,
+        (1, input),
+        &da,
+        (g4, 1),
+        0.0,
+        &mut w_ih,
+    );
     let mut bias = vec![0.0f32; g4];
     for row in da.chunks_exact(g4) {
         add(&mut bias, row);
     }
     let x = want_x.then(|| {
         let mut dx = vec![0.0f32; steps * input];
-        gemm(steps, g4, input, &da, (g4, 1), w.w_ih, (1, g4), 0.0, &mut dx);
+        gemm(
+            steps,
+            g4,
+            input,
+            &da,
+            (g4, 1),
+            w.w_ih,
+            (1, g4),
+            0.0,
+            &mut dx,
+        );
         dx
     });
     ChunkGrads {
@@ -482,8 +539,18 @@ mod tests {
         b: &[f32],
     ) -> f64 {
         let (f, _) = forward(dims, x, w, h0, c0);
-        let s1: f64 = f.out.iter().zip(a).map(|(o, a)| (*o as f64) * (*a as f64)).sum();
-        let s2: f64 = f.cell.iter().zip(b).map(|(o, b)| (*o as f64) * (*b as f64)).sum();
+        let s1: f64 = f
+            .out
+            .iter()
+            .zip(a)
+            .map(|(o, a)| (*o as f64) * (*a as f64))
+            .sum();
+        let s2: f64 = f
+            .cell
+            .iter()
+            .zip(b)
+            .map(|(o, b)| (*o as f64) * (*b as f64))
+            .sum();
         s1 + s2
     }
 
@@ -492,7 +559,12 @@ mod tests {
     fn inference_path_matches_training_path() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for (batch, time, input, hidden) in [(1, 9, 5, 8), (13, 20, 5, 16), (7, 4, 3, 5)] {
-            let dims = Dims { batch, time, input, hidden };
+            let dims = Dims {
+                batch,
+                time,
+                input,
+                hidden,
+            };
             let g4 = 4 * hidden;
             let x = random(&mut rng, batch * time * input, 1.0);
             let w_ih = random(&mut rng, input * g4, 0.5);
@@ -500,7 +572,11 @@ mod tests {
             let bias = random(&mut rng, g4, 0.3);
             let h0 = random(&mut rng, batch * hidden, 0.5);
             let c0 = random(&mut rng, batch * hidden, 0.5);
-            let w = Weights { w_ih: &w_ih, w_hh: &w_hh, bias: &bias };
+            let w = Weights {
+                w_ih: &w_ih,
+                w_hh: &w_hh,
+                bias: &bias,
+            };
             let (a, _) = forward(dims, &x, w, &h0, &c0);
             let b = forward_inference(dims, &x, w, &h0, &c0);
             for (u, v) in a.out.iter().chain(&a.cell).zip(b.out.iter().chain(&b.cell)) {

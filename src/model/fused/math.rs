@@ -107,7 +107,12 @@ fn cell_forward_generic(
         for (v, b) in go.iter_mut().zip(bo) {
             *v = sigmoid(*v + b);
         }
-        for (((cn, cp), (i, f)), g) in cn.iter_mut().zip(cp).zip(gi.iter().zip(gf.iter())).zip(gg.iter()) {
+        for (((cn, cp), (i, f)), g) in cn
+            .iter_mut()
+            .zip(cp)
+            .zip(gi.iter().zip(gf.iter()))
+            .zip(gg.iter())
+        {
             *cn = f * cp + i * g;
         }
         for (t, c) in tn.iter_mut().zip(cn.iter()) {
@@ -271,7 +276,12 @@ fn block<const R: usize>(
 /// `c[m×n] (+)= a[m×k] · b` with `a` and `c` row-major (`c`'s row stride `n`), `b` packed,
 /// in register blocks of `MR` rows.
 #[inline(always)]
-fn matmul_packed_generic<const MR: usize>(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
+fn matmul_packed_generic<const MR: usize>(
+    a: &[f32],
+    b: &PackedMatrix,
+    c: &mut [f32],
+    accumulate: bool,
+) {
     let (k, n) = (b.k, b.n);
     let m = a.len() / k.max(1);
     assert!(a.len() == m * k && c.len() == m * n);
@@ -280,11 +290,27 @@ fn matmul_packed_generic<const MR: usize>(a: &[f32], b: &PackedMatrix, c: &mut [
         let cols = NR.min(n - p * NR);
         let mut r = 0;
         while r + MR <= m {
-            block::<MR>(k, &a[r * k..], panel, &mut c[r * n + p * NR..], n, cols, accumulate);
+            block::<MR>(
+                k,
+                &a[r * k..],
+                panel,
+                &mut c[r * n + p * NR..],
+                n,
+                cols,
+                accumulate,
+            );
             r += MR;
         }
         while r < m {
-            block::<1>(k, &a[r * k..], panel, &mut c[r * n + p * NR..], n, cols, accumulate);
+            block::<1>(
+                k,
+                &a[r * k..],
+                panel,
+                &mut c[r * n + p * NR..],
+                n,
+                cols,
+                accumulate,
+            );
             r += 1;
         }
     }
@@ -309,7 +335,8 @@ pub fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: boo
             unsafe { avx512(a, b, c, accumulate) };
             return;
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: as above.
             unsafe { avx2(a, b, c, accumulate) };
             return;
@@ -329,7 +356,10 @@ mod tests {
             let x = k as f32 * 1e-3;
             let e = exp(x);
             assert!((e - x.exp()).abs() <= 3e-7 * x.exp(), "exp({x})");
-            assert!((sigmoid(x) - 1.0 / (1.0 + (-x).exp())).abs() < 2e-7, "sigmoid({x})");
+            assert!(
+                (sigmoid(x) - 1.0 / (1.0 + (-x).exp())).abs() < 2e-7,
+                "sigmoid({x})"
+            );
             assert!((tanh(x) - x.tanh()).abs() < 3e-7, "tanh({x})");
         }
         assert!(exp(-200.0) >= 0.0 && exp(-200.0) < 1e-37);
@@ -342,8 +372,12 @@ mod tests {
     #[test]
     fn packed_matmul_matches_naive() {
         for (m, k, n) in [(1, 3, 5), (7, 64, 256), (13, 17, 33), (6, 256, 64)] {
-            let a: Vec<f32> = (0..m * k).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();
-            let b: Vec<f32> = (0..k * n).map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5).collect();
+            let a: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6)
+                .collect();
+            let b: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5)
+                .collect();
             let mut naive = vec![0.25f32; m * n];
             for r in 0..m {
                 for j in 0..n {

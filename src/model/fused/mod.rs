@@ -52,7 +52,11 @@ fn to_vec<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
         .expect("fused lstm: f32 data")
 }
 
-fn from_vec<B: Backend>(data: Vec<f32>, shape: Vec<usize>, like: &FloatTensor<B>) -> FloatTensor<B> {
+fn from_vec<B: Backend>(
+    data: Vec<f32>,
+    shape: Vec<usize>,
+    like: &FloatTensor<B>,
+) -> FloatTensor<B> {
     B::float_from_data(TensorData::new(data, Shape::from(shape)), &like.device())
 }
 
