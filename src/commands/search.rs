@@ -155,30 +155,16 @@ fn pool(
                         None if stop.load(Ordering::SeqCst) => {}
                         None => {
                             // The process died without a result (crash, killed): record it.
-                            let (params, seed) = search.trial(k);
-                            let config =
-                                search::trial_config(search, out, k, true).or_else(|_| {
-                                    roadsense::train::TrainConfig::load(Path::new(&search.base))
-                                })?;
-                            let r = TrialResult {
-                                trial: k,
-                                status: TrialStatus::Failed,
-                                reason: Some(format!(
+                            search::record_failure(
+                                search,
+                                out,
+                                k,
+                                format!(
                                     "trial process ended with {status} without a result (see {})",
                                     search::trial_dir(out, k).join("log.txt").display()
-                                )),
-                                params,
-                                seed,
-                                epochs: 0,
-                                best_epoch: 0,
-                                validation_loss: None,
-                                test_rmse: Default::default(),
-                                test_force_rmse_n: None,
-                                test_road_rmse_mm: None,
-                                wall_s: 0.0,
-                                config,
-                            };
-                            search::write_result(out, &r)?;
+                                ),
+                                0.0,
+                            )?;
                             bar.inc(1);
                             bar.println(format!("trial {k}: failed ({status})"));
                         }

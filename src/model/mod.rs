@@ -119,20 +119,33 @@ pub struct StreamState {
     pub layers: Vec<LstmState<2>>,
 }
 
-/// One layer's weights packed as the fused kernel takes them: `w_ih` [in, 4H], `w_hh`
-/// [H, 4H] and the summed biases [4H], gates i, f, g, o (built from the module's own
-/// parameters, so gradients flow back to them).
-fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
+/// A layer's gate controllers in PyTorch's (and the fused kernel's) order i, f, g, o.
+fn gates_ifgo(layer: &Lstm) -> [&burn::nn::GateController; 4] {
     let forget = layer
         .forget_gate
         .as_ref()
         .expect("roadsense LSTMs have a forget gate");
-    let gates = [
+    [
         &layer.input_gate,
         forget,
         &layer.cell_gate,
         &layer.output_gate,
-    ];
+    ]
+}
+
+/// A tensor's values as `f32`, row-major.
+pub(crate) fn f32_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 data")
+}
+
+/// One layer's weights packed as the fused kernel takes them: `w_ih` [in, 4H], `w_hh`
+/// [H, 4H] and the summed biases [4H], gates i, f, g, o (built from the module's own
+/// parameters, so gradients flow back to them).
+fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
+    let gates = gates_ifgo(layer);
     let bias = |l: &Linear| l.bias.as_ref().expect("LSTM gates have biases").val();
     let w_ih = Tensor::cat(
         gates
@@ -250,24 +263,12 @@ pub struct NamedWeight {
 fn matrix_of(linear: &Linear) -> (Vec<f32>, usize, usize) {
     let w = linear.weight.val();
     let [rows, cols] = w.dims();
-    (
-        w.into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .expect("f32 weights"),
-        rows,
-        cols,
-    )
+    (f32_values(w), rows, cols)
 }
 
 fn bias_of(linear: &Linear, n: usize) -> Vec<f32> {
     match &linear.bias {
-        Some(b) => b
-            .val()
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .expect("f32 bias"),
+        Some(b) => f32_values(b.val()),
         None => vec![0.0; n],
     }
 }
@@ -280,16 +281,7 @@ impl LstmEstimator {
     pub fn pytorch_weights(&self) -> Vec<NamedWeight> {
         let mut out = Vec::new();
         for (k, layer) in self.layers.iter().enumerate() {
-            let forget = layer
-                .forget_gate
-                .as_ref()
-                .expect("roadsense LSTMs have a forget gate");
-            let gates = [
-                &layer.input_gate,
-                forget,
-                &layer.cell_gate,
-                &layer.output_gate,
-            ];
+            let gates = gates_ifgo(layer);
             for (kind, pick) in [("ih", 0usize), ("hh", 1usize)] {
                 let mut weight = Vec::new();
                 let mut bias = Vec::new();

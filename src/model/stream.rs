@@ -4,15 +4,7 @@
 //! sample. It computes the same function as [`LstmEstimator::step`] (checked in the tests).
 
 use super::fused::math;
-use super::{LstmEstimator, packed_weights};
-use burn::Tensor;
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 weights")
-}
+use super::{LstmEstimator, f32_values as values, packed_weights};
 
 /// One layer's weights, packed as the fused kernel takes them.
 #[derive(Debug, Clone)]

@@ -294,6 +294,48 @@ pub struct TrialResult {
     pub config: TrainConfig,
 }
 
+impl TrialResult {
+    /// A result not yet filled in: status done, nothing measured.
+    fn new(trial: usize, params: BTreeMap<String, Value>, seed: u64, config: TrainConfig) -> Self {
+        TrialResult {
+            trial,
+            status: TrialStatus::Done,
+            reason: None,
+            params,
+            seed,
+            epochs: 0,
+            best_epoch: 0,
+            validation_loss: None,
+            test_rmse: BTreeMap::new(),
+            test_force_rmse_n: None,
+            test_road_rmse_mm: None,
+            wall_s: 0.0,
+            config,
+        }
+    }
+}
+
+/// Record trial k as failed with `reason` (its config if it has a valid one, else the base).
+pub fn record_failure(
+    search: &SearchConfig,
+    out: &Path,
+    k: usize,
+    reason: String,
+    wall_s: f64,
+) -> Result<TrialResult> {
+    let (params, seed) = search.trial(k);
+    let config = match trial_config(search, out, k, true) {
+        Ok(c) => c,
+        Err(_) => TrainConfig::load(Path::new(&search.base))?,
+    };
+    let mut r = TrialResult::new(k, params, seed, config);
+    r.status = TrialStatus::Failed;
+    r.reason = Some(reason);
+    r.wall_s = wall_s;
+    write_result(out, &r)?;
+    Ok(r)
+}
+
 /// Read a trial's result if it has one.
 pub fn read_result(out: &Path, k: usize) -> Option<TrialResult> {
     let path = trial_dir(out, k).join("result.json");
@@ -451,24 +493,7 @@ pub fn run_trial(
         Ok(c) => c,
         Err(e) => {
             // A sampled config that cannot train is a failed trial, not a failed search.
-            let base = TrainConfig::load(Path::new(&search.base))?;
-            let r = TrialResult {
-                trial: k,
-                status: TrialStatus::Failed,
-                reason: Some(e.to_string()),
-                params,
-                seed,
-                epochs: 0,
-                best_epoch: 0,
-                validation_loss: None,
-                test_rmse: BTreeMap::new(),
-                test_force_rmse_n: None,
-                test_road_rmse_mm: None,
-                wall_s: start.elapsed().as_secs_f64(),
-                config: base,
-            };
-            write_result(out, &r)?;
-            return Ok(r);
+            return record_failure(search, out, k, e.to_string(), start.elapsed().as_secs_f64());
         }
     };
     let dir = trial_dir(out, k);
@@ -493,21 +518,7 @@ pub fn run_trial(
             "trial {k} interrupted; run the search again to resume it"
         )));
     }
-    let mut r = TrialResult {
-        trial: k,
-        status: TrialStatus::Done,
-        reason: None,
-        params,
-        seed,
-        epochs: 0,
-        best_epoch: 0,
-        validation_loss: None,
-        test_rmse: BTreeMap::new(),
-        test_force_rmse_n: None,
-        test_road_rmse_mm: None,
-        wall_s: 0.0,
-        config: config.clone(),
-    };
+    let mut r = TrialResult::new(k, params, seed, config.clone());
     match outcome {
         Err(e) => {
             r.status = TrialStatus::Failed;
