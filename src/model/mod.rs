@@ -11,6 +11,8 @@ use burn::Tensor;
 use burn::module::Module;
 use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig, Lstm, LstmConfig, LstmState};
 use burn::prelude::Device;
+use burn::tensor::{Distribution, TensorData};
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 fn default_layers() -> usize {
@@ -172,6 +174,37 @@ fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
 }
 
 impl LstmEstimator {
+    /// Dropout as burn's `Dropout` does it (active only on an autodiff device, in training;
+    /// kept values scaled by 1/(1 − p)), with the mask drawn by ChaCha8 from a seed taken
+    /// from burn's device RNG — so training stays seeded and resumable — and applied in one
+    /// multiplication. burn's Bernoulli sampling was 10 % of a fused training step.
+    fn drop<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let p = self.dropout.prob;
+        let device = x.device();
+        if p == 0.0 || !device.is_autodiff() || !self.dropout.training.is_enabled() {
+            return x;
+        }
+        let seed_draw = Tensor::<1>::random([2], Distribution::Uniform(0.0, 1.0), &device);
+        let halves = f32_values(seed_draw);
+        let seed = (u64::from(halves[0].to_bits()) << 32) | u64::from(halves[1].to_bits());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let keep = 1.0 - p;
+        // P(u32 < threshold) = keep.
+        let threshold = (keep * 4_294_967_296.0).min(4_294_967_295.0) as u32;
+        let scale = (1.0 / keep) as f32;
+        let shape = x.shape();
+        let mask: Vec<f32> = (0..shape.num_elements())
+            .map(|_| {
+                if rng.next_u32() < threshold {
+                    scale
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        x * Tensor::from_data(TensorData::new(mask, shape), &device)
+    }
+
     /// One LSTM layer over `[batch, time, in]` with the configured implementation.
     fn layer_forward(
         &self,
@@ -205,7 +238,7 @@ impl LstmEstimator {
         for (i, layer) in self.layers.iter().enumerate() {
             let (out, _) = self.layer_forward(layer, h, None);
             h = if i + 1 < self.layers.len() {
-                self.dropout.forward(out)
+                self.drop(out)
             } else {
                 out
             };
@@ -214,7 +247,7 @@ impl LstmEstimator {
         let last = h
             .slice([0..batch, time - 1..time, 0..hidden])
             .reshape([batch, hidden]);
-        self.head.forward(self.dropout.forward(last))
+        self.head.forward(self.drop(last))
     }
 
     /// Sequence mode: the outputs at every step `[batch, time, outputs]` (for sequence training).
@@ -231,13 +264,13 @@ impl LstmEstimator {
             let (out, st) = self.layer_forward(layer, h, init);
             states.push(st);
             h = if i + 1 < self.layers.len() {
-                self.dropout.forward(out)
+                self.drop(out)
             } else {
                 out
             };
         }
         (
-            self.head.forward(self.dropout.forward(h)),
+            self.head.forward(self.drop(h)),
             StreamState { layers: states },
         )
     }
@@ -333,5 +366,43 @@ impl LstmEstimator {
             data: bias_of(&self.head, cols),
         });
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Dropout: on an autodiff device about p of the values are zeroed and the rest scaled
+    /// by 1/(1 − p) (the expectation is kept); the same seed gives the same mask; off
+    /// without autodiff.
+    #[test]
+    fn dropout_zeroes_p_and_scales_the_rest() {
+        let config = ModelConfig {
+            inputs: 5,
+            layers: 1,
+            hidden: 4,
+            dropout: 0.2,
+            outputs: 8,
+            kernel: LstmKernel::Fused,
+        };
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let model = config.init(&device);
+        let ones = || Tensor::<2>::ones([200, 500], &device);
+        let a = f32_values(model.drop(ones()));
+        let zeros = a.iter().filter(|v| **v == 0.0).count() as f64 / a.len() as f64;
+        assert!((zeros - 0.2).abs() < 0.005, "zero fraction {zeros}");
+        assert!(a.iter().all(|v| *v == 0.0 || (*v - 1.25).abs() < 1e-6));
+        device.seed(3);
+        let model = config.init(&device);
+        assert_eq!(a, f32_values(model.drop(ones())));
+        let plain = Device::flex();
+        let valid = config.init(&plain);
+        assert!(
+            f32_values(valid.drop(Tensor::<2>::ones([3, 4], &plain)))
+                .iter()
+                .all(|v| *v == 1.0)
+        );
     }
 }
