@@ -49,7 +49,10 @@ def forward(t, meta, x):
             h = sigmoid(o) * np.tanh(c)
             outs.append(h)
         h_seq = np.stack(outs, axis=1)
-    return h_seq[:, -1, :] @ t["head.weight"].T + t["head.bias"]
+    y = h_seq[:, -1, :] @ t["head.weight"].T + t["head.bias"]
+    if "skip.weight" in t:  # the linear skip path from the last step's input channels
+        y = y + x[:, -1, :] @ t["skip.weight"].T + t["skip.bias"]
+    return y
 
 
 def main():

@@ -192,67 +192,65 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// `export` checked by an independent NumPy implementation (scripts/check_export.py).
+/// `export` checked by an independent NumPy implementation (scripts/check_export.py), without
+/// and with the linear skip path.
 #[test]
 fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
     let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("export");
     let ds = tiny_dataset(&dir);
-    let ck = dir.join("ck");
-    train::train(
-        &tiny_train(&ds, &ck, 1),
-        Path::new("t.json"),
-        false,
-        None,
-        &Quiet,
-    )
-    .unwrap();
-    let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
-    let model_path = dir.join("model.safetensors");
-    std::fs::write(&model_path, bytes).unwrap();
-    assert_eq!(meta.input_names.len(), 5);
-    // Random normalised windows through roadsense's model.
-    let device = burn::prelude::Device::flex();
-    let c = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
-    let model = c.load_model_best(c.model.init(&device)).unwrap();
-    use burn::module::Module;
-    let model = model.valid();
-    let (b, t, f) = (3, 16, 5);
-    let x: Vec<f32> = (0..b * t * f)
-        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
-        .collect();
-    let y = model.forward(burn::Tensor::from_data(
-        burn::tensor::TensorData::new(x.clone(), [b, t, f]),
-        &device,
-    ));
-    let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
-    let nested: Vec<Vec<Vec<f32>>> = (0..b)
-        .map(|i| {
-            (0..t)
-                .map(|s| x[(i * t + s) * f..(i * t + s + 1) * f].to_vec())
-                .collect()
-        })
-        .collect();
-    let outs: Vec<Vec<f32>> = y.chunks(8).map(|c| c.to_vec()).collect();
-    let case = dir.join("case.json");
-    std::fs::write(
-        &case,
-        serde_json::json!({"inputs": nested, "outputs": outs}).to_string(),
-    )
-    .unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py");
-    let o = std::process::Command::new("python3")
-        .arg(&script)
-        .arg(&model_path)
-        .arg(&case)
-        .output()
-        .expect("python3 runs (CI installs numpy)");
-    assert!(
-        o.status.success(),
-        "NumPy disagrees: {}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    for linear_skip in [false, true] {
+        let ck = dir.join(format!("ck-{linear_skip}"));
+        let mut config = tiny_train(&ds, &ck, 1);
+        config.model.linear_skip = linear_skip;
+        train::train(&config, Path::new("t.json"), false, None, &Quiet).unwrap();
+        let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
+        let model_path = dir.join(format!("model-{linear_skip}.safetensors"));
+        std::fs::write(&model_path, bytes).unwrap();
+        assert_eq!(meta.input_names.len(), 5);
+        // Random normalised windows through roadsense's model.
+        let device = burn::prelude::Device::flex();
+        let c = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
+        let model = c.load_model_best(c.model.init(&device)).unwrap();
+        use burn::module::Module;
+        let model = model.valid();
+        let (b, t, f) = (3, 16, 5);
+        let x: Vec<f32> = (0..b * t * f)
+            .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+            .collect();
+        let y = model.forward(burn::Tensor::from_data(
+            burn::tensor::TensorData::new(x.clone(), [b, t, f]),
+            &device,
+        ));
+        let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
+        let nested: Vec<Vec<Vec<f32>>> = (0..b)
+            .map(|i| {
+                (0..t)
+                    .map(|s| x[(i * t + s) * f..(i * t + s + 1) * f].to_vec())
+                    .collect()
+            })
+            .collect();
+        let outs: Vec<Vec<f32>> = y.chunks(8).map(|c| c.to_vec()).collect();
+        let case = dir.join(format!("case-{linear_skip}.json"));
+        std::fs::write(
+            &case,
+            serde_json::json!({"inputs": nested, "outputs": outs}).to_string(),
+        )
+        .unwrap();
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py");
+        let o = std::process::Command::new("python3")
+            .arg(&script)
+            .arg(&model_path)
+            .arg(&case)
+            .output()
+            .expect("python3 runs (CI installs numpy)");
+        assert!(
+            o.status.success(),
+            "NumPy disagrees: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -298,4 +296,79 @@ fn sequence_training_learns_and_streams() {
     let est = runner.estimate(&run, "sample run").unwrap();
     assert_eq!(est.fz_n[0].len(), run.rows());
     assert!(est.fz_n.iter().flatten().all(|v| v.is_finite()));
+}
+
+/// The memory front-end (delays and Laguerre banks before the LSTM): trains deterministically,
+/// stores the statistics of its extra channels in the checkpoint, runs in both inference
+/// modes (which agree until the first window is full), and a checkpoint whose statistics do
+/// not fit its front-end is refused by field.
+#[test]
+fn memory_front_end_trains_infers_and_checks_its_statistics() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("memory");
+    let ds = tiny_dataset(&dir);
+    let ck = dir.join("ck");
+    let mut config = tiny_train(&ds, &ck, 3);
+    config.model.memory = serde_json::from_str(
+        r#"{"delays_s": [0.004], "laguerre": [{"time_constant_s": 0.02, "order": 3}]}"#,
+    )
+    .unwrap();
+    config.validate("tiny memory").unwrap();
+    let logs = train::train(&config, Path::new("tiny.json"), false, None, &Quiet).unwrap();
+    let mut again = config.clone();
+    again.checkpoint = dir.join("ck2").display().to_string();
+    let logs2 = train::train(&again, Path::new("tiny.json"), false, None, &Quiet).unwrap();
+    assert_eq!(
+        logs.iter().map(|l| l.validation_loss).collect::<Vec<_>>(),
+        logs2.iter().map(|l| l.validation_loss).collect::<Vec<_>>()
+    );
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ck.join("checkpoint.json")).unwrap()).unwrap();
+    // 5 inputs × (1 delay + 3 Laguerre functions) extra channels; the inputs keep their names.
+    assert_eq!(
+        meta["normalization"]["memory_mean"]
+            .as_array()
+            .unwrap()
+            .len(),
+        20
+    );
+    assert_eq!(meta["input_names"].as_array().unwrap().len(), 5);
+    let sim: roadsense::sim::SimConfig =
+        serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
+    sim.validate("t").unwrap();
+    let road = roadsense::sim::road_for(&sim, None).unwrap();
+    let run = roadsense::sim::simulate(&sim, &road).unwrap();
+    let w = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
+        .unwrap()
+        .estimate(&run, "run")
+        .unwrap();
+    let s = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming)
+        .unwrap()
+        .estimate(&run, "run")
+        .unwrap();
+    for k in 0..15 {
+        assert!(
+            (w.road_m[1][k] - s.road_m[1][k]).abs() < 1e-6 + 1e-3 * w.road_m[1][k].abs(),
+            "k {k}: {} vs {}",
+            w.road_m[1][k],
+            s.road_m[1][k]
+        );
+    }
+    assert!(w.fz_n.iter().flatten().all(|v| v.is_finite()));
+    let mut bad = meta.clone();
+    bad["normalization"]["memory_std"] = serde_json::json!([1.0, 2.0]);
+    std::fs::write(
+        ck.join("checkpoint.json"),
+        serde_json::to_vec(&bad).unwrap(),
+    )
+    .unwrap();
+    let err = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("memory_std") && err.contains("checkpoint.json"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }

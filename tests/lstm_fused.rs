@@ -57,6 +57,8 @@ fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usi
         dropout: 0.0,
         outputs: 8,
         kernel: LstmKernel::Burn,
+        memory: Default::default(),
+        linear_skip: false,
     };
     let reference = config.init(&device);
     let mut fused = reference.clone();
@@ -121,6 +123,8 @@ fn window_mode_matches_without_autodiff() {
         dropout: 0.2,
         outputs: 8,
         kernel: LstmKernel::Burn,
+        memory: Default::default(),
+        linear_skip: false,
     };
     let reference = config.init(&device);
     let mut fused = reference.clone();
@@ -131,7 +135,8 @@ fn window_mode_matches_without_autodiff() {
     assert_close("window outputs", &a, &b, 1e-5);
 }
 
-/// The allocation-free streaming step against the estimator's own (tensor) streaming step.
+/// The allocation-free streaming step (with the linear skip path) against the estimator's
+/// own (tensor) streaming step.
 #[test]
 fn allocation_free_streaming_matches_tensor_step() {
     use roadsense::model::stream::StreamingLstm;
@@ -144,6 +149,9 @@ fn allocation_free_streaming_matches_tensor_step() {
         dropout: 0.2,
         outputs: 8,
         kernel: LstmKernel::Burn,
+        memory: Default::default(),
+        // With the skip path, which the allocation-free step adds by hand.
+        linear_skip: true,
     };
     let model = config.init(&device);
     let mut stream = StreamingLstm::new(&model);

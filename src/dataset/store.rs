@@ -96,6 +96,12 @@ pub struct Normalization {
     pub input_std: Vec<f64>,
     pub output_mean: Vec<f64>,
     pub output_std: Vec<f64>,
+    /// A checkpoint with a memory front-end (`model.memory`): mean and std of its extra
+    /// channels (computed on the normalised training inputs); empty otherwise.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub memory_mean: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub memory_std: Vec<f64>,
 }
 
 impl Normalization {
@@ -130,6 +136,8 @@ impl Normalization {
             input_std,
             output_mean,
             output_std,
+            memory_mean: vec![],
+            memory_std: vec![],
         }
     }
 }

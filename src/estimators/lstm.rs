@@ -6,6 +6,7 @@ use super::{Estimates, Estimator, sample_time_s};
 use crate::error::{Error, Result};
 use crate::io::Table;
 use crate::model::LstmEstimator;
+use crate::model::memory::FrontEnd;
 use crate::model::stream::StreamingLstm;
 use crate::train::Backend;
 use crate::train::checkpoint::Checkpoint;
@@ -98,6 +99,33 @@ impl LstmRunner {
             .collect()
     }
 
+    /// The channels the LSTM sees: the normalised inputs, and with a memory front-end
+    /// (`model.memory`) its delayed and filtered channels, computed over the whole run at
+    /// the full sample rate as in training.
+    fn lstm_channels(&self, cols: Vec<Vec<f32>>) -> Vec<Vec<f32>> {
+        let m = &self.checkpoint.meta;
+        if m.model.memory.is_empty() {
+            return cols;
+        }
+        let (n, samples) = (cols.len(), cols.first().map_or(0, Vec::len));
+        let mut rows = Vec::with_capacity(n * samples);
+        for k in 0..samples {
+            rows.extend(cols.iter().map(|c| c[k]));
+        }
+        let mut fe = FrontEnd::new(
+            &m.model.memory,
+            n,
+            m.sample_rate_hz,
+            &m.normalization.memory_mean,
+            &m.normalization.memory_std,
+        );
+        let c = fe.channels();
+        let out = fe.run(&rows);
+        (0..c)
+            .map(|j| (0..samples).map(|k| out[k * c + j]).collect())
+            .collect()
+    }
+
     fn denormalise(&self, rows: &[f32], out: &mut Estimates) {
         let n = &self.checkpoint.meta.normalization;
         for row in rows.chunks(8) {
@@ -115,7 +143,7 @@ impl Estimator for LstmRunner {
     }
 
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
-        let cols = self.normalised_inputs(run, source)?;
+        let cols = self.lstm_channels(self.normalised_inputs(run, source)?);
         let n_in = cols.len();
         let samples = run.rows();
         let mut out = Estimates::default();

@@ -5,6 +5,7 @@
 //! out, the LSTM state carried).
 
 pub mod fused;
+pub mod memory;
 pub mod stream;
 
 use burn::Tensor;
@@ -47,6 +48,15 @@ pub struct ModelConfig {
     /// (burn's built-in `Lstm`, the reference). Same weights either way.
     #[serde(default)]
     pub kernel: LstmKernel,
+    /// The causal memory front-end ([`memory`]): delayed copies and Laguerre filter banks of
+    /// every input; default none (the paper's plain inputs).
+    #[serde(default, skip_serializing_if = "memory::MemoryConfig::is_empty")]
+    pub memory: memory::MemoryConfig,
+    /// A linear path from the last step's input channels (with the memory front-end: its
+    /// channels) straight to the outputs, beside the LSTM and its head; default off. The
+    /// LSTM then learns what a linear filter of the front-end cannot do.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub linear_skip: bool,
 }
 
 /// The LSTM implementation (a speed choice: both compute the same function of the same weights).
@@ -80,7 +90,12 @@ impl ModelConfig {
                 format!("must lie in [0, 1), got {}", self.dropout),
             ));
         }
-        Ok(())
+        self.memory.validate(place)
+    }
+
+    /// Channels into the first LSTM layer: the inputs and the memory front-end's channels.
+    pub fn lstm_inputs(&self) -> usize {
+        self.inputs * self.memory.channels_per_input()
     }
 
     /// A freshly initialised estimator on `device`.
@@ -88,7 +103,11 @@ impl ModelConfig {
         let layers = (0..self.layers)
             .map(|i| {
                 LstmConfig::new(
-                    if i == 0 { self.inputs } else { self.hidden },
+                    if i == 0 {
+                        self.lstm_inputs()
+                    } else {
+                        self.hidden
+                    },
                     self.hidden,
                     true,
                 )
@@ -99,6 +118,9 @@ impl ModelConfig {
             layers,
             dropout: DropoutConfig::new(self.dropout).init(),
             head: LinearConfig::new(self.hidden, self.outputs).init(device),
+            skip: self
+                .linear_skip
+                .then(|| LinearConfig::new(self.lstm_inputs(), self.outputs).init(device)),
             kernel: self.kernel,
         }
     }
@@ -110,6 +132,8 @@ pub struct LstmEstimator {
     pub layers: Vec<Lstm>,
     pub dropout: Dropout,
     pub head: Linear,
+    /// The linear skip path (`model.linear_skip`), input channels → outputs.
+    pub skip: Option<Linear>,
     /// The LSTM implementation (not a parameter; not saved in the weights).
     #[module(skip)]
     pub kernel: LstmKernel,
@@ -233,7 +257,14 @@ impl LstmEstimator {
 
     /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
-        let [batch, time, _] = x.dims();
+        let [batch, time, inputs] = x.dims();
+        let skip = self.skip.as_ref().map(|s| {
+            s.forward(
+                x.clone()
+                    .slice([0..batch, time - 1..time, 0..inputs])
+                    .reshape([batch, inputs]),
+            )
+        });
         let mut h = x;
         for (i, layer) in self.layers.iter().enumerate() {
             let (out, _) = self.layer_forward(layer, h, None);
@@ -247,7 +278,11 @@ impl LstmEstimator {
         let last = h
             .slice([0..batch, time - 1..time, 0..hidden])
             .reshape([batch, hidden]);
-        self.head.forward(self.drop(last))
+        let y = self.head.forward(self.drop(last));
+        match skip {
+            Some(s) => y + s,
+            None => y,
+        }
     }
 
     /// Sequence mode: the outputs at every step `[batch, time, outputs]` (for sequence training).
@@ -256,6 +291,7 @@ impl LstmEstimator {
         x: Tensor<3>,
         state: Option<StreamState>,
     ) -> (Tensor<3>, StreamState) {
+        let skip = self.skip.as_ref().map(|s| s.forward(x.clone()));
         let mut h = x;
         let mut states = Vec::with_capacity(self.layers.len());
         let mut incoming = state.map(|s| s.layers.into_iter());
@@ -269,10 +305,12 @@ impl LstmEstimator {
                 out
             };
         }
-        (
-            self.head.forward(self.drop(h)),
-            StreamState { layers: states },
-        )
+        let y = self.head.forward(self.drop(h));
+        let y = match skip {
+            Some(s) => y + s,
+            None => y,
+        };
+        (y, StreamState { layers: states })
     }
 
     /// Streaming mode: one sample per batch element `[batch, inputs]` → `[batch, outputs]`,
@@ -365,6 +403,25 @@ impl LstmEstimator {
             shape: vec![cols],
             data: bias_of(&self.head, cols),
         });
+        if let Some(skip) = &self.skip {
+            let (w, rows, cols) = matrix_of(skip);
+            let mut t = Vec::with_capacity(w.len());
+            for c in 0..cols {
+                for r in 0..rows {
+                    t.push(w[r * cols + c]);
+                }
+            }
+            out.push(NamedWeight {
+                name: "skip.weight".into(),
+                shape: vec![cols, rows],
+                data: t,
+            });
+            out.push(NamedWeight {
+                name: "skip.bias".into(),
+                shape: vec![cols],
+                data: bias_of(skip, cols),
+            });
+        }
         out
     }
 }
@@ -385,6 +442,8 @@ mod tests {
             dropout: 0.2,
             outputs: 8,
             kernel: LstmKernel::Fused,
+            memory: Default::default(),
+            linear_skip: false,
         };
         let device = Device::flex().autodiff();
         device.seed(3);

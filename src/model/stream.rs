@@ -26,6 +26,8 @@ pub struct StreamingLstm {
     /// Head `[hidden, outputs]` (burn's layout) and bias.
     head_w: Vec<f32>,
     head_b: Vec<f32>,
+    /// Linear skip `[inputs, outputs]` and bias, when the model has one.
+    skip: Option<(Vec<f32>, Vec<f32>)>,
     /// Carried state per layer, `[hidden]` each.
     h: Vec<Vec<f32>>,
     c: Vec<Vec<f32>>,
@@ -65,6 +67,13 @@ impl StreamingLstm {
             layers,
             head_w: values(model.head.weight.val()),
             head_b,
+            skip: model.skip.as_ref().map(|s| {
+                let b = match &s.bias {
+                    Some(b) => values(b.val()),
+                    None => vec![0.0; s.weight.dims()[1]],
+                };
+                (values(s.weight.val()), b)
+            }),
             gates: vec![0.0; 4 * hidden],
             c_new: vec![0.0; hidden],
             h_new: vec![0.0; hidden],
@@ -115,5 +124,11 @@ impl StreamingLstm {
         y.copy_from_slice(&self.head_b);
         let last = self.h.last().expect("at least one layer");
         math::matmul_acc(self.hidden, last, &self.head_w, y);
+        if let Some((w, b)) = &self.skip {
+            for (yi, bi) in y.iter_mut().zip(b) {
+                *yi += bi;
+            }
+            math::matmul_acc(x.len(), x, w, y);
+        }
     }
 }

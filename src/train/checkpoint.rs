@@ -93,6 +93,7 @@ pub fn write(
     dir: &Path,
     config: &TrainConfig,
     ds: &Dataset,
+    input_names: &[String],
     fingerprint: &str,
     normalization: &Normalization,
     model: &LstmEstimator,
@@ -106,7 +107,7 @@ pub fn write(
         git_revision: crate::GIT_REVISION.into(),
         model: config.model.clone(),
         train: config.clone(),
-        input_names: ds.manifest.input_names.clone(),
+        input_names: input_names.to_vec(),
         output_names: ds.manifest.output_names.clone(),
         sample_rate_hz: ds.manifest.sample_rate_hz,
         window: ds.manifest.config.window,
@@ -160,6 +161,16 @@ impl Checkpoint {
             return Err(Error::Invalid(format!(
                 "{}: no best.bpk weights",
                 dir.display()
+            )));
+        }
+        let extra = meta.model.lstm_inputs() - meta.model.inputs;
+        let n = &meta.normalization;
+        if n.memory_mean.len() != extra || n.memory_std.len() != extra {
+            return Err(Error::Invalid(format!(
+                "{}: field normalization.memory_mean/memory_std has {}/{} values, the model's memory front-end has {extra} extra channels",
+                dir.join("checkpoint.json").display(),
+                n.memory_mean.len(),
+                n.memory_std.len()
             )));
         }
         Ok(Checkpoint {

@@ -19,6 +19,17 @@ pub struct ExportMeta {
     pub input_std: Vec<f64>,
     pub output_mean: Vec<f64>,
     pub output_std: Vec<f64>,
+    /// The memory front-end, when the model has one: the LSTM's input channels are the
+    /// normalised inputs, then for each delay the inputs that many seconds earlier, then for
+    /// each Laguerre bank (pole a = exp(−1/(rate·τ)), g = √(1 − a²)) and each input its
+    /// functions y0[k] = a·y0[k−1] + g·x[k], yj[k] = a·yj[k−1] + y(j−1)[k−1] − a·y(j−1)[k],
+    /// all from zero history; the extra channels standardised with `memory_mean`/`memory_std`.
+    #[serde(skip_serializing_if = "crate::model::memory::MemoryConfig::is_empty")]
+    pub memory: crate::model::memory::MemoryConfig,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub memory_mean: Vec<f64>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub memory_std: Vec<f64>,
     /// `normalised = (x − mean)/std`; the model maps normalised inputs (batch, time, inputs)
     /// to normalised outputs at the last step; `y = normalised·std + mean`.
     pub usage: String,
@@ -62,7 +73,14 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
         input_std: n.input_std.clone(),
         output_mean: n.output_mean.clone(),
         output_std: n.output_std.clone(),
-        usage: "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into(),
+        memory: m.model.memory.clone(),
+        memory_mean: n.memory_mean.clone(),
+        memory_std: n.memory_std.clone(),
+        usage: if m.model.memory.is_empty() {
+            "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into()
+        } else {
+            "PyTorch: the memory front-end (field memory) over the whole run, then nn.LSTM(channels, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into()
+        },
     };
     let mut info = std::collections::HashMap::new();
     info.insert(

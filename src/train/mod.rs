@@ -6,8 +6,9 @@ pub mod checkpoint;
 pub mod export;
 pub mod search;
 
-use crate::dataset::{Dataset, Split, Window};
+use crate::dataset::{Dataset, Normalization, RunData, Split, Window};
 use crate::error::{Error, Result};
+use crate::model::memory::{FrontEnd, MemoryConfig};
 use crate::model::{LstmEstimator, ModelConfig, StreamState};
 use burn::Tensor;
 use burn::grad_clipping::GradientClippingConfig;
@@ -420,6 +421,64 @@ pub fn evaluate_loss(
     total / windows.len() as f64
 }
 
+/// A run's inputs normalised with the dataset's statistics, `samples × inputs`.
+fn normalised_run_inputs(ds: &Dataset, run: usize) -> Vec<f32> {
+    let (r, n) = (&ds.runs[run], &ds.manifest.normalization);
+    let ni = r.n_inputs;
+    r.inputs
+        .iter()
+        .enumerate()
+        .map(|(i, v)| ((*v as f64 - n.input_mean[i % ni]) / n.input_std[i % ni]) as f32)
+        .collect()
+}
+
+/// Statistics of the memory front-end's extra channels over the training runs.
+fn memory_stats(ds: &Dataset, memory: &MemoryConfig) -> (Vec<f64>, Vec<f64>) {
+    use rayon::prelude::*;
+    let train: Vec<Vec<f32>> = (0..ds.runs.len())
+        .into_par_iter()
+        .filter(|&i| ds.manifest.runs[i].split == Split::Train)
+        .map(|i| normalised_run_inputs(ds, i))
+        .collect();
+    let inputs = ds.manifest.input_names.len();
+    crate::model::memory::extra_channel_stats(memory, inputs, ds.manifest.sample_rate_hz, &train)
+}
+
+/// The dataset as the LSTM sees it through the memory front-end: each run's inputs
+/// replaced by the front-end's channels, already normalised (so the returned manifest's
+/// input statistics are 0 and 1), computed over the whole run at the full sample rate.
+fn through_memory(ds: Dataset, memory: &MemoryConfig, normalization: &Normalization) -> Dataset {
+    use rayon::prelude::*;
+    let inputs = ds.manifest.input_names.len();
+    let rate = ds.manifest.sample_rate_hz;
+    let runs: Vec<RunData> = (0..ds.runs.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut fe = FrontEnd::new(
+                memory,
+                inputs,
+                rate,
+                &normalization.memory_mean,
+                &normalization.memory_std,
+            );
+            let x = fe.run(&normalised_run_inputs(&ds, i));
+            RunData {
+                samples: ds.runs[i].samples,
+                n_inputs: fe.channels(),
+                n_outputs: ds.runs[i].n_outputs,
+                inputs: x,
+                outputs: ds.runs[i].outputs.clone(),
+            }
+        })
+        .collect();
+    let names = memory.channel_names(&ds.manifest.input_names);
+    let mut manifest = ds.manifest;
+    manifest.normalization.input_mean = vec![0.0; names.len()];
+    manifest.normalization.input_std = vec![1.0; names.len()];
+    manifest.input_names = names;
+    Dataset { manifest, runs }
+}
+
 /// Train (or resume, or fine-tune from `init_from`) as `config` says; returns the epoch logs.
 pub fn train(
     config: &TrainConfig,
@@ -497,9 +556,20 @@ pub fn train(
         },
         runs: ds.runs,
     };
+    let input_names = ds.manifest.input_names.clone();
+    let fingerprint = ds.fingerprint();
+    let ds = if config.model.memory.is_empty() {
+        ds
+    } else {
+        if normalization.memory_mean.is_empty() {
+            let (mean, std) = memory_stats(&ds, &config.model.memory);
+            normalization.memory_mean = mean;
+            normalization.memory_std = std;
+        }
+        through_memory(ds, &config.model.memory, &normalization)
+    };
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();
-    let fingerprint = ds.fingerprint();
     for epoch in state.next_epoch..config.max_epochs {
         let start = std::time::Instant::now();
         let lr = config.learning_rate(epoch);
@@ -618,6 +688,7 @@ pub fn train(
             &dir,
             config,
             &ds,
+            &input_names,
             &fingerprint,
             &normalization,
             &model,

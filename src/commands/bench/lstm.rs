@@ -24,6 +24,8 @@ fn config(hidden: usize, kernel: LstmKernel) -> ModelConfig {
         dropout: 0.2,
         outputs: 8,
         kernel,
+        memory: Default::default(),
+        linear_skip: false,
     }
 }
 
