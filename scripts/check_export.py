@@ -3,6 +3,9 @@ gate order i, f, g, o; PyTorch's equations), used by tests/lstm.rs to check `roa
 
 usage: python3 scripts/check_export.py MODEL.safetensors CASE.json
 CASE.json: {"inputs": [[[...]]] (batch, time, features; normalised), "outputs": [[...]] (roadsense's)}
+With a memory front-end in the export (metadata field "memory"), "inputs" are the normalised
+raw inputs of whole sequences from zero history and this script computes the front-end's
+channels itself, from the equations in the metadata's documentation (src/train/export.rs).
 Exits 0 when every output agrees to 1e-5 (absolute or relative), 1 otherwise.
 """
 import json
@@ -55,10 +58,43 @@ def forward(t, meta, x):
     return y
 
 
+def front_end(meta, x):
+    """Delayed copies and Laguerre banks of every input, standardised (roadsense's memory front-end)."""
+    mem = meta["memory"]
+    rate = meta["sample_rate_hz"]
+    batch, steps, n = x.shape
+    chans = [x]
+    for d in mem.get("delays_s", []):
+        lag = max(1, int(round(d * rate)))
+        delayed = np.zeros_like(x)
+        delayed[:, lag:, :] = x[:, : steps - lag, :]
+        chans.append(delayed)
+    for bank in mem.get("laguerre", []):
+        a = np.exp(-1.0 / (rate * bank["time_constant_s"]))
+        g = np.sqrt(1.0 - a * a)
+        order = bank["order"]
+        y = np.zeros((batch, steps, n, order))
+        prev = np.zeros((batch, n, order))
+        for k in range(steps):
+            cur = np.zeros((batch, n, order))
+            cur[..., 0] = a * prev[..., 0] + g * x[:, k, :]
+            for j in range(1, order):
+                cur[..., j] = a * prev[..., j] + prev[..., j - 1] - a * cur[..., j - 1]
+            y[:, k] = cur
+            prev = cur
+        chans.append(y.reshape(batch, steps, n * order))
+    extra = np.concatenate(chans[1:], axis=2)
+    extra = (extra - np.array(meta["memory_mean"])) / np.array(meta["memory_std"])
+    return np.concatenate([x, extra], axis=2)
+
+
 def main():
     tensors, meta = read_safetensors(sys.argv[1])
     case = json.load(open(sys.argv[2]))
-    ours = forward(tensors, meta, np.array(case["inputs"], dtype=np.float64))
+    x = np.array(case["inputs"], dtype=np.float64)
+    if "memory" in meta:
+        x = front_end(meta, x)
+    ours = forward(tensors, meta, x)
     theirs = np.array(case["outputs"], dtype=np.float64)
     err = np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))
     print(f"max error {err.max():.3e} over {err.size} outputs")

@@ -193,19 +193,31 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
 }
 
 /// `export` checked by an independent NumPy implementation (scripts/check_export.py), without
-/// and with the linear skip path.
+/// with the linear skip path, and with the memory front-end.
 #[test]
 fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
     let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("export");
     let ds = tiny_dataset(&dir);
-    for linear_skip in [false, true] {
-        let ck = dir.join(format!("ck-{linear_skip}"));
+    // Plain; with the linear skip; with the skip and the memory front-end, whose channels
+    // the NumPy side computes itself from the raw (normalised) inputs.
+    for (case_no, (linear_skip, memory)) in [(false, false), (true, false), (true, true)]
+        .into_iter()
+        .enumerate()
+    {
+        let ck = dir.join(format!("ck-{case_no}"));
         let mut config = tiny_train(&ds, &ck, 1);
         config.model.linear_skip = linear_skip;
+        if memory {
+            config.model.memory = serde_json::from_str(
+                r#"{"delays_s": [0.003], "laguerre": [{"time_constant_s": 0.004, "order": 2},
+                    {"time_constant_s": 0.01, "order": 3}]}"#,
+            )
+            .unwrap();
+        }
         train::train(&config, Path::new("t.json"), false, None, &Quiet).unwrap();
         let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
-        let model_path = dir.join(format!("model-{linear_skip}.safetensors"));
+        let model_path = dir.join(format!("model-{case_no}.safetensors"));
         std::fs::write(&model_path, bytes).unwrap();
         assert_eq!(meta.input_names.len(), 5);
         // Random normalised windows through roadsense's model.
@@ -218,8 +230,23 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
         let x: Vec<f32> = (0..b * t * f)
             .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
             .collect();
+        // Through the front-end (when the model has one), each sequence from zero history.
+        let m = &c.meta;
+        let lstm_in: Vec<f32> = x
+            .chunks(t * f)
+            .flat_map(|seq| {
+                roadsense::model::memory::FrontEnd::new(
+                    &m.model.memory,
+                    f,
+                    m.sample_rate_hz,
+                    &m.normalization.memory_mean,
+                    &m.normalization.memory_std,
+                )
+                .run(seq)
+            })
+            .collect();
         let y = model.forward(burn::Tensor::from_data(
-            burn::tensor::TensorData::new(x.clone(), [b, t, f]),
+            burn::tensor::TensorData::new(lstm_in, [b, t, m.model.lstm_inputs()]),
             &device,
         ));
         let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
@@ -231,7 +258,7 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
             })
             .collect();
         let outs: Vec<Vec<f32>> = y.chunks(8).map(|c| c.to_vec()).collect();
-        let case = dir.join(format!("case-{linear_skip}.json"));
+        let case = dir.join(format!("case-{case_no}.json"));
         std::fs::write(
             &case,
             serde_json::json!({"inputs": nested, "outputs": outs}).to_string(),

@@ -175,6 +175,37 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
         .per(steps as f64)
         .keyed("lstm_stream_step"),
     );
+    // The shipped architecture: the memory front-end's 12 channels per input and the skip path.
+    let memory: roadsense::model::memory::MemoryConfig = serde_json::from_str(
+        r#"{"delays_s": [0.1], "laguerre": [{"time_constant_s": 0.3, "order": 6},
+            {"time_constant_s": 1.0, "order": 4}]}"#,
+    )
+    .expect("valid memory config");
+    let shipped = ModelConfig {
+        memory: memory.clone(),
+        linear_skip: true,
+        ..config(64, LstmKernel::Fused)
+    };
+    let mut front = roadsense::model::memory::FrontEnd::new(&memory, 5, 1000.0, &[], &[]);
+    let mut channels = vec![0.0f32; front.channels()];
+    let mut stream_memory = StreamingLstm::new(&shipped.init(&device).valid());
+    out.push(
+        bench::time(
+            "LSTM 2×64 + memory front-end (60 channels) + skip, one streaming step (allocation-free)",
+            warmup,
+            repeats,
+            Some(20e-6),
+            || {
+                for _ in 0..steps {
+                    front.step(std::hint::black_box(&x), &mut channels);
+                    stream_memory.step(&channels, &mut y);
+                }
+                y[0]
+            },
+        )
+        .per(steps as f64)
+        .keyed("lstm_stream_step_memory"),
+    );
     let step_in = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [1, 5]), &device);
     let (_, state) = model.step(step_in.clone(), None);
     out.push(bench::time(
