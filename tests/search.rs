@@ -21,18 +21,20 @@ fn roadsense(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
-/// A tiny dataset, a base train config and a 4-trial search over it.
+/// A tiny dataset, a base train config (with the shipped models' memory front-end and skip
+/// path) and a 4-trial search over it.
 fn setup(dir: &Path) -> PathBuf {
     let config: DataConfig = serde_json::from_str(
         r#"{"input_set": "paper", "window": 16, "stride": 25,
-            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 1.3, "speed_kmh": 60}],
             "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
     )
     .unwrap();
     generate::generate(&config, &dir.join("ds"), &|_, _| {}).unwrap();
     std::fs::write(
         dir.join("base.json"),
-        r#"{"dataset": "ds", "checkpoint": "unused", "model": {"inputs": 5, "layers": 1, "hidden": 4},
+        r#"{"dataset": "ds", "checkpoint": "unused", "model": {"inputs": 5, "layers": 1, "hidden": 4, "linear_skip": true,
+              "memory": {"delays_s": [0.003], "laguerre": [{"time_constant_s": 0.01, "order": 2}]}},
             "max_epochs": 50, "initial_learning_rate": 0.01, "learning_rate_drop_period_epochs": 20,
             "learning_rate_drop_factor": 0.5, "mini_batch_size": 16, "seed": 1}"#,
     )
@@ -87,6 +89,12 @@ fn pool_runs_all_trials_rerun_skips_and_summary_ranks() {
             r.config.window,
             Some(r.params["window"].as_u64().unwrap() as usize)
         );
+        // Validation and test MRMSE per output (runs of 1.3 s, scored after 1 s).
+        for scores in [&r.validation_mrmse, &r.test_mrmse] {
+            assert_eq!(scores.len(), 8, "{r:?}");
+            assert!(scores.values().all(|v| v.is_finite() && *v > 0.0), "{r:?}");
+        }
+        assert!(r.test_force_mrmse_n.unwrap() > 0.0);
     }
     let board = std::fs::read_to_string(out.join("leaderboard.csv")).unwrap();
     assert_eq!(board.lines().count(), 5, "{board}");

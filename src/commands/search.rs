@@ -204,7 +204,7 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         .into_iter()
         .collect();
     let mut csv = String::from(
-        "rank,trial,status,validation_loss,test_force_rmse_n,test_road_rmse_mm,epochs,wall_s",
+        "rank,trial,status,validation_loss,test_force_rmse_n,test_road_rmse_mm,test_force_mrmse_n,test_road_mrmse_mm,epochs,wall_s",
     );
     for n in &names {
         csv.push(',');
@@ -212,7 +212,7 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     }
     csv.push_str(",reason\n");
     let mut md = format!(
-        "# Search leaderboard\n\n{} trials from {}; ranked by best validation loss (normalised units).\n\n| rank | trial | status | validation loss | test force RMSE, N | test road RMSE, mm | epochs |",
+        "# Search leaderboard\n\n{} trials from {}; ranked by best validation loss (normalised units).\n\n| rank | trial | status | validation loss | test force RMSE, N | test road RMSE, mm | test force MRMSE, N | test road MRMSE, mm | epochs |",
         results.len(),
         dirs.iter()
             .map(|d| format!("`{}`", d.display()))
@@ -222,7 +222,7 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     for n in &names {
         md.push_str(&format!(" {n} |"));
     }
-    md.push_str("\n|---|---|---|---|---|---|---|");
+    md.push_str("\n|---|---|---|---|---|---|---|---|---|");
     md.push_str(&"---|".repeat(names.len()));
     md.push('\n');
     let fmt = |v: Option<f64>, d: usize| v.map_or("".into(), |v| format!("{v:.d$}"));
@@ -230,12 +230,14 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         let status = format!("{:?}", r.status).to_lowercase();
         let param = |n: &str| r.params.get(n).map_or("".into(), |v| v.to_string());
         csv.push_str(&format!(
-            "{},{},{status},{},{},{},{},{:.1}",
+            "{},{},{status},{},{},{},{},{},{},{:.1}",
             rank + 1,
             r.trial,
             fmt(r.validation_loss, 6),
             fmt(r.test_force_rmse_n, 2),
             fmt(r.test_road_rmse_mm, 3),
+            fmt(r.test_force_mrmse_n, 2),
+            fmt(r.test_road_mrmse_mm, 3),
             r.epochs,
             r.wall_s
         ));
@@ -248,12 +250,14 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
             r.reason.clone().unwrap_or_default().replace('"', "'")
         ));
         md.push_str(&format!(
-            "| {} | {} | {status} | {} | {} | {} | {} |",
+            "| {} | {} | {status} | {} | {} | {} | {} | {} | {} |",
             rank + 1,
             r.trial,
             fmt(r.validation_loss, 5),
             fmt(r.test_force_rmse_n, 1),
             fmt(r.test_road_rmse_mm, 2),
+            fmt(r.test_force_mrmse_n, 1),
+            fmt(r.test_road_mrmse_mm, 2),
             r.epochs
         ));
         for n in &names {

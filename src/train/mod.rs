@@ -447,7 +447,11 @@ fn memory_stats(ds: &Dataset, memory: &MemoryConfig) -> (Vec<f64>, Vec<f64>) {
 /// The dataset as the LSTM sees it through the memory front-end: each run's inputs
 /// replaced by the front-end's channels, already normalised (so the returned manifest's
 /// input statistics are 0 and 1), computed over the whole run at the full sample rate.
-fn through_memory(ds: Dataset, memory: &MemoryConfig, normalization: &Normalization) -> Dataset {
+pub(crate) fn through_memory(
+    ds: Dataset,
+    memory: &MemoryConfig,
+    normalization: &Normalization,
+) -> Dataset {
     use rayon::prelude::*;
     let inputs = ds.manifest.input_names.len();
     let rate = ds.manifest.sample_rate_hz;

@@ -289,6 +289,17 @@ pub struct TrialResult {
     pub test_force_rmse_n: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub test_road_rmse_mm: Option<f64>,
+    /// MRMSE per output (CONVENTIONS.md, over the window ends at t ≥ 1 s, mean over runs),
+    /// physical units, on the validation and the test split.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub validation_mrmse: BTreeMap<String, f64>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub test_mrmse: BTreeMap<String, f64>,
+    /// Mean of the four force MRMSEs, N, and of the four road MRMSEs, mm (test split).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_force_mrmse_n: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_road_mrmse_mm: Option<f64>,
     pub wall_s: f64,
     /// The train config that ran (budget applied).
     pub config: TrainConfig,
@@ -309,6 +320,10 @@ impl TrialResult {
             test_rmse: BTreeMap::new(),
             test_force_rmse_n: None,
             test_road_rmse_mm: None,
+            validation_mrmse: BTreeMap::new(),
+            test_mrmse: BTreeMap::new(),
+            test_force_mrmse_n: None,
+            test_road_mrmse_mm: None,
             wall_s: 0.0,
             config,
         }
@@ -421,8 +436,18 @@ impl TrainObserver for TrialObserver<'_> {
     }
 }
 
-/// Test-split RMSE per output (physical units) of a model in window mode.
-fn test_rmse(config: &TrainConfig) -> Result<BTreeMap<String, f64>> {
+/// RMSE and MRMSE per output (physical units) of a model in window mode on one split.
+#[derive(Debug, Clone, Default)]
+struct SplitScores {
+    rmse: BTreeMap<String, f64>,
+    /// CONVENTIONS.md's MRMSE: per run, the mean of the cumulative RMSE(k) over the window
+    /// ends (every `stride` samples) at t ≥ 1 s, then the mean over the split's runs.
+    mrmse: BTreeMap<String, f64>,
+}
+
+/// Score the best weights of a trial on a split, through the memory front-end if it has one.
+fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
+    const SETTLE_S: f64 = 1.0;
     let ck = super::checkpoint::Checkpoint::read(Path::new(&config.checkpoint))?;
     let device = config.backend.device();
     let model = ck.load_model_best(ck.model.init(&device))?;
@@ -431,11 +456,17 @@ fn test_rmse(config: &TrainConfig) -> Result<BTreeMap<String, f64>> {
         ds.manifest.config.window = w;
     }
     ds.manifest.normalization = ck.normalization.clone();
-    let windows = ds.windows(Split::Test);
+    if !ck.model.memory.is_empty() {
+        ds = super::through_memory(ds, &ck.model.memory, &ck.normalization);
+    }
+    let mut windows = ds.windows(split);
+    windows.sort_by_key(|w| (w.run, w.end));
     let names = ds.manifest.output_names.clone();
     let n = &ck.normalization;
-    let mut sums = vec![0.0f64; names.len()];
-    let mut count = 0usize;
+    let no = names.len();
+    let rate = ds.manifest.sample_rate_hz;
+    // Squared errors per window, in window order.
+    let mut sq: Vec<f64> = Vec::with_capacity(windows.len() * no);
     for chunk in windows.chunks(1000) {
         let (x, y) = super::batch_tensors(&ds, chunk, &device);
         let pred = model.forward(x).into_data().convert::<f32>();
@@ -446,29 +477,57 @@ fn test_rmse(config: &TrainConfig) -> Result<BTreeMap<String, f64>> {
         let y = y
             .as_slice::<f32>()
             .map_err(|e| Error::Invalid(format!("{e:?}")))?;
-        for (p, t) in pred.chunks(names.len()).zip(y.chunks(names.len())) {
-            for j in 0..names.len() {
+        for (p, t) in pred.chunks(no).zip(y.chunks(no)) {
+            for j in 0..no {
                 let d = (p[j] as f64 - t[j] as f64) * n.output_std[j];
-                sums[j] += d * d;
+                sq.push(d * d);
             }
         }
-        count += chunk.len();
     }
-    Ok(names
-        .into_iter()
-        .zip(sums)
-        .map(|(name, s)| {
-            (
-                name,
-                if count == 0 {
-                    f64::NAN
-                } else {
-                    (s / count as f64).sqrt()
-                },
-            )
-        })
-        .filter(|(_, v)| v.is_finite())
-        .collect())
+    let mut sums = vec![0.0f64; no];
+    let (mut mrmse_sum, mut runs) = (vec![0.0f64; no], 0usize);
+    let mut i = 0;
+    while i < windows.len() {
+        let run = windows[i].run;
+        let mut j = i;
+        while j < windows.len() && windows[j].run == run {
+            j += 1;
+        }
+        let (mut cum, mut acc, mut count) = (vec![0.0f64; no], vec![0.0f64; no], 0usize);
+        for (k, w) in windows[i..j].iter().enumerate() {
+            let e = &sq[(i + k) * no..(i + k + 1) * no];
+            for o in 0..no {
+                cum[o] += e[o];
+                sums[o] += e[o];
+            }
+            if w.end as f64 / rate >= SETTLE_S {
+                for o in 0..no {
+                    acc[o] += (cum[o] / (k + 1) as f64).sqrt();
+                }
+                count += 1;
+            }
+        }
+        if count > 0 {
+            for o in 0..no {
+                mrmse_sum[o] += acc[o] / count as f64;
+            }
+            runs += 1;
+        }
+        i = j;
+    }
+    let total = windows.len();
+    let mut scores = SplitScores::default();
+    for (o, name) in names.into_iter().enumerate() {
+        if total > 0 {
+            scores
+                .rmse
+                .insert(name.clone(), (sums[o] / total as f64).sqrt());
+        }
+        if runs > 0 {
+            scores.mrmse.insert(name, mrmse_sum[o] / runs as f64);
+        }
+    }
+    Ok(scores)
 }
 
 /// Run (or resume, or skip when finished) trial k; the result is written before returning.
@@ -535,7 +594,10 @@ pub fn run_trial(
                 _ => TrialStatus::Done,
             };
             if config.training_mode == super::TrainingMode::Window {
-                r.test_rmse = test_rmse(&config)?;
+                let test = split_scores(&config, Split::Test)?;
+                r.test_rmse = test.rmse;
+                r.test_mrmse = test.mrmse;
+                r.validation_mrmse = split_scores(&config, Split::Validation)?.mrmse;
                 let mean = |pick: &dyn Fn(&str) -> bool, scale: f64| {
                     let v: Vec<f64> = r
                         .test_rmse
@@ -547,6 +609,16 @@ pub fn run_trial(
                 };
                 r.test_force_rmse_n = mean(&|n| n.starts_with("fz_"), 1.0);
                 r.test_road_rmse_mm = mean(&|n| n.starts_with("road_"), 1e3);
+                let mean_of = |map: &BTreeMap<String, f64>, prefix: &str, scale: f64| {
+                    let v: Vec<f64> = map
+                        .iter()
+                        .filter(|(n, _)| n.starts_with(prefix))
+                        .map(|(_, v)| v * scale)
+                        .collect();
+                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                };
+                r.test_force_mrmse_n = mean_of(&r.test_mrmse, "fz_", 1.0);
+                r.test_road_mrmse_mm = mean_of(&r.test_mrmse, "road_", 1e3);
             }
             if r.validation_loss.is_none() {
                 r.status = TrialStatus::Failed;
