@@ -344,6 +344,29 @@ fn bias_of(linear: &Linear, n: usize) -> Vec<f32> {
     }
 }
 
+/// A Linear's weight `[out, in]` (transposed from burn's `[in, out]`) and bias, as PyTorch names them.
+fn linear_weights(name: &str, linear: &Linear) -> [NamedWeight; 2] {
+    let (w, rows, cols) = matrix_of(linear);
+    let mut t = Vec::with_capacity(w.len());
+    for c in 0..cols {
+        for r in 0..rows {
+            t.push(w[r * cols + c]);
+        }
+    }
+    [
+        NamedWeight {
+            name: format!("{name}.weight"),
+            shape: vec![cols, rows],
+            data: t,
+        },
+        NamedWeight {
+            name: format!("{name}.bias"),
+            shape: vec![cols],
+            data: bias_of(linear, cols),
+        },
+    ]
+}
+
 impl LstmEstimator {
     /// The weights in PyTorch's `nn.LSTM` + `nn.Linear` layout: `weight_ih_l{k}` [4H, in],
     /// `weight_hh_l{k}` [4H, H], `bias_ih_l{k}`, `bias_hh_l{k}` [4H] with gates in the order
@@ -386,41 +409,9 @@ impl LstmEstimator {
                 });
             }
         }
-        let (w, rows, cols) = matrix_of(&self.head);
-        let mut t = Vec::with_capacity(w.len());
-        for c in 0..cols {
-            for r in 0..rows {
-                t.push(w[r * cols + c]);
-            }
-        }
-        out.push(NamedWeight {
-            name: "head.weight".into(),
-            shape: vec![cols, rows],
-            data: t,
-        });
-        out.push(NamedWeight {
-            name: "head.bias".into(),
-            shape: vec![cols],
-            data: bias_of(&self.head, cols),
-        });
+        out.extend(linear_weights("head", &self.head));
         if let Some(skip) = &self.skip {
-            let (w, rows, cols) = matrix_of(skip);
-            let mut t = Vec::with_capacity(w.len());
-            for c in 0..cols {
-                for r in 0..rows {
-                    t.push(w[r * cols + c]);
-                }
-            }
-            out.push(NamedWeight {
-                name: "skip.weight".into(),
-                shape: vec![cols, rows],
-                data: t,
-            });
-            out.push(NamedWeight {
-                name: "skip.bias".into(),
-                shape: vec![cols],
-                data: bias_of(skip, cols),
-            });
+            out.extend(linear_weights("skip", skip));
         }
         out
     }

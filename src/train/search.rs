@@ -598,17 +598,6 @@ pub fn run_trial(
                 r.test_rmse = test.rmse;
                 r.test_mrmse = test.mrmse;
                 r.validation_mrmse = split_scores(&config, Split::Validation)?.mrmse;
-                let mean = |pick: &dyn Fn(&str) -> bool, scale: f64| {
-                    let v: Vec<f64> = r
-                        .test_rmse
-                        .iter()
-                        .filter(|(n, _)| pick(n))
-                        .map(|(_, v)| v * scale)
-                        .collect();
-                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-                };
-                r.test_force_rmse_n = mean(&|n| n.starts_with("fz_"), 1.0);
-                r.test_road_rmse_mm = mean(&|n| n.starts_with("road_"), 1e3);
                 let mean_of = |map: &BTreeMap<String, f64>, prefix: &str, scale: f64| {
                     let v: Vec<f64> = map
                         .iter()
@@ -617,6 +606,8 @@ pub fn run_trial(
                         .collect();
                     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
                 };
+                r.test_force_rmse_n = mean_of(&r.test_rmse, "fz_", 1.0);
+                r.test_road_rmse_mm = mean_of(&r.test_rmse, "road_", 1e3);
                 r.test_force_mrmse_n = mean_of(&r.test_mrmse, "fz_", 1.0);
                 r.test_road_mrmse_mm = mean_of(&r.test_mrmse, "road_", 1e3);
             }
