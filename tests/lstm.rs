@@ -138,6 +138,29 @@ fn training_is_deterministic_and_resume_ends_with_the_same_weights() {
         "resumed run ends with the same weights"
     );
     assert!(same(weights(&a, "best"), weights(&c, "best")));
+    // The thread count does not change the weights either (the fused kernel splits a batch
+    // into a fixed number of chunks): trial k of a search is the same on any machine.
+    for threads in [1, 3] {
+        let d = dir.join(format!("threads-{threads}"));
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                train::train(
+                    &tiny_train(&ds, &d, 3),
+                    Path::new("d.json"),
+                    false,
+                    None,
+                    &Quiet,
+                )
+            })
+            .unwrap();
+        assert!(
+            same(weights(&a, "last"), weights(&d, "last")),
+            "{threads} threads: other weights"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -5,12 +5,12 @@
 //! [hidden, 4·hidden] row-major, one summed `bias` [4·hidden], gates in the order
 //! i, f, g, o (PyTorch's `nn.LSTM` order). Sequences are batch-first `[batch, time, ·]`.
 //!
-//! The batch is split into one chunk per worker thread; each chunk runs its whole time
+//! The batch is split into a fixed number of chunks, run on the worker threads; each chunk runs its whole time
 //! loop on its own (no synchronisation per step) in time-major buffers, so one time step
 //! is a contiguous `[rows, ·]` block: the input projection of all steps is a single matrix
 //! product, then each step is one `[hidden → 4·hidden]` product plus one pass of gate
 //! arithmetic. Weight gradients are single products over all steps, summed over chunks in
-//! chunk order (so results are bitwise repeatable for a given thread count).
+//! chunk order (so results are bitwise repeatable on any thread count).
 
 use super::math;
 use rayon::prelude::*;
@@ -136,10 +136,14 @@ fn gemm(
 /// rather than a blocked matrix product (which packs `w_hh` on every call).
 const SMALL_ROWS: usize = 4;
 
-/// Rows per chunk: one chunk per worker thread, never empty.
+/// Chunks per batch: a constant, not the thread count, so the weight gradients (summed over
+/// chunks in chunk order) are bitwise the same on any number of threads — a search trial or
+/// a training run gives the same weights on a 2-core laptop and a 64-core node.
+const CHUNKS: usize = 4;
+
+/// Rows per chunk, never empty.
 fn chunk_rows(batch: usize) -> usize {
-    let workers = rayon::current_num_threads().max(1);
-    batch.div_ceil(workers).max(1)
+    batch.div_ceil(CHUNKS).max(1)
 }
 
 /// Forward pass over whole sequences. `x` is `[batch, time, input]`, `h0`/`c0` are
