@@ -61,7 +61,7 @@ pub enum Command {
     /// Reproduce the paper: Table 6 and the robustness studies into reports/paper, Table 6 printed.
     #[command(after_help = "Example:\n  roadsense reproduce --out reports/paper")]
     Reproduce(ReproduceArgs),
-    /// Measure performance and write BENCHMARKS.md (road and plant so far).
+    /// Measure performance and write BENCHMARKS.md (road, plant, tyre, DKF-UI, CSV, LSTM, dataset).
     #[command(after_help = "Example:\n  roadsense bench --out BENCHMARKS.md")]
     Bench(BenchArgs),
 }

@@ -21,7 +21,6 @@ struct Layer {
 /// An estimator ready to stream, with its state.
 #[derive(Debug, Clone)]
 pub struct StreamingLstm {
-    hidden: usize,
     layers: Vec<Layer>,
     /// Head `[hidden, outputs]` (burn's layout) and bias.
     head_w: Vec<f32>,
@@ -61,7 +60,6 @@ impl StreamingLstm {
             None => vec![0.0; model.head.weight.dims()[1]],
         };
         StreamingLstm {
-            hidden,
             h: vec![vec![0.0; hidden]; layers.len()],
             c: vec![vec![0.0; hidden]; layers.len()],
             layers,
@@ -107,9 +105,7 @@ impl StreamingLstm {
             let h = &mut rest[0];
             let input: &[f32] = if l == 0 { x } else { &below[l - 1] };
             let layer = &self.layers[l];
-            self.gates.fill(0.0);
-            math::matmul_acc(layer.input, input, &layer.w_ih, &mut self.gates);
-            math::matmul_acc(self.hidden, h, &layer.w_hh, &mut self.gates);
+            math::matvec(&[(input, &layer.w_ih), (h, &layer.w_hh)], &mut self.gates);
             math::cell_forward(
                 &mut self.gates,
                 &layer.bias,
@@ -121,14 +117,18 @@ impl StreamingLstm {
             std::mem::swap(&mut self.c[l], &mut self.c_new);
             std::mem::swap(h, &mut self.h_new);
         }
-        y.copy_from_slice(&self.head_b);
         let last = self.h.last().expect("at least one layer");
-        math::matmul_acc(self.hidden, last, &self.head_w, y);
-        if let Some((w, b)) = &self.skip {
-            for (yi, bi) in y.iter_mut().zip(b) {
-                *yi += bi;
+        match &self.skip {
+            Some((w, b)) => {
+                math::matvec(&[(last, &self.head_w), (x, w)], y);
+                for (yi, bi) in y.iter_mut().zip(b) {
+                    *yi += bi;
+                }
             }
-            math::matmul_acc(x.len(), x, w, y);
+            None => math::matvec(&[(last, &self.head_w)], y),
+        }
+        for (yi, bi) in y.iter_mut().zip(&self.head_b) {
+            *yi += bi;
         }
     }
 }

@@ -198,6 +198,74 @@ fn matmul_acc_generic(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
 
 multiversion!(fn matmul_acc(k: usize, a: &[f32], b: &[f32], c: &mut [f32]) => matmul_acc_generic);
 
+/// `out[n] = Σ_terms a·B` for one row: each term a vector `a[k]` times a row-major `B[k×n]`
+/// (the streaming step's `x·W_ih + h·W_hh`), in column blocks of `W` accumulators that stay
+/// in registers while the rows of every term stream past — each weight is loaded once and
+/// nothing is stored until a block is done. [`matmul_acc`] instead loads and stores its
+/// output row once per row of `B`, which made the 1 kHz step load/store bound.
+#[inline(always)]
+fn matvec_generic<const W: usize>(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
+    let n = out.len();
+    for (a, b) in terms {
+        assert_eq!(a.len() * n, b.len(), "matvec: operand sizes");
+    }
+    let mut j0 = 0;
+    while j0 < n {
+        let cols = W.min(n - j0);
+        let mut acc = [0.0f32; W];
+        if cols == W {
+            for (a, b) in terms {
+                for (kk, &av) in a.iter().enumerate() {
+                    let row: &[f32; W] = b[kk * n + j0..][..W].try_into().expect("W columns");
+                    for j in 0..W {
+                        acc[j] = av.mul_add(row[j], acc[j]);
+                    }
+                }
+            }
+        } else {
+            for (a, b) in terms {
+                for (kk, &av) in a.iter().enumerate() {
+                    let row = &b[kk * n + j0..][..cols];
+                    for (s, &bv) in acc.iter_mut().zip(row) {
+                        *s = av.mul_add(bv, *s);
+                    }
+                }
+            }
+        }
+        out[j0..j0 + cols].copy_from_slice(&acc[..cols]);
+        j0 += cols;
+    }
+}
+
+/// `out = Σ_terms a·B` for one row (see [`matvec_generic`]): 128 columns at a time in eight
+/// AVX-512 registers, 64 in eight AVX2 registers, or baseline, chosen at run time. Each
+/// element is the same ordered chain of fused multiply-adds on every path (the same bits).
+pub fn matvec(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        unsafe fn avx512(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
+            matvec_generic::<128>(terms, out)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
+            matvec_generic::<64>(terms, out)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function was compiled for.
+            unsafe { avx512(terms, out) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: as above.
+            unsafe { avx2(terms, out) };
+            return;
+        }
+    }
+    matvec_generic::<64>(terms, out)
+}
+
 /// Columns per panel of a [`PackedMatrix`]: two AVX2 registers.
 const NR: usize = 16;
 
@@ -366,6 +434,32 @@ mod tests {
         assert!(exp(200.0).is_finite());
         assert_eq!(tanh(1e4), 1.0);
         assert!((0.0..1e-37).contains(&sigmoid(-1e4)));
+    }
+
+    /// The one-row product of several terms against the textbook loop, with a partial
+    /// column block (n not a multiple of the block) and an empty term.
+    #[test]
+    fn matvec_matches_naive() {
+        for (k1, k2, n) in [(5, 64, 256), (60, 64, 256), (3, 0, 37), (64, 7, 8)] {
+            let a1: Vec<f32> = (0..k1).map(|i| ((i * 31) % 7) as f32 * 0.2 - 0.5).collect();
+            let a2: Vec<f32> = (0..k2).map(|i| ((i * 17) % 5) as f32 * 0.3 - 0.6).collect();
+            let b1: Vec<f32> = (0..k1 * n).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();
+            let b2: Vec<f32> = (0..k2 * n).map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5).collect();
+            let mut naive = vec![0.0f32; n];
+            for (j, v) in naive.iter_mut().enumerate() {
+                for kk in 0..k1 {
+                    *v += a1[kk] * b1[kk * n + j];
+                }
+                for kk in 0..k2 {
+                    *v += a2[kk] * b2[kk * n + j];
+                }
+            }
+            let mut out = vec![9.0f32; n];
+            matvec(&[(&a1, &b1), (&a2, &b2)], &mut out);
+            for (x, y) in out.iter().zip(&naive) {
+                assert!((x - y).abs() < 1e-4, "{k1}+{k2}x{n}: {x} vs {y}");
+            }
+        }
     }
 
     /// The packed product against the textbook triple loop, odd sizes included.
