@@ -181,8 +181,11 @@ fn run_forward(
     assert_eq!(c0.len(), batch * hidden, "fused lstm: c0 size");
     let per = chunk_rows(batch);
     let w_hh_packed = math::PackedMatrix::pack(hidden, 4 * hidden, w.w_hh, (4 * hidden, 1));
-    let w_ih_packed =
-        (!keep).then(|| math::PackedMatrix::pack(input, 4 * hidden, w.w_ih, (4 * hidden, 1)));
+    // Inference: [W_ih; W_hh] stacked, so a step is one product of [x_t | h_{t-1}].
+    let w_stacked = (!keep).then(|| {
+        let stacked = [w.w_ih, w.w_hh].concat();
+        math::PackedMatrix::pack(input + hidden, 4 * hidden, &stacked, (4 * hidden, 1))
+    });
     let mut out = vec![0.0f32; batch * time * hidden];
     let mut cell = vec![0.0f32; batch * hidden];
     let chunks: Vec<Chunk> = if batch == 0 {
@@ -194,15 +197,14 @@ fn run_forward(
             .filter_map(|(k, (out, cell))| {
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
-                if let Some(w_ih_packed) = &w_ih_packed {
+                if let Some(w_stacked) = &w_stacked {
                     stream_chunk(
                         dims,
                         start,
                         rows,
                         x,
                         w,
-                        w_ih_packed,
-                        &w_hh_packed,
+                        w_stacked,
                         h0,
                         c0,
                         out,
@@ -227,7 +229,9 @@ fn run_forward(
 }
 
 /// Inference for one chunk, step by step with one step's buffers, writing `out`
-/// (`[rows, time, hidden]`) and the final `cell` (`[rows, hidden]`).
+/// (`[rows, time, hidden]`) and the final `cell` (`[rows, hidden]`). Each step is one
+/// product `[x_t | h_{t-1}] · [W_ih; W_hh]` (`w_stacked`, packed) and one pass of gate
+/// arithmetic.
 #[allow(clippy::too_many_arguments)]
 fn stream_chunk(
     dims: Dims,
@@ -235,8 +239,7 @@ fn stream_chunk(
     rows: usize,
     x: &[f32],
     w: Weights,
-    w_ih_packed: &math::PackedMatrix,
-    w_hh_packed: &math::PackedMatrix,
+    w_stacked: &math::PackedMatrix,
     h0: &[f32],
     c0: &[f32],
     out: &mut [f32],
@@ -249,25 +252,21 @@ fn stream_chunk(
         ..
     } = dims;
     let g4 = dims.gates();
+    let k = input + hidden;
     let block = rows * hidden;
-    let mut xt = vec![0.0f32; rows * input];
+    let mut xh = vec![0.0f32; rows * k];
     let mut g = vec![0.0f32; rows * g4];
     let mut h = h0[start * hidden..(start + rows) * hidden].to_vec();
     let mut c = c0[start * hidden..(start + rows) * hidden].to_vec();
-    let (mut h_new, mut c_new, mut tanh_c) = (
-        vec![0.0f32; block],
-        vec![0.0f32; block],
-        vec![0.0f32; block],
-    );
+    let (mut c_new, mut tanh_c) = (vec![0.0f32; block], vec![0.0f32; block]);
     for t in 0..time {
         for r in 0..rows {
-            xt[r * input..(r + 1) * input]
-                .copy_from_slice(&x[((start + r) * time + t) * input..][..input]);
+            let row = &mut xh[r * k..(r + 1) * k];
+            row[..input].copy_from_slice(&x[((start + r) * time + t) * input..][..input]);
+            row[input..].copy_from_slice(&h[r * hidden..(r + 1) * hidden]);
         }
-        math::matmul_packed(&xt, w_ih_packed, &mut g, false);
-        math::matmul_packed(&h, w_hh_packed, &mut g, true);
-        math::cell_forward(&mut g, w.bias, &c, &mut c_new, &mut tanh_c, &mut h_new);
-        std::mem::swap(&mut h, &mut h_new);
+        math::matmul_packed(&xh, w_stacked, &mut g, false);
+        math::cell_forward(&mut g, w.bias, &c, &mut c_new, &mut tanh_c, &mut h);
         std::mem::swap(&mut c, &mut c_new);
         for r in 0..rows {
             out[(r * time + t) * hidden..][..hidden]

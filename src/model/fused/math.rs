@@ -40,13 +40,23 @@ pub fn tanh(x: f32) -> f32 {
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 
-/// Runs `$body` (a call of an `#[inline(always)]` function) compiled for AVX2 + FMA when
-/// the CPU has them, else for the baseline target.
+/// Runs `$body` (a call of an `#[inline(always)]` function) compiled for AVX-512, or AVX2 +
+/// FMA, when the CPU has them, else for the baseline target. The vector width changes how
+/// many elements one instruction handles, not any element's arithmetic: the same bits.
 macro_rules! multiversion {
     (fn $name:ident($($arg:ident: $ty:ty),*) => $generic:ident) => {
         pub fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports the features the function was compiled for.
+                    unsafe { avx512($($arg),*) };
+                    return;
+                }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($arg: $ty),*) {
                     $generic($($arg),*)
@@ -342,7 +352,9 @@ fn block<const R: usize>(
 }
 
 /// `c[m×n] (+)= a[m×k] · b` with `a` and `c` row-major (`c`'s row stride `n`), `b` packed,
-/// in register blocks of `MR` rows.
+/// in register blocks of at most `MR` rows. The rows are shared out evenly over the fewest
+/// blocks (25 rows in blocks of 12 → 9 + 8 + 8, not 12 + 12 + 1): a block of one row is a
+/// single chain of dependent multiply-adds, latency-bound at a fraction of the throughput.
 #[inline(always)]
 fn matmul_packed_generic<const MR: usize>(
     a: &[f32],
@@ -353,33 +365,25 @@ fn matmul_packed_generic<const MR: usize>(
     let (k, n) = (b.k, b.n);
     let m = a.len() / k.max(1);
     assert!(a.len() == m * k && c.len() == m * n);
+    let blocks = m.div_ceil(MR).max(1);
     for p in 0..n.div_ceil(NR) {
         let panel = &b.data[p * k * NR..(p + 1) * k * NR];
         let cols = NR.min(n - p * NR);
         let mut r = 0;
-        while r + MR <= m {
-            block::<MR>(
-                k,
-                &a[r * k..],
-                panel,
-                &mut c[r * n + p * NR..],
-                n,
-                cols,
-                accumulate,
-            );
-            r += MR;
-        }
-        while r < m {
-            block::<1>(
-                k,
-                &a[r * k..],
-                panel,
-                &mut c[r * n + p * NR..],
-                n,
-                cols,
-                accumulate,
-            );
-            r += 1;
+        for q in 0..blocks {
+            // Rows of block q: m / blocks, one more for the first m % blocks blocks.
+            let rows = m / blocks + usize::from(q < m % blocks);
+            let (a, c) = (&a[r * k..], &mut c[r * n + p * NR..]);
+            macro_rules! go {
+                ($($r:literal)*) => {
+                    match rows {
+                        $($r => block::<$r>(k, a, panel, c, n, cols, accumulate),)*
+                        _ => {}
+                    }
+                };
+            }
+            go!(1 2 3 4 5 6 7 8 9 10 11 12);
+            r += rows;
         }
     }
 }
