@@ -422,3 +422,35 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `skip_init: least_squares` starts the skip path at the ridge fit: with the learning rate
+/// too small to move anything, the first epoch's validation loss is well below a random
+/// start's (the reference: the same model, seed and data with `random`). Without a skip
+/// path the option is refused, naming the field.
+#[test]
+fn least_squares_skip_start_beats_a_random_start() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("skip-init");
+    let config: DataConfig = serde_json::from_str(
+        r#"{"input_set": "paper", "window": 16, "stride": 4,
+            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
+    )
+    .unwrap();
+    let ds = dir.join("ds");
+    generate::generate(&config, &ds, &|_, _| {}).unwrap();
+    let run = |name: &str, init: &str| {
+        let mut c = tiny_train(&ds, &dir.join(name), 1);
+        c.initial_learning_rate = 1e-9;
+        c.model.linear_skip = true;
+        c.skip_init = serde_json::from_value(serde_json::json!(init)).unwrap();
+        c.validate("tiny").unwrap();
+        train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap()[0].validation_loss
+    };
+    let (random, fitted) = (run("random", "random"), run("fitted", "least_squares"));
+    assert!(fitted < 0.75 * random, "least squares {fitted} vs random {random}");
+    let mut c = tiny_train(&ds, &dir.join("x"), 1);
+    c.skip_init = train::SkipInit::LeastSquares;
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(err.contains("skip_init") && err.contains("linear_skip"), "{err}");
+}

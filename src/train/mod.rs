@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod export;
 pub mod search;
+pub mod skip_init;
 
 use crate::dataset::{Dataset, Normalization, RunData, Split, Window};
 use crate::error::{Error, Result};
@@ -67,6 +68,23 @@ pub enum TrainingMode {
     /// detached) from one segment to the next, the loss at every sample after the first
     /// `sequence_warmup_samples` of a run. The model then runs in streaming mode.
     Sequence,
+}
+
+/// How the linear skip path starts (`skip_init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SkipInit {
+    /// Random, as every other layer.
+    #[default]
+    Random,
+    /// The least-squares (ridge) fit on the training windows.
+    LeastSquares,
+}
+
+impl SkipInit {
+    fn is_random(&self) -> bool {
+        *self == SkipInit::Random
+    }
 }
 
 fn default_segment() -> usize {
@@ -138,6 +156,12 @@ pub struct TrainConfig {
     /// settles; default the dataset's window length.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sequence_warmup_samples: Option<usize>,
+    /// How the linear skip path (`model.linear_skip`) starts: `random` (default, as every
+    /// layer) or `least_squares` (the ridge fit of the targets on the skip's inputs over
+    /// the training windows, [`skip_init`]). Only for a fresh start: `--resume` and
+    /// `--init-from` keep the weights they load.
+    #[serde(default, skip_serializing_if = "SkipInit::is_random")]
+    pub skip_init: SkipInit,
     /// Backend; default flex.
     #[serde(default = "default_backend")]
     pub backend: Backend,
@@ -190,6 +214,12 @@ impl TrainConfig {
         }
         if self.sequence_segment_samples == 0 {
             return Err(bad("sequence_segment_samples", "must be at least 1".into()));
+        }
+        if self.skip_init == SkipInit::LeastSquares && !self.model.linear_skip {
+            return Err(bad(
+                "skip_init",
+                "least_squares needs a skip path to start: set model.linear_skip to true".into(),
+            ));
         }
         Ok(())
     }
@@ -572,6 +602,25 @@ pub fn train(
         }
         through_memory(ds, &config.model.memory, &normalization)
     };
+    let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
+    if fresh && config.skip_init == SkipInit::LeastSquares {
+        let (w, b) = skip_init::fit(&ds, &train_windows)?;
+        let n_in = ds.manifest.input_names.len();
+        let skip = model.skip.as_mut().ok_or_else(|| {
+            Error::Invalid("skip_init least_squares: the model has no skip path".into())
+        })?;
+        let n_out = b.len();
+        skip.weight = skip.weight.clone().map(|t| {
+            Tensor::from_data(TensorData::new(w, [n_in, n_out]), &t.device())
+                .set_require_grad(t.is_require_grad())
+        });
+        if let Some(bias) = skip.bias.take() {
+            skip.bias = Some(bias.map(|t| {
+                Tensor::from_data(TensorData::new(b, [n_out]), &t.device())
+                    .set_require_grad(t.is_require_grad())
+            }));
+        }
+    }
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();
     for epoch in state.next_epoch..config.max_epochs {

@@ -1,0 +1,142 @@
+//! A least-squares start for the linear skip path (`"skip_init": "least_squares"`): before
+//! the first epoch, the skip's weights and bias are set to the ridge-regression fit of the
+//! normalised targets on the skip's own inputs (the last sample of each training window:
+//! the inputs and, with a memory front-end, its delayed and Laguerre channels). The LSTM
+//! then starts from the best linear estimator on those channels and learns what is left.
+//!
+//! Why: `scripts/memory_study.py`'s linear fits on the same channels beat the trained LSTMs
+//! (datasets/wheels-160: ≈ 1.1–1.3 mm band-limited road against the LSTM's 1.9–2.5 mm) —
+//! gradient descent had not found the linear part that a closed-form fit gets exactly.
+
+use crate::dataset::{Dataset, Window};
+use crate::error::{Error, Result};
+use nalgebra::DMatrix;
+
+/// Every `STRIDE`-th training window enters the fit (neighbouring windows are nearly the
+/// same sample; 1 in 10 keeps ≈ 10⁵ rows for a shipped dataset).
+const STRIDE: usize = 10;
+
+/// Ridge parameter relative to the number of rows: the features are standardised (unit
+/// variance), so this shrinks by ≈ 10⁻⁴ of each feature's own weight — enough to keep the
+/// normal equations of nearly collinear Laguerre channels well posed, too little to bias the fit.
+const RIDGE: f64 = 1e-4;
+
+/// Fit `y ≈ W·x + b` over the windows' last samples. Returns `W` as `[inputs, outputs]`
+/// row-major (burn's `Linear` layout) and `b`.
+pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
+    let n_in = ds.manifest.input_names.len();
+    let n_out = ds.manifest.output_names.len();
+    let rows: Vec<Window> = windows.iter().step_by(STRIDE).copied().collect();
+    let mut wx = Vec::new();
+    fit_rows(n_in, n_out, rows.len(), |r, x, y| {
+        ds.window_inputs(rows[r], &mut wx);
+        x.copy_from_slice(&wx[wx.len() - n_in..]);
+        ds.window_targets(rows[r], y);
+    })
+}
+
+/// The ridge fit over `count` rows; `fill(r, x, y)` writes row `r`'s inputs into `x`
+/// (length `n_in`) and its targets into `y` (cleared first).
+fn fit_rows(
+    n_in: usize,
+    n_out: usize,
+    count: usize,
+    mut fill: impl FnMut(usize, &mut [f32], &mut Vec<f32>),
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let p = n_in + 1;
+    if count < p {
+        return Err(Error::Invalid(format!(
+            "skip_init least_squares: {count} training samples are too few to fit {p} coefficients per output"
+        )));
+    }
+    let mut ata = DMatrix::<f64>::zeros(p, p);
+    let mut aty = DMatrix::<f64>::zeros(p, n_out);
+    let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
+    // Blocks of rows, each added with one matrix product (same order every time: deterministic).
+    let mut start = 0;
+    while start < count {
+        let len = 4096.min(count - start);
+        let mut a = DMatrix::<f64>::zeros(len, p);
+        let mut t = DMatrix::<f64>::zeros(len, n_out);
+        for r in 0..len {
+            fill(start + r, &mut x, &mut y);
+            if y.len() != n_out {
+                return Err(Error::Invalid(format!(
+                    "skip_init least_squares: a sample has {} targets, expected {n_out}",
+                    y.len()
+                )));
+            }
+            for (j, v) in x.iter().enumerate() {
+                a[(r, j)] = *v as f64;
+            }
+            a[(r, n_in)] = 1.0;
+            for (j, v) in y.iter().enumerate() {
+                t[(r, j)] = *v as f64;
+            }
+        }
+        ata += a.transpose() * &a;
+        aty += a.transpose() * &t;
+        start += len;
+    }
+    let lambda = RIDGE * count as f64;
+    for j in 0..n_in {
+        ata[(j, j)] += lambda; // the bias column is not shrunk
+    }
+    let chol = ata.cholesky().ok_or_else(|| {
+        Error::Invalid(
+            "skip_init least_squares: the normal equations are not positive definite (non-finite inputs?)"
+                .into(),
+        )
+    })?;
+    let coef = chol.solve(&aty); // p × n_out
+    if coef.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Invalid(
+            "skip_init least_squares: the fit is not finite".into(),
+        ));
+    }
+    let w = (0..n_in)
+        .flat_map(|j| (0..n_out).map(move |o| (j, o)))
+        .map(|(j, o)| coef[(j, o)] as f32)
+        .collect();
+    let b = (0..n_out).map(|o| coef[(n_in, o)] as f32).collect();
+    Ok((w, b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Recovers the linear map that made the data (the independent reference), to the
+    /// ridge's shrinkage: y = W·x + b + noise on 3 inputs, 2 outputs.
+    #[test]
+    fn recovers_the_map_that_made_the_data() {
+        let w_true = [[0.5, -1.0], [2.0, 1.5], [0.0, -0.25]]; // [input][output]
+        let b_true = [0.1, -0.3];
+        let x_of = |r: usize, j: usize| (((r * 7 + j * 13) % 17) as f32 / 8.0 - 1.0) * (1.0 + j as f32 * 0.1);
+        let noise = |r: usize, o: usize| ((r * 31 + o * 7) % 11) as f32 * 1e-3 - 5e-3;
+        let (w, b) = fit_rows(3, 2, 5000, |r, x, y| {
+            for (j, v) in x.iter_mut().enumerate() {
+                *v = x_of(r, j);
+            }
+            y.clear();
+            for o in 0..2 {
+                y.push((0..3).map(|j| w_true[j][o] * x[j]).sum::<f32>() + b_true[o] + noise(r, o));
+            }
+        })
+        .unwrap();
+        for j in 0..3 {
+            for o in 0..2 {
+                assert!((w[j * 2 + o] - w_true[j][o]).abs() < 2e-3, "w[{j}][{o}] = {}", w[j * 2 + o]);
+            }
+        }
+        for o in 0..2 {
+            assert!((b[o] - b_true[o]).abs() < 2e-3, "b[{o}] = {}", b[o]);
+        }
+    }
+
+    #[test]
+    fn too_few_samples_is_an_error() {
+        let err = fit_rows(3, 1, 2, |_, _, y| y.push(0.0)).unwrap_err();
+        assert!(err.to_string().contains("too few"), "{err}");
+    }
+}
