@@ -258,8 +258,14 @@ pub fn generate(
                 );
                 return Ok((entry(p, file, old.sha256, data.samples), data));
             }
-            let road = sim::road_for(&p.sim, None)?;
-            let table = sim::simulate(&p.sim, &road)?;
+            let at = |e: Error| {
+                Error::Invalid(format!(
+                    "run {} (scenario {}, seed {}, {:.1} km/h, parameter scales {:?}): {e}",
+                    p.index, p.scenario, p.seed, p.speed_kmh, p.parameter_scales
+                ))
+            };
+            let road = sim::road_for(&p.sim, None).map_err(at)?;
+            let table = sim::simulate(&p.sim, &road).map_err(at)?;
             let data = run_data(
                 &table,
                 &names_in,

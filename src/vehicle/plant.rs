@@ -444,15 +444,43 @@ impl<'a> NonlinearPlant<'a> {
                 let column = (residual_of(self, &plus) - residual_of(self, &minus)) / (2.0 * h);
                 jacobian.set_column(j, &column);
             }
-            let Some(step) = jacobian.lu().solve(&residual) else {
-                return Err(Error::Invalid(
-                    "static equilibrium: singular Jacobian (is a wheel in the air at rest?)".into(),
-                ));
+            // A lifted wheel (zero tyre force) makes the Jacobian singular at that iterate:
+            // then a Levenberg–Marquardt step, (JᵀJ + μ·I)·step = Jᵀ·r, which is defined.
+            let step = match jacobian.clone().lu().solve(&residual) {
+                Some(step) if step.iter().all(|v| v.is_finite()) => step,
+                _ => {
+                    let jtj = jacobian.transpose() * &jacobian;
+                    let mu = 1e-6 * jtj.diagonal().amax().max(1e-12);
+                    let damped = &jtj + DMatrix::<f64>::identity(jtj.nrows(), jtj.ncols()) * mu;
+                    damped
+                        .cholesky()
+                        .map(|c| c.solve(&(jacobian.transpose() * &residual)))
+                        .ok_or_else(|| {
+                            Error::Invalid(
+                                "static equilibrium: singular Jacobian (is a wheel in the air at rest?)"
+                                    .into(),
+                            )
+                        })?
+                }
             };
-            for (j, &u) in unknowns.iter().enumerate() {
-                s[u] -= step[j];
+            // Damped: halve the step until the residual falls, so an iterate never
+            // overshoots into a lifted wheel (zero tyre force, a singular Jacobian) — a
+            // class D road under a heavier car did that with full steps.
+            let norm = residual.norm();
+            let mut alpha = 1.0;
+            loop {
+                let mut trial = s;
+                for (j, &u) in unknowns.iter().enumerate() {
+                    trial[u] -= alpha * step[j];
+                }
+                let r = residual_of(self, &trial);
+                if r.norm() < norm || alpha < 1e-3 {
+                    s = trial;
+                    residual = r;
+                    break;
+                }
+                alpha *= 0.5;
             }
-            residual = residual_of(self, &s);
         }
         if residual.amax() > 1e-6 {
             return Err(Error::Invalid(format!(
