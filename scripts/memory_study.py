@@ -8,6 +8,9 @@ Features per input channel (inputs normalised with the dataset's statistics):
   window      the paper's 0.12 s window, as 10 taps 2 ms apart + 10 taps 10 ms apart
   delayed     the same window 0.1 s earlier (covers the wheelbase delay (a1 + a2)/v)
   laguerre    Laguerre banks tau 0.3 s x 6 and 1.0 s x 4 (the history of seconds)
+and, last, what the LSTM's linear skip path sees: the front-end's channels (input, its copy
+0.1 s older, the Laguerre banks) at the current sample only — the fit `"skip_init":
+"least_squares"` starts the skip path at.
 The regression is fitted on the training runs (every 5th sample after 1 s) and scored on
 the test runs: plain RMSE after 1 s (not the MRMSE of Eq. 34), force in N, road raw and
 band-limited (zero-phase 2nd-order Butterworth high-pass at 0.5 Hz on both, CONVENTIONS.md).
@@ -97,6 +100,7 @@ def main():
         ("window + delayed window", [window, delayed]),
         ("window + Laguerre banks", [window, lag]),
         ("window + delayed + Laguerre (roadsense's front-end)", [window, delayed, lag]),
+        ("front-end channels, current sample only (the skip path's inputs)", [taps(x, [0, 100]), lag]),
     ]
     print(f"{ds}: {len(train)} training runs, {len(test)} test runs; test RMSE after {SETTLE / rate:.0f} s\n")
     print("| features | channels | force N (LF, LR, RF, RR) | road raw mm | road band-limited mm |")
