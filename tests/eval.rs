@@ -21,7 +21,7 @@ fn eval_writes_table6_with_every_estimator_wheel_and_quantity() {
             r#"{{"scenario": "sim.json", "seeds": [1, 2, 3, 4, 5], "settle_s": 0.5,
                "estimators": [
                  {{"label": "paper", "kind": "dkf-ui", "config": "{root}/configs/dkfui/paper.json"}},
-                 {{"label": "tuned", "kind": "dkf-ui", "config": "{root}/configs/dkfui/tuned.json"}},
+                 {{"label": "tuned, \"gyro-free\"", "kind": "dkf-ui", "config": "{root}/configs/dkfui/tuned.json"}},
                  {{"label": "lstm", "kind": "lstm", "checkpoint": "nowhere", "optional": true}}],
                "cases": [{{"name": "nominal"}}, {{"name": "heavy", "sprung_mass_scale": 1.15}}, {{"name": "noisy", "noise": "case1"}}]}}"#
         ),
@@ -48,12 +48,19 @@ fn eval_writes_table6_with_every_estimator_wheel_and_quantity() {
         lines.next().unwrap(),
         "estimator,quantity,wheel,mrmse,mrmse_std,rmse,peak,mrmse_band,mrmse_band_std,unit"
     );
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // An RFC 4180 reader (the csv crate): the label with a comma and quotes is one field.
+    let _ = lines;
+    let rows: Vec<Vec<String>> = csv::Reader::from_reader(text.as_bytes())
+        .records()
+        .map(|r| r.unwrap().iter().map(str::to_string).collect())
+        .collect();
     assert_eq!(
         rows.len(),
         2 * 2 * 4,
         "2 estimators × 2 quantities × 4 wheels (the missing LSTM is skipped)"
     );
+    assert!(rows.iter().all(|r| r.len() == 10), "{rows:?}");
+    assert!(rows.iter().any(|r| r[0] == "tuned, \"gyro-free\""));
     for r in &rows {
         let (mrmse, rmse, peak): (f64, f64, f64) = (
             r[3].parse().unwrap(),
@@ -73,13 +80,13 @@ fn eval_writes_table6_with_every_estimator_wheel_and_quantity() {
     ] {
         assert!(md.contains(needle), "report lacks {needle}");
     }
-    assert!(
-        std::fs::read_to_string(out.join("cases.csv"))
-            .unwrap()
-            .lines()
-            .count()
-            == 1 + 3 * 16
-    );
+    let cases = std::fs::read_to_string(out.join("cases.csv")).unwrap();
+    let records: Vec<csv::StringRecord> = csv::Reader::from_reader(cases.as_bytes())
+        .records()
+        .map(Result::unwrap)
+        .collect();
+    assert_eq!(records.len(), 3 * 16);
+    assert!(records.iter().all(|r| r.len() == 11));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -109,15 +109,28 @@ fn stat(runs: &[RunScores], f: impl Fn(&RunScores) -> f64) -> (f64, f64) {
     mean_std(&runs.iter().map(f).collect::<Vec<_>>())
 }
 
-/// The table6.csv text for one case (`case` column included when `with_case`).
+/// The table6.csv text for one case (`case` column included when `with_case`). Written
+/// by the `csv` crate, so labels with commas (most of ours) are quoted as RFC 4180 says.
 pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> String {
-    let mut s = String::new();
+    let mut w = csv::WriterBuilder::new().flexible(false).from_writer(Vec::new());
+    let mut header = Vec::new();
     if with_case {
-        s.push_str("case,");
+        header.push("case");
     }
-    s.push_str(
-        "estimator,quantity,wheel,mrmse,mrmse_std,rmse,peak,mrmse_band,mrmse_band_std,unit\n",
-    );
+    header.extend([
+        "estimator",
+        "quantity",
+        "wheel",
+        "mrmse",
+        "mrmse_std",
+        "rmse",
+        "peak",
+        "mrmse_band",
+        "mrmse_band_std",
+        "unit",
+    ]);
+    // Writing to a Vec cannot fail.
+    w.write_record(&header).expect("csv into memory");
     for case in cases {
         for (e, label) in result.labels.iter().enumerate() {
             let runs = &case.scores[e];
@@ -125,7 +138,7 @@ pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> Strin
                 continue;
             }
             for (q, unit) in [("force", "N"), ("road", "m")] {
-                for (i, w) in WHEELS.iter().enumerate() {
+                for (i, w_name) in WHEELS.iter().enumerate() {
                     let pick = |f: fn(&RunScores) -> [f64; 4]| stat(runs, move |r| f(r)[i]);
                     let (m, ms, r, p, b, bs) = if q == "force" {
                         let (m, ms) = pick(|r| r.force_mrmse);
@@ -150,17 +163,19 @@ pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> Strin
                             bs,
                         )
                     };
+                    let mut record = Vec::new();
                     if with_case {
-                        s.push_str(&format!("{},", case.name));
+                        record.push(case.name.clone());
                     }
-                    s.push_str(&format!(
-                        "{label},{q},{w},{m},{ms},{r},{p},{b},{bs},{unit}\n"
-                    ));
+                    record.extend([label.clone(), q.to_string(), w_name.to_string()]);
+                    record.extend([m, ms, r, p, b, bs].iter().map(|v| v.to_string()));
+                    record.push(unit.to_string());
+                    w.write_record(&record).expect("csv into memory");
                 }
             }
         }
     }
-    s
+    String::from_utf8(w.into_inner().expect("csv into memory")).expect("utf-8 labels")
 }
 
 /// The markdown report.
