@@ -77,6 +77,8 @@ def machine(meta):
 
 
 def fmt(s):
+    if s >= 1.0:
+        return f"{s:.3f} s"
     return f"{s * 1e3:.3f} ms" if s >= 1e-3 else f"{s * 1e6:.2f} µs"
 
 
