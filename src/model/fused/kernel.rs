@@ -468,30 +468,28 @@ fn backward_chunk(
         math::matmul_packed(dat, w_hh_t, &mut dh, false);
     }
     let steps = time * rows;
-    let mut w_hh = vec![0.0f32; hidden * g4];
+    // Both weight gradients from one product [h_{t-1} | x_t]ᵀ · dA over all steps, so
+    // matrixmultiply packs dA (the large operand) once, not once per weight.
+    let kx = hidden + input;
+    let mut hx = vec![0.0f32; steps * kx];
+    for (s, row) in hx.chunks_exact_mut(kx).enumerate() {
+        row[..hidden].copy_from_slice(&chunk.h[s * hidden..(s + 1) * hidden]);
+        row[hidden..].copy_from_slice(&chunk.x[s * input..(s + 1) * input]);
+    }
+    let mut w_both = vec![0.0f32; kx * g4];
     gemm(
-        hidden,
+        kx,
         steps,
         g4,
-        &chunk.h,
-        (1, hidden),
+        &hx,
+        (1, kx),
         &da,
         (g4, 1),
         0.0,
-        &mut w_hh,
+        &mut w_both,
     );
-    let mut w_ih = vec![0.0f32; input * g4];
-    gemm(
-        input,
-        steps,
-        g4,
-        &chunk.x,
-        (1, input),
-        &da,
-        (g4, 1),
-        0.0,
-        &mut w_ih,
-    );
+    let w_ih = w_both.split_off(hidden * g4);
+    let w_hh = w_both;
     let mut bias = vec![0.0f32; g4];
     for row in da.chunks_exact(g4) {
         add(&mut bias, row);
