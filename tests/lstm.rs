@@ -448,9 +448,15 @@ fn least_squares_skip_start_beats_a_random_start() {
         train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap()[0].validation_loss
     };
     let (random, fitted) = (run("random", "random"), run("fitted", "least_squares"));
-    assert!(fitted < 0.75 * random, "least squares {fitted} vs random {random}");
+    assert!(
+        fitted < 0.75 * random,
+        "least squares {fitted} vs random {random}"
+    );
     let mut c = tiny_train(&ds, &dir.join("x"), 1);
     c.skip_init = train::SkipInit::LeastSquares;
     let err = c.validate("cfg.json").unwrap_err().to_string();
-    assert!(err.contains("skip_init") && err.contains("linear_skip"), "{err}");
+    assert!(
+        err.contains("skip_init") && err.contains("linear_skip"),
+        "{err}"
+    );
 }

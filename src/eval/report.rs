@@ -112,7 +112,9 @@ fn stat(runs: &[RunScores], f: impl Fn(&RunScores) -> f64) -> (f64, f64) {
 /// The table6.csv text for one case (`case` column included when `with_case`). Written
 /// by the `csv` crate, so labels with commas (most of ours) are quoted as RFC 4180 says.
 pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> String {
-    let mut w = csv::WriterBuilder::new().flexible(false).from_writer(Vec::new());
+    let mut w = csv::WriterBuilder::new()
+        .flexible(false)
+        .from_writer(Vec::new());
     let mut header = Vec::new();
     if with_case {
         header.push("case");

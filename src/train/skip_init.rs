@@ -112,7 +112,9 @@ mod tests {
     fn recovers_the_map_that_made_the_data() {
         let w_true = [[0.5, -1.0], [2.0, 1.5], [0.0, -0.25]]; // [input][output]
         let b_true = [0.1, -0.3];
-        let x_of = |r: usize, j: usize| (((r * 7 + j * 13) % 17) as f32 / 8.0 - 1.0) * (1.0 + j as f32 * 0.1);
+        let x_of = |r: usize, j: usize| {
+            (((r * 7 + j * 13) % 17) as f32 / 8.0 - 1.0) * (1.0 + j as f32 * 0.1)
+        };
         let noise = |r: usize, o: usize| ((r * 31 + o * 7) % 11) as f32 * 1e-3 - 5e-3;
         let (w, b) = fit_rows(3, 2, 5000, |r, x, y| {
             for (j, v) in x.iter_mut().enumerate() {
@@ -126,7 +128,11 @@ mod tests {
         .unwrap();
         for j in 0..3 {
             for o in 0..2 {
-                assert!((w[j * 2 + o] - w_true[j][o]).abs() < 2e-3, "w[{j}][{o}] = {}", w[j * 2 + o]);
+                assert!(
+                    (w[j * 2 + o] - w_true[j][o]).abs() < 2e-3,
+                    "w[{j}][{o}] = {}",
+                    w[j * 2 + o]
+                );
             }
         }
         for o in 0..2 {

@@ -198,18 +198,7 @@ fn run_forward(
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
                 if let Some(w_stacked) = &w_stacked {
-                    stream_chunk(
-                        dims,
-                        start,
-                        rows,
-                        x,
-                        w,
-                        w_stacked,
-                        h0,
-                        c0,
-                        out,
-                        cell,
-                    );
+                    stream_chunk(dims, start, rows, x, w, w_stacked, h0, c0, out, cell);
                     return None;
                 }
                 let chunk = forward_chunk(dims, start, rows, x, w, &w_hh_packed, h0, c0);
@@ -477,17 +466,7 @@ fn backward_chunk(
         row[hidden..].copy_from_slice(&chunk.x[s * input..(s + 1) * input]);
     }
     let mut w_both = vec![0.0f32; kx * g4];
-    gemm(
-        kx,
-        steps,
-        g4,
-        &hx,
-        (1, kx),
-        &da,
-        (g4, 1),
-        0.0,
-        &mut w_both,
-    );
+    gemm(kx, steps, g4, &hx, (1, kx), &da, (g4, 1), 0.0, &mut w_both);
     let w_ih = w_both.split_off(hidden * g4);
     let w_hh = w_both;
     let mut bias = vec![0.0f32; g4];

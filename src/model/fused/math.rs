@@ -447,8 +447,12 @@ mod tests {
         for (k1, k2, n) in [(5, 64, 256), (60, 64, 256), (3, 0, 37), (64, 7, 8)] {
             let a1: Vec<f32> = (0..k1).map(|i| ((i * 31) % 7) as f32 * 0.2 - 0.5).collect();
             let a2: Vec<f32> = (0..k2).map(|i| ((i * 17) % 5) as f32 * 0.3 - 0.6).collect();
-            let b1: Vec<f32> = (0..k1 * n).map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6).collect();
-            let b2: Vec<f32> = (0..k2 * n).map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5).collect();
+            let b1: Vec<f32> = (0..k1 * n)
+                .map(|i| ((i * 7919) % 13) as f32 * 0.1 - 0.6)
+                .collect();
+            let b2: Vec<f32> = (0..k2 * n)
+                .map(|i| ((i * 104_729) % 11) as f32 * 0.1 - 0.5)
+                .collect();
             let mut naive = vec![0.0f32; n];
             for (j, v) in naive.iter_mut().enumerate() {
                 for kk in 0..k1 {
