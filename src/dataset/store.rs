@@ -280,14 +280,23 @@ impl Dataset {
     /// The normalised input sequence of a window, `window × n_inputs`, into `out`.
     pub fn window_inputs(&self, w: Window, out: &mut Vec<f32>) {
         let c = &self.manifest.config;
-        let run = &self.runs[w.run as usize];
-        let n = &self.manifest.normalization;
         out.clear();
         for step in 0..c.window {
             let k = w.end as usize - (c.window - 1 - step) * c.decimation;
-            for (j, v) in run.input(k).iter().enumerate() {
-                out.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
-            }
+            self.push_sample_inputs(w.run as usize, k, out);
+        }
+    }
+
+    /// The normalised inputs of a window's last sample, `n_inputs`, into `out`.
+    pub fn last_inputs(&self, w: Window, out: &mut Vec<f32>) {
+        out.clear();
+        self.push_sample_inputs(w.run as usize, w.end as usize, out);
+    }
+
+    fn push_sample_inputs(&self, run: usize, k: usize, out: &mut Vec<f32>) {
+        let n = &self.manifest.normalization;
+        for (j, v) in self.runs[run].input(k).iter().enumerate() {
+            out.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
         }
     }
 

@@ -27,10 +27,10 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
     let n_in = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
     let rows: Vec<Window> = windows.iter().step_by(STRIDE).copied().collect();
-    let mut wx = Vec::new();
+    let mut last = Vec::with_capacity(n_in);
     fit_rows(n_in, n_out, rows.len(), |r, x, y| {
-        ds.window_inputs(rows[r], &mut wx);
-        x.copy_from_slice(&wx[wx.len() - n_in..]);
+        ds.last_inputs(rows[r], &mut last);
+        x.copy_from_slice(&last);
         ds.window_targets(rows[r], y);
     })
 }

@@ -180,12 +180,15 @@ fn run_forward(
     assert_eq!(h0.len(), batch * hidden, "fused lstm: h0 size");
     assert_eq!(c0.len(), batch * hidden, "fused lstm: c0 size");
     let per = chunk_rows(batch);
-    let w_hh_packed = math::PackedMatrix::pack(hidden, 4 * hidden, w.w_hh, (4 * hidden, 1));
-    // Inference: [W_ih; W_hh] stacked, so a step is one product of [x_t | h_{t-1}].
-    let w_stacked = (!keep).then(|| {
+    // Packed once per call: for training `W_hh` (the input projection of all steps is one
+    // product beforehand), for inference `[W_ih; W_hh]` stacked, so that a step is one
+    // product of `[x_t | h_{t-1}]`.
+    let packed = if keep {
+        math::PackedMatrix::pack(hidden, 4 * hidden, w.w_hh, (4 * hidden, 1))
+    } else {
         let stacked = [w.w_ih, w.w_hh].concat();
         math::PackedMatrix::pack(input + hidden, 4 * hidden, &stacked, (4 * hidden, 1))
-    });
+    };
     let mut out = vec![0.0f32; batch * time * hidden];
     let mut cell = vec![0.0f32; batch * hidden];
     let chunks: Vec<Chunk> = if batch == 0 {
@@ -197,11 +200,11 @@ fn run_forward(
             .filter_map(|(k, (out, cell))| {
                 let start = k * per;
                 let rows = cell.len() / hidden.max(1);
-                if let Some(w_stacked) = &w_stacked {
-                    stream_chunk(dims, start, rows, x, w, w_stacked, h0, c0, out, cell);
+                if !keep {
+                    stream_chunk(dims, start, rows, x, w, &packed, h0, c0, out, cell);
                     return None;
                 }
-                let chunk = forward_chunk(dims, start, rows, x, w, &w_hh_packed, h0, c0);
+                let chunk = forward_chunk(dims, start, rows, x, w, &packed, h0, c0);
                 // Back to batch-first.
                 for t in 0..time {
                     for r in 0..rows {
