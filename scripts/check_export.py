@@ -5,7 +5,8 @@ usage: python3 scripts/check_export.py MODEL.safetensors CASE.json
 CASE.json: {"inputs": [[[...]]] (batch, time, features; normalised), "outputs": [[...]] (roadsense's)}
 With a memory front-end in the export (metadata field "memory"), "inputs" are the normalised
 raw inputs of whole sequences from zero history and this script computes the front-end's
-channels itself, from the equations in the metadata's documentation (src/train/export.rs).
+channels itself, from the equations in the metadata's documentation (src/train/export.rs);
+likewise the FIR read-out's features (metadata field "fir").
 Exits 0 when every output agrees to 1e-5 (absolute or relative), 1 otherwise.
 """
 import json
@@ -33,6 +34,31 @@ def read_safetensors(path):
 
 def sigmoid(x):
     return 1.0 / (1.0 + np.exp(-x))
+
+
+def fir_features(meta, raw, chans):
+    """The FIR read-out's features at the last step (field fir): the LSTM channels there, the
+    inputs at each tap lag, and the block means of the inputs; samples before the start are 0."""
+    fir = meta["fir"]
+    batch, steps, n = raw.shape
+    i = steps - 1
+    feats = [chans[:, -1, :]]
+    lags, last = [], 0
+    for span in fir["taps"]:
+        lag = last + span["every_samples"]
+        while lag <= span["until_samples"]:
+            lags.append(lag)
+            lag += span["every_samples"]
+        last = lags[-1] if lags else last
+    for lag in lags:
+        feats.append(raw[:, i - lag, :] if i >= lag else np.zeros((batch, n)))
+    blocks = fir.get("blocks")
+    if blocks:
+        b = blocks["length_samples"]
+        for j in range(blocks["count"]):
+            lo, hi = max(i - (j + 1) * b + 1, 0), i - j * b + 1
+            feats.append(raw[:, lo:hi, :].sum(axis=1) / b if hi > 0 else np.zeros((batch, n)))
+    return np.concatenate(feats, axis=1)
 
 
 def forward(t, meta, x):
@@ -92,9 +118,12 @@ def main():
     tensors, meta = read_safetensors(sys.argv[1])
     case = json.load(open(sys.argv[2]))
     x = np.array(case["inputs"], dtype=np.float64)
+    raw = x
     if "memory" in meta:
         x = front_end(meta, x)
     ours = forward(tensors, meta, x)
+    if "fir" in meta:
+        ours = ours + fir_features(meta, raw, x) @ tensors["fir.weight"].T + tensors["fir.bias"]
     theirs = np.array(case["outputs"], dtype=np.float64)
     err = np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))
     print(f"max error {err.max():.3e} over {err.size} outputs")

@@ -224,9 +224,16 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
     let ds = tiny_dataset(&dir);
     // Plain; with the linear skip; with the skip and the memory front-end, whose channels
     // the NumPy side computes itself from the raw (normalised) inputs.
-    for (case_no, (linear_skip, memory)) in [(false, false), (true, false), (true, true)]
-        .into_iter()
-        .enumerate()
+    // Last: the FIR read-out (fitted by least squares at the start), with history reaching
+    // past the start of the 16-sample sequences (zeros there).
+    for (case_no, (linear_skip, memory, fir)) in [
+        (false, false, false),
+        (true, false, false),
+        (true, true, false),
+        (false, false, true),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let ck = dir.join(format!("ck-{case_no}"));
         let mut config = tiny_train(&ds, &ck, 1);
@@ -237,6 +244,15 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
                     {"time_constant_s": 0.01, "order": 3}]}"#,
             )
             .unwrap();
+        }
+        if fir {
+            config.model.fir = Some(
+                serde_json::from_str(
+                    r#"{"taps": [{"every_samples": 1, "until_samples": 2}, {"every_samples": 6, "until_samples": 20}],
+                        "blocks": {"length_samples": 5, "count": 4}}"#,
+                )
+                .unwrap(),
+            );
         }
         train::train(&config, Path::new("t.json"), false, None, &Quiet).unwrap();
         let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
@@ -268,10 +284,30 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
                 .run(seq)
             })
             .collect();
-        let y = model.forward(burn::Tensor::from_data(
-            burn::tensor::TensorData::new(lstm_in, [b, t, m.model.lstm_inputs()]),
-            &device,
-        ));
+        // The FIR read-out's history features at each sequence's last sample.
+        let extra = model.fir_layout.as_ref().map(|layout| {
+            let mut all = Vec::new();
+            for seq in x.chunks(t * f) {
+                let mut history = roadsense::model::fir::FirStream::new(layout);
+                let mut row = vec![0.0f32; layout.extra()];
+                for s in seq.chunks(f) {
+                    history.step(s, &mut row);
+                }
+                all.extend_from_slice(&row);
+            }
+            burn::Tensor::from_data(
+                burn::tensor::TensorData::new(all, [b, layout.extra()]),
+                &device,
+            )
+        });
+        assert_eq!(extra.is_some(), fir);
+        let y = model.forward_with(
+            burn::Tensor::from_data(
+                burn::tensor::TensorData::new(lstm_in, [b, t, m.model.lstm_inputs()]),
+                &device,
+            ),
+            extra,
+        );
         let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
         let nested: Vec<Vec<Vec<f32>>> = (0..b)
             .map(|i| {
@@ -459,4 +495,95 @@ fn least_squares_skip_start_beats_a_random_start() {
         err.contains("skip_init") && err.contains("linear_skip"),
         "{err}"
     );
+}
+
+/// The FIR read-out (`model.fir`): training starts from its ridge fit (with the learning rate
+/// too small to move anything, the first validation loss is well below the plain model's —
+/// the reference: the same model, seed and data without it), its weights stay fixed while
+/// the LSTM trains (one epoch and three end with the same read-out), window and streaming
+/// inference agree while both have seen the same samples, and the options it cannot run
+/// with are refused by field.
+#[test]
+fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("fir");
+    let config: DataConfig = serde_json::from_str(
+        r#"{"input_set": "paper", "window": 16, "stride": 4,
+            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
+    )
+    .unwrap();
+    let ds = dir.join("ds");
+    generate::generate(&config, &ds, &|_, _| {}).unwrap();
+    let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 1, "until_samples": 4}, {"every_samples": 4, "until_samples": 40}],
+            "blocks": {"length_samples": 20, "count": 5}}"#,
+    )
+    .unwrap();
+    let run = |name: &str, with_fir: bool, lr: f64, epochs: usize| {
+        let mut c = tiny_train(&ds, &dir.join(name), epochs);
+        c.initial_learning_rate = lr;
+        if with_fir {
+            c.model.fir = Some(fir.clone());
+        }
+        c.validate("tiny").unwrap();
+        train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap()[0].validation_loss
+    };
+    let (plain, fitted) = (run("plain", false, 1e-9, 1), run("fitted", true, 1e-9, 1));
+    assert!(fitted < 0.75 * plain, "FIR start {fitted} vs plain {plain}");
+    run("one", true, 0.01, 1);
+    run("three", true, 0.01, 3);
+    let weights = |name: &str| {
+        let ck = roadsense::train::checkpoint::Checkpoint::read(&dir.join(name)).unwrap();
+        let device = burn::prelude::Device::flex();
+        let m = ck.load_model_last(ck.model.init(&device)).unwrap();
+        let values = |t: burn::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+        (
+            values(m.fir.as_ref().unwrap().weight.val()),
+            values(m.head.weight.val()),
+        )
+    };
+    let ((fir_1, head_1), (fir_3, head_3)) = (weights("one"), weights("three"));
+    assert_eq!(fir_1, fir_3, "the read-out moved in training");
+    assert!(fir_1.iter().any(|v| *v != 0.0));
+    assert_ne!(head_1, head_3, "the LSTM did not train");
+    // Window and streaming inference: the same until the window is full.
+    let sim: roadsense::sim::SimConfig =
+        serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
+    let road = roadsense::sim::road_for(&sim, None).unwrap();
+    let trace = roadsense::sim::simulate(&sim, &road).unwrap();
+    let ck = dir.join("three");
+    let w = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
+        .unwrap()
+        .estimate(&trace, "run")
+        .unwrap();
+    let s = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming)
+        .unwrap()
+        .estimate(&trace, "run")
+        .unwrap();
+    for k in 0..15 {
+        for i in 0..4 {
+            assert!(
+                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                "k {k}: {} vs {}",
+                w.fz_n[i][k],
+                s.fz_n[i][k]
+            );
+        }
+    }
+    // Refusals, by field.
+    let mut c = tiny_train(&ds, &dir.join("x"), 1);
+    c.model.fir = Some(fir.clone());
+    c.skip_init = train::SkipInit::LeastSquares;
+    c.model.linear_skip = true;
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(
+        err.contains("skip_init") && err.contains("model.fir"),
+        "{err}"
+    );
+    c.skip_init = train::SkipInit::Random;
+    c.training_mode = train::TrainingMode::Sequence;
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(err.contains("field model.fir"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

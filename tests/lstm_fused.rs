@@ -59,6 +59,7 @@ fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usi
         kernel: LstmKernel::Burn,
         memory: Default::default(),
         linear_skip: false,
+        fir: None,
     };
     let reference = config.init(&device);
     let mut fused = reference.clone();
@@ -125,6 +126,7 @@ fn window_mode_matches_without_autodiff() {
         kernel: LstmKernel::Burn,
         memory: Default::default(),
         linear_skip: false,
+        fir: None,
     };
     let reference = config.init(&device);
     let mut fused = reference.clone();
@@ -152,6 +154,7 @@ fn allocation_free_streaming_matches_tensor_step() {
         memory: Default::default(),
         // With the skip path, which the allocation-free step adds by hand.
         linear_skip: true,
+        fir: None,
     };
     let model = config.init(&device);
     let mut stream = StreamingLstm::new(&model);

@@ -168,6 +168,31 @@ impl Estimator for LstmRunner {
                 self.denormalise(&rows, &mut out);
             }
             LstmMode::Window => {
+                // The FIR read-out's history features of every sample, as in training.
+                let fir = self.model.fir_layout.as_ref().map(|layout| {
+                    let mut history = crate::model::fir::FirStream::new(layout);
+                    let e = layout.extra();
+                    let mut all = vec![0.0f32; samples * e];
+                    let mut x = vec![0.0f32; layout.inputs];
+                    for k in 0..samples {
+                        for (xi, c) in x.iter_mut().zip(&cols) {
+                            *xi = c[k];
+                        }
+                        history.step(&x, &mut all[k * e..(k + 1) * e]);
+                    }
+                    (all, e)
+                });
+                let extra = |from: usize, count: usize| {
+                    fir.as_ref().map(|(all, e)| {
+                        Tensor::from_data(
+                            TensorData::new(
+                                all[from * e..(from + count) * e].to_vec(),
+                                [count, *e],
+                            ),
+                            &self.device,
+                        )
+                    })
+                };
                 let (window, dec) = (self.checkpoint.meta.window, self.checkpoint.meta.decimation);
                 let full = (window - 1) * dec;
                 // Before the first full window: the samples seen so far (shorter windows).
@@ -179,10 +204,10 @@ impl Estimator for LstmRunner {
                         let idx = k - (len - 1 - step) * dec;
                         x.extend(cols.iter().map(|c| c[idx]));
                     }
-                    let y = self.model.forward(Tensor::from_data(
-                        TensorData::new(x, [1, len, n_in]),
-                        &self.device,
-                    ));
+                    let y = self.model.forward_with(
+                        Tensor::from_data(TensorData::new(x, [1, len, n_in]), &self.device),
+                        extra(k, 1),
+                    );
                     let row: Vec<f32> = y
                         .into_data()
                         .try_to_vec::<f32>()
@@ -199,10 +224,10 @@ impl Estimator for LstmRunner {
                             x.extend(cols.iter().map(|c| c[idx]));
                         }
                     }
-                    let y = self.model.forward(Tensor::from_data(
-                        TensorData::new(x, [b, window, n_in]),
-                        &self.device,
-                    ));
+                    let y = self.model.forward_with(
+                        Tensor::from_data(TensorData::new(x, [b, window, n_in]), &self.device),
+                        extra(k, b),
+                    );
                     let rows: Vec<f32> = y
                         .into_data()
                         .try_to_vec::<f32>()

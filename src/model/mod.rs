@@ -4,6 +4,7 @@
 //! samples → the outputs at its last sample) and **streaming** (one sample in, one estimate
 //! out, the LSTM state carried).
 
+pub mod fir;
 pub mod fused;
 pub mod memory;
 pub mod stream;
@@ -57,6 +58,11 @@ pub struct ModelConfig {
     /// LSTM then learns what a linear filter of the front-end cannot do.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub linear_skip: bool,
+    /// The multi-rate FIR read-out ([`fir`]): a linear map from a long dense history of the
+    /// inputs to the outputs, fitted by ridge regression before training and held fixed;
+    /// default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fir: Option<fir::FirConfig>,
 }
 
 /// The LSTM implementation (a speed choice: both compute the same function of the same weights).
@@ -90,7 +96,18 @@ impl ModelConfig {
                 format!("must lie in [0, 1), got {}", self.dropout),
             ));
         }
-        self.memory.validate(place)
+        self.memory.validate(place)?;
+        if let Some(f) = &self.fir {
+            f.validate(place)?;
+        }
+        Ok(())
+    }
+
+    /// Features of the FIR read-out: the LSTM's input channels and the history taps.
+    pub fn fir_features(&self) -> Option<usize> {
+        self.fir
+            .as_ref()
+            .map(|f| self.lstm_inputs() + f.layout(self.inputs).extra())
     }
 
     /// Channels into the first LSTM layer: the inputs and the memory front-end's channels.
@@ -121,6 +138,10 @@ impl ModelConfig {
             skip: self
                 .linear_skip
                 .then(|| LinearConfig::new(self.lstm_inputs(), self.outputs).init(device)),
+            fir: self
+                .fir_features()
+                .map(|f| LinearConfig::new(f, self.outputs).init(device)),
+            fir_layout: self.fir.as_ref().map(|f| f.layout(self.inputs)),
             kernel: self.kernel,
         }
     }
@@ -134,6 +155,11 @@ pub struct LstmEstimator {
     pub head: Linear,
     /// The linear skip path (`model.linear_skip`), input channels → outputs.
     pub skip: Option<Linear>,
+    /// The FIR read-out (`model.fir`), features → outputs; held fixed in training.
+    pub fir: Option<Linear>,
+    /// The FIR read-out's feature layout (from the config; not saved in the weights).
+    #[module(skip)]
+    pub fir_layout: Option<fir::FirLayout>,
     /// The LSTM implementation (not a parameter; not saved in the weights).
     #[module(skip)]
     pub kernel: LstmKernel,
@@ -256,8 +282,24 @@ impl LstmEstimator {
     }
 
     /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
+    /// A model with a FIR read-out needs [`LstmEstimator::forward_with`].
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
+        self.forward_with(x, None)
+    }
+
+    /// Window mode with the FIR read-out's history features `[batch, extra]` (see [`fir`];
+    /// the LSTM channels of the last step are taken from `x`). The read-out is held fixed:
+    /// no gradient reaches its weights.
+    pub fn forward_with(&self, x: Tensor<3>, fir_extra: Option<Tensor<2>>) -> Tensor<2> {
         let [batch, time, inputs] = x.dims();
+        let fir = self.fir.as_ref().map(|f| {
+            let extra = fir_extra.expect("a model with a FIR read-out needs its history features");
+            let last = x
+                .clone()
+                .slice([0..batch, time - 1..time, 0..inputs])
+                .reshape([batch, inputs]);
+            f.forward(Tensor::cat(vec![last, extra], 1)).detach()
+        });
         let skip = self.skip.as_ref().map(|s| {
             s.forward(
                 x.clone()
@@ -279,8 +321,12 @@ impl LstmEstimator {
             .slice([0..batch, time - 1..time, 0..hidden])
             .reshape([batch, hidden]);
         let y = self.head.forward(self.drop(last));
-        match skip {
+        let y = match skip {
             Some(s) => y + s,
+            None => y,
+        };
+        match fir {
+            Some(f) => y + f,
             None => y,
         }
     }
@@ -291,6 +337,10 @@ impl LstmEstimator {
         x: Tensor<3>,
         state: Option<StreamState>,
     ) -> (Tensor<3>, StreamState) {
+        assert!(
+            self.fir.is_none(),
+            "sequence mode does not run the FIR read-out (refused at config validation; streaming uses StreamingLstm)"
+        );
         let skip = self.skip.as_ref().map(|s| s.forward(x.clone()));
         let mut h = x;
         let mut states = Vec::with_capacity(self.layers.len());
@@ -413,6 +463,9 @@ impl LstmEstimator {
         if let Some(skip) = &self.skip {
             out.extend(linear_weights("skip", skip));
         }
+        if let Some(fir) = &self.fir {
+            out.extend(linear_weights("fir", fir));
+        }
         out
     }
 }
@@ -435,6 +488,7 @@ mod tests {
             kernel: LstmKernel::Fused,
             memory: Default::default(),
             linear_skip: false,
+            fir: None,
         };
         let device = Device::flex().autodiff();
         device.seed(3);

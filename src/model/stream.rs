@@ -3,6 +3,7 @@
 //! nothing and calls no tensor framework, so a car can run it at 1 kHz at O(1) cost per
 //! sample. It computes the same function as [`LstmEstimator::step`] (checked in the tests).
 
+use super::fir::FirStream;
 use super::fused::math;
 use super::{LstmEstimator, f32_values as values, packed_weights};
 
@@ -18,6 +19,15 @@ struct Layer {
     bias: Vec<f32>,
 }
 
+#[derive(Debug, Clone)]
+struct Fir {
+    history: FirStream,
+    w: Vec<f32>,
+    b: Vec<f32>,
+    extra: Vec<f32>,
+    out: Vec<f32>,
+}
+
 /// An estimator ready to stream, with its state.
 #[derive(Debug, Clone)]
 pub struct StreamingLstm {
@@ -27,6 +37,9 @@ pub struct StreamingLstm {
     head_b: Vec<f32>,
     /// Linear skip `[inputs, outputs]` and bias, when the model has one.
     skip: Option<(Vec<f32>, Vec<f32>)>,
+    /// The FIR read-out, when the model has one: its history, weights `[features, outputs]`
+    /// (the LSTM channels' rows first), bias, and its history features.
+    fir: Option<Fir>,
     /// Carried state per layer, `[hidden]` each.
     h: Vec<Vec<f32>>,
     c: Vec<Vec<f32>>,
@@ -72,6 +85,23 @@ impl StreamingLstm {
                 };
                 (values(s.weight.val()), b)
             }),
+            fir: model
+                .fir
+                .as_ref()
+                .zip(model.fir_layout.as_ref())
+                .map(|(f, layout)| {
+                    let b = match &f.bias {
+                        Some(b) => values(b.val()),
+                        None => vec![0.0; f.weight.dims()[1]],
+                    };
+                    Fir {
+                        history: FirStream::new(layout),
+                        w: values(f.weight.val()),
+                        extra: vec![0.0; layout.extra()],
+                        out: vec![0.0; b.len()],
+                        b,
+                    }
+                }),
             gates: vec![0.0; 4 * hidden],
             c_new: vec![0.0; hidden],
             h_new: vec![0.0; hidden],
@@ -93,6 +123,9 @@ impl StreamingLstm {
     pub fn reset(&mut self) {
         for v in self.h.iter_mut().chain(self.c.iter_mut()) {
             v.fill(0.0);
+        }
+        if let Some(f) = self.fir.as_mut() {
+            f.history.reset();
         }
     }
 
@@ -129,6 +162,16 @@ impl StreamingLstm {
         }
         for (yi, bi) in y.iter_mut().zip(&self.head_b) {
             *yi += bi;
+        }
+        if let Some(f) = self.fir.as_mut() {
+            // The read-out's features: this step's LSTM channels, then the history.
+            f.history.step(x, &mut f.extra);
+            let outputs = f.b.len();
+            let (w_x, w_extra) = f.w.split_at(x.len() * outputs);
+            math::matvec(&[(x, w_x), (&f.extra, w_extra)], &mut f.out);
+            for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(&f.b) {
+                *yi += ri + bi;
+            }
         }
     }
 }

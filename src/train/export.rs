@@ -30,6 +30,14 @@ pub struct ExportMeta {
     pub memory_mean: Vec<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub memory_std: Vec<f64>,
+    /// The FIR read-out, when the model has one (weights `fir.weight` [8, features],
+    /// `fir.bias`): its features at the last step are the LSTM's input channels there, then
+    /// for each tap lag L (samples: `every`, `2·every`, … past the previous span, up to
+    /// `until`) the normalised inputs L samples earlier, then for each block j of B samples
+    /// the inputs' means over samples i − (j+1)·B + 1 ..= i − j·B; samples before the start
+    /// are 0. Its output is added to the head's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fir: Option<crate::model::fir::FirConfig>,
     /// `normalised = (x − mean)/std`; the model maps normalised inputs (batch, time, inputs)
     /// to normalised outputs at the last step; `y = normalised·std + mean`.
     pub usage: String,
@@ -76,10 +84,15 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
         memory: m.model.memory.clone(),
         memory_mean: n.memory_mean.clone(),
         memory_std: n.memory_std.clone(),
+        fir: m.model.fir.clone(),
         usage: if m.model.memory.is_empty() {
-            "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into()
+            "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".to_string()
         } else {
-            "PyTorch: the memory front-end (field memory) over the whole run, then nn.LSTM(channels, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".into()
+            "PyTorch: the memory front-end (field memory) over the whole run, then nn.LSTM(channels, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".to_string()
+        } + if m.model.fir.is_some() {
+            "; plus fir.weight·features + fir.bias (field fir)"
+        } else {
+            ""
         },
     };
     let mut info = std::collections::HashMap::new();

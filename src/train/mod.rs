@@ -221,6 +221,21 @@ impl TrainConfig {
                 "least_squares needs a skip path to start: set model.linear_skip to true".into(),
             ));
         }
+        if self.model.fir.is_some() {
+            if self.skip_init == SkipInit::LeastSquares {
+                return Err(bad(
+                    "skip_init",
+                    "model.fir is already the least-squares start (the skip path then starts at zero): leave skip_init out".into(),
+                ));
+            }
+            if self.training_mode == TrainingMode::Sequence {
+                return Err(bad(
+                    "model.fir",
+                    "the FIR read-out is for window training; sequence training does not run it"
+                        .into(),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -285,6 +300,59 @@ pub fn batch_tensors(ds: &Dataset, windows: &[Window], device: &Device) -> (Tens
         Tensor::from_data(TensorData::new(x, [b, c.window, n_in]), device),
         Tensor::from_data(TensorData::new(y, [b, n_out]), device),
     )
+}
+
+/// The FIR read-out's history of every run (`model.fir`): prefix sums of the raw inputs
+/// (the first channels of the dataset as the LSTM sees it), for window batches.
+pub struct FirInputs {
+    layout: crate::model::fir::FirLayout,
+    sums: Vec<Vec<f64>>,
+}
+
+impl FirInputs {
+    /// For a dataset as the LSTM sees it (after the memory front-end).
+    pub fn new(ds: &Dataset, layout: &crate::model::fir::FirLayout) -> FirInputs {
+        use rayon::prelude::*;
+        let sums = ds
+            .runs
+            .par_iter()
+            .map(|r| layout.prefix_sums(&r.inputs, r.n_inputs))
+            .collect();
+        FirInputs {
+            layout: layout.clone(),
+            sums,
+        }
+    }
+
+    /// For a model's read-out, when it has one.
+    pub fn of_model(ds: &Dataset, model: &LstmEstimator) -> Option<FirInputs> {
+        model.fir_layout.as_ref().map(|l| FirInputs::new(ds, l))
+    }
+
+    /// The history features of a window's last sample, into `out` (resized).
+    pub fn window_features(&self, ds: &Dataset, w: Window, out: &mut Vec<f32>) {
+        let run = &ds.runs[w.run as usize];
+        out.resize(self.layout.extra(), 0.0);
+        self.layout.features_at(
+            &run.inputs,
+            run.n_inputs,
+            &self.sums[w.run as usize],
+            w.end as usize,
+            out,
+        );
+    }
+
+    /// The history features of a batch of windows, `[windows, extra]`.
+    pub fn batch(&self, ds: &Dataset, windows: &[Window], device: &Device) -> Tensor<2> {
+        let e = self.layout.extra();
+        let mut data = Vec::with_capacity(windows.len() * e);
+        let mut row = Vec::new();
+        for w in windows {
+            self.window_features(ds, *w, &mut row);
+            data.extend_from_slice(&row);
+        }
+        Tensor::from_data(TensorData::new(data, [windows.len(), e]), device)
+    }
 }
 
 fn loss_weights(config: &TrainConfig, device: &Device) -> Tensor<2> {
@@ -433,6 +501,7 @@ pub fn evaluate_sequence_loss(
 pub fn evaluate_loss(
     model: &LstmEstimator,
     ds: &Dataset,
+    fir: Option<&FirInputs>,
     split: Split,
     config: &TrainConfig,
     device: &Device,
@@ -445,7 +514,8 @@ pub fn evaluate_loss(
     let mut total = 0.0;
     for chunk in windows.chunks(1000) {
         let (x, y) = batch_tensors(ds, chunk, device);
-        let loss = weighted_mse(model.forward(x), y, weights.clone());
+        let extra = fir.map(|f| f.batch(ds, chunk, device));
+        let loss = weighted_mse(model.forward_with(x, extra), y, weights.clone());
         total += loss.into_scalar::<f32>() as f64 * chunk.len() as f64;
     }
     total / windows.len() as f64
@@ -513,6 +583,52 @@ pub(crate) fn through_memory(
     Dataset { manifest, runs }
 }
 
+/// Fit the FIR read-out (`model.fir`) by ridge regression of the normalised targets on its
+/// features over the training windows, and zero the LSTM's head, so training starts from
+/// the linear multi-rate filter and the LSTM learns what it leaves.
+fn fit_fir(
+    model: &mut LstmEstimator,
+    ds: &Dataset,
+    fir: &FirInputs,
+    windows: &[Window],
+    config: &TrainConfig,
+) -> Result<()> {
+    let ridge = config.model.fir.as_ref().map_or(1e-7, |f| f.ridge);
+    let (w, b) = skip_init::fit_fir(ds, fir, windows, ridge)?;
+    let layer = model
+        .fir
+        .as_mut()
+        .ok_or_else(|| Error::Invalid("model.fir: the model has no read-out".into()))?;
+    set_linear(layer, w, b);
+    if let Some(skip) = model.skip.as_mut() {
+        let [n_in, n_out] = skip.weight.dims();
+        set_linear(skip, vec![0.0; n_in * n_out], vec![0.0; n_out]);
+    }
+    let [hidden, outputs] = model.head.weight.dims();
+    set_linear(
+        &mut model.head,
+        vec![0.0; hidden * outputs],
+        vec![0.0; outputs],
+    );
+    Ok(())
+}
+
+/// Overwrite a Linear's weight (`[in, out]` row-major) and bias, keeping its parameters'
+/// identities and gradient flags.
+fn set_linear(layer: &mut burn::nn::Linear, w: Vec<f32>, b: Vec<f32>) {
+    let [n_in, n_out] = layer.weight.dims();
+    layer.weight = layer.weight.clone().map(|t| {
+        Tensor::from_data(TensorData::new(w, [n_in, n_out]), &t.device())
+            .set_require_grad(t.is_require_grad())
+    });
+    if let Some(bias) = layer.bias.take() {
+        layer.bias = Some(bias.map(|t| {
+            Tensor::from_data(TensorData::new(b, [n_out]), &t.device())
+                .set_require_grad(t.is_require_grad())
+        }));
+    }
+}
+
 /// Train (or resume, or fine-tune from `init_from`) as `config` says; returns the epoch logs.
 pub fn train(
     config: &TrainConfig,
@@ -540,6 +656,15 @@ pub fn train(
                 config.dataset,
                 ds.manifest.input_names.len(),
                 ds.manifest.input_names.join(", ")
+            ),
+        ));
+    }
+    if config.model.fir.is_some() && ds.manifest.config.decimation > 1 {
+        return Err(Error::field(
+            format!("{}: field model.fir", config_path.display()),
+            format!(
+                "the FIR read-out runs at the full sample rate, but dataset {} is decimated by {}",
+                config.dataset, ds.manifest.config.decimation
             ),
         ));
     }
@@ -605,21 +730,14 @@ pub fn train(
     let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
     if fresh && config.skip_init == SkipInit::LeastSquares {
         let (w, b) = skip_init::fit(&ds, &train_windows)?;
-        let n_in = ds.manifest.input_names.len();
         let skip = model.skip.as_mut().ok_or_else(|| {
             Error::Invalid("skip_init least_squares: the model has no skip path".into())
         })?;
-        let n_out = b.len();
-        skip.weight = skip.weight.clone().map(|t| {
-            Tensor::from_data(TensorData::new(w, [n_in, n_out]), &t.device())
-                .set_require_grad(t.is_require_grad())
-        });
-        if let Some(bias) = skip.bias.take() {
-            skip.bias = Some(bias.map(|t| {
-                Tensor::from_data(TensorData::new(b, [n_out]), &t.device())
-                    .set_require_grad(t.is_require_grad())
-            }));
-        }
+        set_linear(skip, w, b);
+    }
+    let fir = FirInputs::of_model(&ds, &model);
+    if fresh && let Some(f) = &fir {
+        fit_fir(&mut model, &ds, f, &train_windows, config)?;
     }
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();
@@ -647,7 +765,8 @@ pub fn train(
                 let mut train_loss = 0.0;
                 for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
                     let (x, y) = batch_tensors(&ds, chunk, &device);
-                    let loss = weighted_mse(model.forward(x), y, weights.clone());
+                    let extra = fir.as_ref().map(|f| f.batch(&ds, chunk, &device));
+                    let loss = weighted_mse(model.forward_with(x, extra), y, weights.clone());
                     let value = loss.clone().into_scalar::<f32>() as f64;
                     if !value.is_finite() {
                         return Err(Error::Invalid(format!(
@@ -660,8 +779,14 @@ pub fn train(
                     model = optim.step(lr, model, grads);
                     observer.batch(epoch, b + 1, batches);
                 }
-                let validation_loss =
-                    evaluate_loss(&model.valid(), &ds, Split::Validation, config, &plain);
+                let validation_loss = evaluate_loss(
+                    &model.valid(),
+                    &ds,
+                    fir.as_ref(),
+                    Split::Validation,
+                    config,
+                    &plain,
+                );
                 (train_loss, order.len() as f64, validation_loss)
             }
             TrainingMode::Sequence => {

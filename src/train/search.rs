@@ -461,6 +461,7 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
     }
     let mut windows = ds.windows(split);
     windows.sort_by_key(|w| (w.run, w.end));
+    let fir = super::FirInputs::of_model(&ds, &model);
     let names = ds.manifest.output_names.clone();
     let n = &ck.normalization;
     let no = names.len();
@@ -469,7 +470,8 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
     let mut sq: Vec<f64> = Vec::with_capacity(windows.len() * no);
     for chunk in windows.chunks(1000) {
         let (x, y) = super::batch_tensors(&ds, chunk, &device);
-        let pred = model.forward(x).into_data().convert::<f32>();
+        let extra = fir.as_ref().map(|f| f.batch(&ds, chunk, &device));
+        let pred = model.forward_with(x, extra).into_data().convert::<f32>();
         let pred = pred
             .as_slice::<f32>()
             .map_err(|e| Error::Invalid(format!("{e:?}")))?;

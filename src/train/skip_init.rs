@@ -27,71 +27,154 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
     let n_in = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
     let rows: Vec<Window> = windows.iter().step_by(STRIDE).copied().collect();
-    let mut last = Vec::with_capacity(n_in);
-    fit_rows(n_in, n_out, rows.len(), |r, x, y| {
+    fit_rows(n_in, n_out, rows.len(), RIDGE, |r, x, y| {
+        let mut last = Vec::with_capacity(n_in);
         ds.last_inputs(rows[r], &mut last);
         x.copy_from_slice(&last);
         ds.window_targets(rows[r], y);
     })
 }
 
-/// The ridge fit over `count` rows; `fill(r, x, y)` writes row `r`'s inputs into `x`
-/// (length `n_in`) and its targets into `y` (cleared first).
+/// Every training window enters the FIR read-out's fit: its ≈ 2000 coefficients per output
+/// need the ≈ 2·10⁵ rows of a shipped dataset (windows every 10 samples); one in 20 of
+/// them (10⁴ rows) overfitted — 326 N against 271 N on the Table 6 scenario.
+const FIR_STRIDE: usize = 1;
+
+/// The FIR read-out's fit (`model.fir`): the targets on the LSTM channels of the last sample
+/// and the history features, ridge `ridge` per row. Same layout as [`fit`].
+pub fn fit_fir(
+    ds: &Dataset,
+    fir: &super::FirInputs,
+    windows: &[Window],
+    ridge: f64,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let n_ch = ds.manifest.input_names.len();
+    let n_out = ds.manifest.output_names.len();
+    let rows: Vec<Window> = windows.iter().step_by(FIR_STRIDE).copied().collect();
+    let mut probe = Vec::new();
+    fir.window_features(ds, windows[0], &mut probe);
+    let n_in = n_ch + probe.len();
+    fit_rows(n_in, n_out, rows.len(), ridge, |r, x, y| {
+        let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
+        ds.last_inputs(rows[r], &mut last);
+        fir.window_features(ds, rows[r], &mut extra);
+        x[..n_ch].copy_from_slice(&last);
+        x[n_ch..].copy_from_slice(&extra);
+        ds.window_targets(rows[r], y);
+    })
+}
+
+/// Rows per block of the normal equations, and blocks computed side by side (a fixed
+/// number, so the sums run in the same order on any machine: deterministic).
+const BLOCK_ROWS: usize = 2048;
+const GROUP: usize = 4;
+
+/// The ridge fit over `count` rows with shrinkage `ridge·count` (the bias is not shrunk);
+/// `fill(r, x, y)` writes row `r`'s inputs into `x` (length `n_in`) and its targets into
+/// `y` (cleared first).
 fn fit_rows(
     n_in: usize,
     n_out: usize,
     count: usize,
-    mut fill: impl FnMut(usize, &mut [f32], &mut Vec<f32>),
+    ridge: f64,
+    fill: impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
+    use rayon::prelude::*;
     let p = n_in + 1;
     if count < p {
         return Err(Error::Invalid(format!(
-            "skip_init least_squares: {count} training samples are too few to fit {p} coefficients per output"
+            "least-squares fit: {count} training samples are too few to fit {p} coefficients per output"
         )));
     }
-    let mut ata = DMatrix::<f64>::zeros(p, p);
-    let mut aty = DMatrix::<f64>::zeros(p, n_out);
-    let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
-    // Blocks of rows, each added with one matrix product (same order every time: deterministic).
-    let mut start = 0;
-    while start < count {
-        let len = 4096.min(count - start);
-        let mut a = DMatrix::<f64>::zeros(len, p);
-        let mut t = DMatrix::<f64>::zeros(len, n_out);
+    // One block: AᵀA (p × p) and Aᵀ[Y] (p × n_out), row-major, by matrixmultiply.
+    let block = |start: usize| -> Result<(Vec<f64>, Vec<f64>)> {
+        let len = BLOCK_ROWS.min(count - start);
+        let mut a = vec![0.0f64; len * p];
+        let mut t = vec![0.0f64; len * n_out];
+        let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
         for r in 0..len {
+            y.clear();
             fill(start + r, &mut x, &mut y);
             if y.len() != n_out {
                 return Err(Error::Invalid(format!(
-                    "skip_init least_squares: a sample has {} targets, expected {n_out}",
+                    "least-squares fit: a sample has {} targets, expected {n_out}",
                     y.len()
                 )));
             }
             for (j, v) in x.iter().enumerate() {
-                a[(r, j)] = *v as f64;
+                a[r * p + j] = *v as f64;
             }
-            a[(r, n_in)] = 1.0;
+            a[r * p + n_in] = 1.0;
             for (j, v) in y.iter().enumerate() {
-                t[(r, j)] = *v as f64;
+                t[r * n_out + j] = *v as f64;
             }
         }
-        ata += a.transpose() * &a;
-        aty += a.transpose() * &t;
-        start += len;
+        let mut ata = vec![0.0f64; p * p];
+        let mut aty = vec![0.0f64; p * n_out];
+        // SAFETY: the buffers hold exactly the shapes and strides passed.
+        unsafe {
+            let ap = a.as_ptr();
+            matrixmultiply::dgemm(
+                p,
+                len,
+                p,
+                1.0,
+                ap,
+                1,
+                p as isize,
+                ap,
+                p as isize,
+                1,
+                0.0,
+                ata.as_mut_ptr(),
+                p as isize,
+                1,
+            );
+            matrixmultiply::dgemm(
+                p,
+                len,
+                n_out,
+                1.0,
+                ap,
+                1,
+                p as isize,
+                t.as_ptr(),
+                n_out as isize,
+                1,
+                0.0,
+                aty.as_mut_ptr(),
+                n_out as isize,
+                1,
+            );
+        }
+        Ok((ata, aty))
+    };
+    let starts: Vec<usize> = (0..count).step_by(BLOCK_ROWS).collect();
+    let mut ata = DMatrix::<f64>::zeros(p, p);
+    let mut aty = DMatrix::<f64>::zeros(p, n_out);
+    for group in starts.chunks(GROUP) {
+        let parts: Vec<Result<(Vec<f64>, Vec<f64>)>> =
+            group.par_iter().map(|&s| block(s)).collect();
+        for part in parts {
+            let (ba, by) = part?;
+            ata += DMatrix::from_row_slice(p, p, &ba);
+            aty += DMatrix::from_row_slice(p, n_out, &by);
+        }
     }
-    let lambda = RIDGE * count as f64;
+    let lambda = ridge * count as f64;
     for j in 0..n_in {
         ata[(j, j)] += lambda; // the bias column is not shrunk
     }
     let chol = ata.cholesky().ok_or_else(|| {
         Error::Invalid(
-            "skip_init least_squares: the normal equations are not positive definite (non-finite inputs?)"
+            "least-squares fit: the normal equations are not positive definite (non-finite inputs?)"
                 .into(),
         )
     })?;
     let coef = chol.solve(&aty); // p × n_out
     if coef.iter().any(|v| !v.is_finite()) {
         return Err(Error::Invalid(
-            "skip_init least_squares: the fit is not finite".into(),
+            "least-squares fit: the fit is not finite".into(),
         ));
     }
     let w = (0..n_in)
@@ -116,11 +199,10 @@ mod tests {
             (((r * 7 + j * 13) % 17) as f32 / 8.0 - 1.0) * (1.0 + j as f32 * 0.1)
         };
         let noise = |r: usize, o: usize| ((r * 31 + o * 7) % 11) as f32 * 1e-3 - 5e-3;
-        let (w, b) = fit_rows(3, 2, 5000, |r, x, y| {
+        let (w, b) = fit_rows(3, 2, 5000, RIDGE, |r, x, y| {
             for (j, v) in x.iter_mut().enumerate() {
                 *v = x_of(r, j);
             }
-            y.clear();
             for o in 0..2 {
                 y.push((0..3).map(|j| w_true[j][o] * x[j]).sum::<f32>() + b_true[o] + noise(r, o));
             }
@@ -142,7 +224,7 @@ mod tests {
 
     #[test]
     fn too_few_samples_is_an_error() {
-        let err = fit_rows(3, 1, 2, |_, _, y| y.push(0.0)).unwrap_err();
+        let err = fit_rows(3, 1, 2, RIDGE, |_, _, y| y.push(0.0)).unwrap_err();
         assert!(err.to_string().contains("too few"), "{err}");
     }
 }

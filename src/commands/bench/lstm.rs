@@ -26,6 +26,7 @@ fn config(hidden: usize, kernel: LstmKernel) -> ModelConfig {
         kernel,
         memory: Default::default(),
         linear_skip: false,
+        fir: None,
     }
 }
 
@@ -184,6 +185,7 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
     let shipped = ModelConfig {
         memory: memory.clone(),
         linear_skip: true,
+        fir: None,
         ..config(64, LstmKernel::Fused)
     };
     let mut front = roadsense::model::memory::FrontEnd::new(&memory, 5, 1000.0, &[], &[]);

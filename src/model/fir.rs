@@ -1,0 +1,354 @@
+//! A **multi-rate FIR read-out** beside the LSTM (`model.fir`): a linear map from a long,
+//! dense history of the inputs straight to the outputs, fitted by ridge regression on the
+//! training windows before the first epoch and then held fixed; the LSTM learns the residual.
+//!
+//! Why (CONVENTIONS.md, "what body sensors cannot see"): with the five body inputs the force
+//! warp is seen only through memory of the road the front wheels met (a1 + a2)/v ≈ 0.17 s
+//! earlier, and that road was itself mixed with what the rear wheels met one wheelbase before
+//! — so the estimate improves with every further wheelbase of full-bandwidth history. A
+//! ridge fit on `datasets/paper` (`scripts/fir_study.py`) measured, per extra history:
+//! 0.3 s of 2 ms taps 336 N on the front wheels, 0.5 s 274 N, plus 1 ms taps to 60 ms and
+//! 3 s of 20 ms block means 259 N — features far too many to feed an LSTM at 1 kHz (≈ 2000),
+//! but one linear product per sample.
+//!
+//! The features at sample `i` of a run, after the LSTM's own input channels at `i` (the
+//! inputs, and with a memory front-end its channels): for every lag `L` of the tap spans
+//! and every (normalised) input `x`, `x[i − L]`; then for every block `j` of `B` samples
+//! and every input, the block mean `(S[i + 1 − jB] − S[i + 1 − (j + 1)B]) / B` with
+//! `S[k] = Σ_{m<k} x[m]` summed in f64 from the run's start; samples before the start are
+//! zero (the normalised mean). The same sums run in training (from whole-run arrays),
+//! window inference and streaming (from ring buffers), so all three see the same bits.
+
+use serde::{Deserialize, Serialize};
+
+fn default_ridge() -> f64 {
+    1e-7
+}
+
+/// A span of taps: lags `every, 2·every, …` past the previous span's last lag, up to `until`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TapSpan {
+    /// Spacing of the taps, samples.
+    pub every_samples: usize,
+    /// The span's oldest lag, samples.
+    pub until_samples: usize,
+}
+
+/// Means of consecutive blocks of past samples: the coarse history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Blocks {
+    /// Samples per block.
+    pub length_samples: usize,
+    /// Number of blocks (block 0 ends at the current sample).
+    pub count: usize,
+}
+
+/// The read-out's config (part of the model config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FirConfig {
+    /// Tap spans, newest first.
+    pub taps: Vec<TapSpan>,
+    /// The coarse history; default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<Blocks>,
+    /// Ridge parameter of the fit per training row (the inputs are standardised); default 1e-7.
+    #[serde(default = "default_ridge")]
+    pub ridge: f64,
+}
+
+/// Longest history the read-out may reach, samples (60 s at 1 kHz).
+const MAX_HISTORY: usize = 60_000;
+
+impl FirConfig {
+    /// Check the values; `place` names the config file.
+    pub fn validate(&self, place: &str) -> crate::Result<()> {
+        let bad =
+            |f: &str, m: String| crate::Error::field(format!("{place}: field model.fir.{f}"), m);
+        let mut last = 0;
+        for (i, s) in self.taps.iter().enumerate() {
+            if s.every_samples == 0 {
+                return Err(bad(
+                    &format!("taps[{i}].every_samples"),
+                    "must be at least 1".into(),
+                ));
+            }
+            if s.until_samples <= last || s.until_samples > MAX_HISTORY {
+                return Err(bad(
+                    &format!("taps[{i}].until_samples"),
+                    format!(
+                        "must lie in ({last}, {MAX_HISTORY}] (past the previous span), got {}",
+                        s.until_samples
+                    ),
+                ));
+            }
+            last = s.until_samples;
+        }
+        if let Some(b) = &self.blocks
+            && (b.length_samples == 0
+                || b.count == 0
+                || b.length_samples.saturating_mul(b.count) > MAX_HISTORY)
+        {
+            return Err(bad(
+                "blocks",
+                format!(
+                    "length_samples and count must be at least 1 and span at most {MAX_HISTORY} samples, got {} × {}",
+                    b.length_samples, b.count
+                ),
+            ));
+        }
+        if self.taps.is_empty() && self.blocks.is_none() {
+            return Err(bad("taps", "give at least one tap span or blocks".into()));
+        }
+        if !(self.ridge.is_finite() && self.ridge > 0.0) {
+            return Err(bad(
+                "ridge",
+                format!("must be positive, got {}", self.ridge),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The tap lags, samples, ascending.
+    pub fn lags(&self) -> Vec<usize> {
+        let mut lags = Vec::new();
+        let mut last = 0;
+        for s in &self.taps {
+            let mut l = last + s.every_samples;
+            while l <= s.until_samples {
+                lags.push(l);
+                l += s.every_samples;
+            }
+            last = lags.last().copied().unwrap_or(last);
+        }
+        lags
+    }
+
+    /// The shape of the features for `inputs` raw input channels.
+    pub fn layout(&self, inputs: usize) -> FirLayout {
+        let (block, count) = self
+            .blocks
+            .as_ref()
+            .map_or((1, 0), |b| (b.length_samples, b.count));
+        FirLayout {
+            inputs,
+            lags: self.lags(),
+            block,
+            count,
+        }
+    }
+}
+
+/// The read-out's feature layout beyond the LSTM's own channels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FirLayout {
+    /// Raw input channels (the first `inputs` of the LSTM's channels).
+    pub inputs: usize,
+    pub lags: Vec<usize>,
+    /// Samples per block, and blocks.
+    pub block: usize,
+    pub count: usize,
+}
+
+impl FirLayout {
+    /// Features beyond the LSTM's channels.
+    pub fn extra(&self) -> usize {
+        self.inputs * (self.lags.len() + self.count)
+    }
+
+    /// Prefix sums `S[k]`, `(samples + 1) × inputs`, of a run's rows (`samples × stride`,
+    /// the raw inputs in the first `inputs` columns).
+    pub fn prefix_sums(&self, rows: &[f32], stride: usize) -> Vec<f64> {
+        let n = self.inputs;
+        let samples = rows.len() / stride;
+        let mut s = vec![0.0f64; (samples + 1) * n];
+        for k in 0..samples {
+            for c in 0..n {
+                s[(k + 1) * n + c] = s[k * n + c] + rows[k * stride + c] as f64;
+            }
+        }
+        s
+    }
+
+    /// The extra features at sample `i` of a run, from its rows and prefix sums, into `out`
+    /// (`extra()` values).
+    pub fn features_at(
+        &self,
+        rows: &[f32],
+        stride: usize,
+        sums: &[f64],
+        i: usize,
+        out: &mut [f32],
+    ) {
+        let n = self.inputs;
+        let mut o = 0;
+        for &l in &self.lags {
+            if i >= l {
+                out[o..o + n].copy_from_slice(&rows[(i - l) * stride..(i - l) * stride + n]);
+            } else {
+                out[o..o + n].fill(0.0);
+            }
+            o += n;
+        }
+        let s = |k: isize, c: usize| {
+            if k <= 0 {
+                0.0
+            } else {
+                sums[k as usize * n + c]
+            }
+        };
+        let b = self.block as isize;
+        for j in 0..self.count as isize {
+            let hi = i as isize + 1 - j * b;
+            let lo = hi - b;
+            for c in 0..n {
+                out[o + c] = ((s(hi, c) - s(lo, c)) / b as f64) as f32;
+            }
+            o += n;
+        }
+    }
+}
+
+/// The read-out's running history for streaming: one step per sample, allocation-free
+/// after `new`, the same values as [`FirLayout::features_at`] over a whole run.
+#[derive(Debug, Clone)]
+pub struct FirStream {
+    layout: FirLayout,
+    /// Past inputs, `ring_len × inputs`.
+    ring: Vec<f32>,
+    ring_len: usize,
+    /// Past prefix sums `S[i + 1 − d]`, `sums_len × inputs`.
+    sums: Vec<f64>,
+    sums_len: usize,
+    total: Vec<f64>,
+    head: usize,
+    sums_head: usize,
+}
+
+impl FirStream {
+    /// Zero history.
+    pub fn new(layout: &FirLayout) -> FirStream {
+        let n = layout.inputs;
+        let ring_len = layout.lags.last().copied().unwrap_or(0) + 1;
+        let sums_len = layout.block * layout.count + 1;
+        FirStream {
+            layout: layout.clone(),
+            ring: vec![0.0; ring_len * n],
+            ring_len,
+            sums: vec![0.0; sums_len * n],
+            sums_len,
+            total: vec![0.0; n],
+            head: 0,
+            sums_head: 0,
+        }
+    }
+
+    /// Back to zero history.
+    pub fn reset(&mut self) {
+        self.ring.fill(0.0);
+        self.sums.fill(0.0);
+        self.total.fill(0.0);
+        self.head = 0;
+        self.sums_head = 0;
+    }
+
+    /// Take one sample (`inputs` raw normalised values) and write the extra features.
+    pub fn step(&mut self, x: &[f32], out: &mut [f32]) {
+        let n = self.layout.inputs;
+        let row = self.head;
+        self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
+        let mut o = 0;
+        for &l in &self.layout.lags {
+            let past = (row + self.ring_len - l) % self.ring_len;
+            out[o..o + n].copy_from_slice(&self.ring[past * n..(past + 1) * n]);
+            o += n;
+        }
+        self.head = (row + 1) % self.ring_len;
+        // S[i + 1] = S[i] + x[i]; slots never written hold S = 0 (before the start).
+        let srow = self.sums_head;
+        for c in 0..n {
+            self.total[c] += x[c] as f64;
+        }
+        self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
+        self.sums_head = (srow + 1) % self.sums_len;
+        let b = self.layout.block;
+        for j in 0..self.layout.count {
+            let hi = (srow + self.sums_len - j * b) % self.sums_len;
+            let lo = (srow + self.sums_len - (j + 1) * b) % self.sums_len;
+            for c in 0..n {
+                out[o + c] = ((self.sums[hi * n + c] - self.sums[lo * n + c]) / b as f64) as f32;
+            }
+            o += n;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> FirConfig {
+        serde_json::from_str(
+            r#"{"taps": [{"every_samples": 1, "until_samples": 3}, {"every_samples": 2, "until_samples": 8}],
+                "blocks": {"length_samples": 4, "count": 3}}"#,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn lags_follow_the_spans() {
+        assert_eq!(config().lags(), vec![1, 2, 3, 5, 7]);
+        assert_eq!(config().layout(2).extra(), 2 * (5 + 3));
+    }
+
+    /// Streaming equals the whole-run arrays bit for bit, and both equal the definition
+    /// (taps `x[i − L]`, block means of the samples `i − (j+1)B + 1 ..= i − jB`) computed
+    /// directly.
+    #[test]
+    fn streaming_and_arrays_match_the_definition() {
+        let layout = config().layout(2);
+        let samples = 40;
+        let rows: Vec<f32> = (0..samples * 3)
+            .map(|k| ((k * 37 % 17) as f32 - 8.0) / 5.0)
+            .collect();
+        let sums = layout.prefix_sums(&rows, 3);
+        let mut stream = FirStream::new(&layout);
+        let (mut a, mut b) = (vec![0.0; layout.extra()], vec![0.0; layout.extra()]);
+        for i in 0..samples {
+            layout.features_at(&rows, 3, &sums, i, &mut a);
+            stream.step(&rows[i * 3..i * 3 + 2], &mut b);
+            assert_eq!(a, b, "sample {i}");
+            let x = |k: isize, c: usize| {
+                if k < 0 {
+                    0.0
+                } else {
+                    rows[k as usize * 3 + c] as f64
+                }
+            };
+            let mut o = 0;
+            for &l in &layout.lags {
+                for c in 0..2 {
+                    assert_eq!(a[o + c] as f64, x(i as isize - l as isize, c));
+                }
+                o += 2;
+            }
+            for j in 0..3isize {
+                for c in 0..2 {
+                    let mean: f64 = (0..4).map(|m| x(i as isize - j * 4 - m, c)).sum::<f64>() / 4.0;
+                    assert!((a[o + c] as f64 - mean).abs() < 1e-6, "block {j}");
+                }
+                o += 2;
+            }
+        }
+    }
+
+    #[test]
+    fn bad_spans_are_refused_by_field() {
+        let mut c = config();
+        c.taps[1].until_samples = 2;
+        let e = c.validate("f.json").unwrap_err().to_string();
+        assert!(e.contains("model.fir.taps[1].until_samples"), "{e}");
+    }
+}
