@@ -271,7 +271,7 @@ pub struct ReproduceArgs {
     /// Output folder.
     #[arg(long, default_value = "reports/paper")]
     pub out: PathBuf,
-    /// Regenerate the training data and retrain checkpoints/paper from configs/train/paper.json first (hours).
+    /// Regenerate the training data (the dataset configs/train/paper.json names, from configs/data/ of the same name) and retrain checkpoints/paper first (hours).
     #[arg(long)]
     pub retrain: bool,
 }

@@ -224,13 +224,13 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
     let ds = tiny_dataset(&dir);
     // Plain; with the linear skip; with the skip and the memory front-end, whose channels
     // the NumPy side computes itself from the raw (normalised) inputs.
-    // Last: the FIR read-out (fitted by least squares at the start), with history reaching
-    // past the start of the 16-sample sequences (zeros there).
+    // Last: the memory front-end and the FIR read-out (fitted by least squares at the start),
+    // whose history reaches past the start of the 16-sample sequences (zeros there).
     for (case_no, (linear_skip, memory, fir)) in [
         (false, false, false),
         (true, false, false),
         (true, true, false),
-        (false, false, true),
+        (false, true, true),
     ]
     .into_iter()
     .enumerate()
@@ -248,7 +248,7 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
         if fir {
             config.model.fir = Some(
                 serde_json::from_str(
-                    r#"{"taps": [{"every_samples": 1, "until_samples": 2}, {"every_samples": 6, "until_samples": 20}],
+                    r#"{"taps": [{"every_samples": 1, "until_samples": 1}, {"every_samples": 19, "until_samples": 20}],
                         "blocks": {"length_samples": 5, "count": 4}}"#,
                 )
                 .unwrap(),

@@ -5,7 +5,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use roadsense::eval::report::{self, EvalResult};
 use roadsense::eval::run::{EvalConfig, evaluate};
 use roadsense::io::{to_json_bytes, write_atomic};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 fn bar(total: usize, what: &str) -> ProgressBar {
@@ -71,14 +71,20 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
 pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     if args.retrain {
-        let data = roadsense::dataset::DataConfig::load(Path::new("configs/data/paper.json"))?;
-        let pb = bar(data.total_runs(), "training data");
-        roadsense::dataset::generate::generate(&data, Path::new("datasets/paper"), &|d, _| {
-            pb.set_position(d as u64)
-        })?;
-        pb.finish_and_clear();
+        // The training data is the dataset configs/train/paper.json names, made from the data
+        // config of the same name (datasets/X ← configs/data/X.json).
         let train_path = Path::new("configs/train/paper.json");
         let config = roadsense::train::TrainConfig::load(train_path)?;
+        let dataset = PathBuf::from(&config.dataset);
+        let name = dataset
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let data_path = PathBuf::from(format!("configs/data/{name}.json"));
+        let data = roadsense::dataset::DataConfig::load(&data_path)?;
+        let pb = bar(data.total_runs(), "training data");
+        roadsense::dataset::generate::generate(&data, &dataset, &|d, _| pb.set_position(d as u64))?;
+        pb.finish_and_clear();
         super::train::run_training(&config, train_path, true, None)?;
     }
     let studies = [

@@ -191,7 +191,7 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
         result.machine.cores
     );
     s.push_str(&format!(
-        "MRMSE = mean of RMSE(k) (paper Eq. 34) over t ≥ {} s; *band* = both truth and estimate high-passed (zero-phase Butterworth, 2nd order, {} Hz) first — what body sensors can see (CONVENTIONS.md). Mean ± standard deviation over the seeds listed. Forces in N, roads in mm.\n\n",
+        "MRMSE = mean of RMSE(k) (paper Eq. 34: the RMSE of samples 1..k, so the start of the run weighs in until its end) over t ≥ {} s; *RMSE t ≥ settle* = the plain RMSE of the samples after it; *band* = both truth and estimate high-passed (zero-phase Butterworth, 2nd order, {} Hz) first — what body sensors can see (CONVENTIONS.md). Mean ± standard deviation over the seeds listed. Forces in N, roads in mm.\n\n",
         result.settle_s, result.road_cutoff_hz
     ));
     for n in &result.notes {
@@ -209,7 +209,10 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
         s.push_str(&format!(
             "Warp reference (an estimator exact but for the force warp (lf − lr − rf + rr)/4 would score this on every wheel): **{wr:.1} ± {wrs:.1} N**.\n\n"
         ));
-        s.push_str("| estimator | wheel | force MRMSE | force band | road MRMSE (raw) | road band | warp share of force error |\n|---|---|---|---|---|---|---|\n");
+        s.push_str(&format!(
+            "| estimator | wheel | force MRMSE | force band | force RMSE t ≥ {} s | road MRMSE (raw) | road band | warp share of force error |\n|---|---|---|---|---|---|---|---|\n",
+            result.settle_s
+        ));
         for (e, label) in result.labels.iter().enumerate() {
             let runs = &case.scores[e];
             if runs.is_empty() {
@@ -219,11 +222,12 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
             for (i, w) in WHEELS.iter().enumerate() {
                 let f = stat(runs, |r| r.force_mrmse[i]);
                 let fb = stat(runs, |r| r.force_mrmse_band[i]);
+                let fr = stat(runs, |r| r.force_rmse[i]);
                 let r = stat(runs, |r| r.road_mrmse[i]);
                 let rb = stat(runs, |r| r.road_mrmse_band[i]);
                 s.push_str(&format!(
-                    "| {label} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % |\n",
-                    w.to_uppercase(), f.0, f.1, fb.0, fb.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
+                    "| {label} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % |\n",
+                    w.to_uppercase(), f.0, f.1, fb.0, fb.1, fr.0, fr.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
                 ));
             }
         }

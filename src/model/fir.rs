@@ -24,6 +24,9 @@ use serde::{Deserialize, Serialize};
 fn default_ridge() -> f64 {
     1e-7
 }
+fn one() -> usize {
+    1
+}
 
 /// A span of taps: lags `every, 2·every, …` past the previous span's last lag, up to `until`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,6 +60,11 @@ pub struct FirConfig {
     /// Ridge parameter of the fit per training row (the inputs are standardised); default 1e-7.
     #[serde(default = "default_ridge")]
     pub ridge: f64,
+    /// The fit uses every `fit_every_windows`-th training window; default 1 (all). The
+    /// normal equations cost rows × features²: with ≈ 3000 features and 8·10⁵ windows,
+    /// 4 keeps the fit to minutes.
+    #[serde(default = "one")]
+    pub fit_every_windows: usize,
 }
 
 /// Longest history the read-out may reach, samples (60 s at 1 kHz).
@@ -101,6 +109,9 @@ impl FirConfig {
         }
         if self.taps.is_empty() && self.blocks.is_none() {
             return Err(bad("taps", "give at least one tap span or blocks".into()));
+        }
+        if self.fit_every_windows == 0 {
+            return Err(bad("fit_every_windows", "must be at least 1".into()));
         }
         if !(self.ridge.is_finite() && self.ridge > 0.0) {
             return Err(bad(

@@ -593,8 +593,12 @@ fn fit_fir(
     windows: &[Window],
     config: &TrainConfig,
 ) -> Result<()> {
-    let ridge = config.model.fir.as_ref().map_or(1e-7, |f| f.ridge);
-    let (w, b) = skip_init::fit_fir(ds, fir, windows, ridge)?;
+    let (ridge, every) = config
+        .model
+        .fir
+        .as_ref()
+        .map_or((1e-7, 1), |f| (f.ridge, f.fit_every_windows));
+    let (w, b) = skip_init::fit_fir(ds, fir, windows, ridge, every)?;
     let layer = model
         .fir
         .as_mut()

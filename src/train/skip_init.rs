@@ -35,11 +35,6 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
     })
 }
 
-/// Every training window enters the FIR read-out's fit: its ≈ 2000 coefficients per output
-/// need the ≈ 2·10⁵ rows of a shipped dataset (windows every 10 samples); one in 20 of
-/// them (10⁴ rows) overfitted — 326 N against 271 N on the Table 6 scenario.
-const FIR_STRIDE: usize = 1;
-
 /// The FIR read-out's fit (`model.fir`): the targets on the LSTM channels of the last sample
 /// and the history features, ridge `ridge` per row. Same layout as [`fit`].
 pub fn fit_fir(
@@ -47,10 +42,11 @@ pub fn fit_fir(
     fir: &super::FirInputs,
     windows: &[Window],
     ridge: f64,
+    every: usize,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     let n_ch = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
-    let rows: Vec<Window> = windows.iter().step_by(FIR_STRIDE).copied().collect();
+    let rows: Vec<Window> = windows.iter().step_by(every.max(1)).copied().collect();
     let mut probe = Vec::new();
     fir.window_features(ds, windows[0], &mut probe);
     let n_in = n_ch + probe.len();
