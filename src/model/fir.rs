@@ -211,11 +211,12 @@ impl FirLayout {
             }
         };
         let b = self.block as isize;
+        let inv = 1.0 / self.block as f64;
         for j in 0..self.count as isize {
             let hi = i as isize + 1 - j * b;
             let lo = hi - b;
             for c in 0..n {
-                out[o + c] = ((s(hi, c) - s(lo, c)) / b as f64) as f32;
+                out[o + c] = ((s(hi, c) - s(lo, c)) * inv) as f32;
             }
             o += n;
         }
@@ -223,14 +224,16 @@ impl FirLayout {
 }
 
 /// The read-out's running history for streaming: one step per sample, allocation-free
-/// after `new`, the same values as [`FirLayout::features_at`] over a whole run.
+/// after `new`, the same values as [`FirLayout::features_at`] over a whole run. Both rings
+/// are stored twice over (each row written at `r` and `r + len`), so every lag reads one
+/// contiguous row without a modulo (a division per tap was most of the step's cost).
 #[derive(Debug, Clone)]
 pub struct FirStream {
     layout: FirLayout,
-    /// Past inputs, `ring_len × inputs`.
+    /// Past inputs, `2·ring_len × inputs`.
     ring: Vec<f32>,
     ring_len: usize,
-    /// Past prefix sums `S[i + 1 − d]`, `sums_len × inputs`.
+    /// Past prefix sums `S[i + 1 − d]`, `2·sums_len × inputs`.
     sums: Vec<f64>,
     sums_len: usize,
     total: Vec<f64>,
@@ -246,9 +249,9 @@ impl FirStream {
         let sums_len = layout.block * layout.count + 1;
         FirStream {
             layout: layout.clone(),
-            ring: vec![0.0; ring_len * n],
+            ring: vec![0.0; 2 * ring_len * n],
             ring_len,
-            sums: vec![0.0; sums_len * n],
+            sums: vec![0.0; 2 * sums_len * n],
             sums_len,
             total: vec![0.0; n],
             head: 0,
@@ -268,31 +271,81 @@ impl FirStream {
     /// Take one sample (`inputs` raw normalised values) and write the extra features.
     pub fn step(&mut self, x: &[f32], out: &mut [f32]) {
         let n = self.layout.inputs;
-        let row = self.head;
+        let (row, len) = (self.head, self.ring_len);
         self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
-        let mut o = 0;
-        for &l in &self.layout.lags {
-            let past = (row + self.ring_len - l) % self.ring_len;
-            out[o..o + n].copy_from_slice(&self.ring[past * n..(past + 1) * n]);
-            o += n;
+        self.ring[(row + len) * n..(row + len + 1) * n].copy_from_slice(&x[..n]);
+        // Lag l (1 ≤ l < len) sits at row + len − l of the doubled ring.
+        // Element by element: a `copy_from_slice` of 5 values per lag was a memcpy call each.
+        for (o, &l) in out.chunks_exact_mut(n).zip(&self.layout.lags) {
+            let past = &self.ring[(row + len - l) * n..][..n];
+            for c in 0..n {
+                o[c] = past[c];
+            }
         }
-        self.head = (row + 1) % self.ring_len;
+        self.head = if row + 1 == len { 0 } else { row + 1 };
         // S[i + 1] = S[i] + x[i]; slots never written hold S = 0 (before the start).
-        let srow = self.sums_head;
+        let (srow, slen) = (self.sums_head, self.sums_len);
         for c in 0..n {
             self.total[c] += x[c] as f64;
         }
         self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
-        self.sums_head = (srow + 1) % self.sums_len;
+        self.sums[(srow + slen) * n..(srow + slen + 1) * n].copy_from_slice(&self.total);
+        self.sums_head = if srow + 1 == slen { 0 } else { srow + 1 };
+        self.block_means(&mut out[self.layout.lags.len() * n..]);
+    }
+
+    /// The block means at the current sample (after the rings moved on), `count × inputs`.
+    fn block_means(&self, out: &mut [f32]) {
+        let n = self.layout.inputs;
+        let slen = self.sums_len;
+        // The row just written.
+        let srow = if self.sums_head == 0 {
+            slen - 1
+        } else {
+            self.sums_head - 1
+        };
         let b = self.layout.block;
-        for j in 0..self.layout.count {
-            let hi = (srow + self.sums_len - j * b) % self.sums_len;
-            let lo = (srow + self.sums_len - (j + 1) * b) % self.sums_len;
+        let inv = 1.0 / b as f64;
+        for (j, o) in out.chunks_exact_mut(n).take(self.layout.count).enumerate() {
+            let hi = (srow + slen - j * b) * n;
+            let lo = hi - b * n;
             for c in 0..n {
-                out[o + c] = ((self.sums[hi * n + c] - self.sums[lo * n + c]) / b as f64) as f32;
+                o[c] = ((self.sums[hi + c] - self.sums[lo + c]) * inv) as f32;
             }
-            o += n;
         }
+    }
+
+    /// Take one sample and return `Σ features·W` for the history features and eight outputs
+    /// (`w`: `[extra, 8]` row-major), reading the taps straight out of the ring — the same
+    /// features as [`FirStream::step`] without copying ≈ 2700 values out first. `blocks` is
+    /// scratch of `count × inputs`.
+    pub fn step_dot8(&mut self, x: &[f32], w: &[f32], blocks: &mut [f32], out: &mut [f32; 8]) {
+        let n = self.layout.inputs;
+        assert_eq!(w.len(), self.layout.extra() * 8, "fir: weights");
+        let (row, len) = (self.head, self.ring_len);
+        self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
+        self.ring[(row + len) * n..(row + len + 1) * n].copy_from_slice(&x[..n]);
+        self.head = if row + 1 == len { 0 } else { row + 1 };
+        let (srow, slen) = (self.sums_head, self.sums_len);
+        for c in 0..n {
+            self.total[c] += x[c] as f64;
+        }
+        self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
+        self.sums[(srow + slen) * n..(srow + slen + 1) * n].copy_from_slice(&self.total);
+        self.sums_head = if srow + 1 == slen { 0 } else { srow + 1 };
+        let blocks = &mut blocks[..self.layout.count * n];
+        self.block_means(blocks);
+        let taps = self.layout.lags.len() * n;
+        crate::model::fused::math::history_dot8(
+            &self.ring,
+            (row + len) * n,
+            n,
+            &self.layout.lags,
+            &w[..taps * 8],
+            blocks,
+            &w[taps * 8..],
+            out,
+        );
     }
 }
 
@@ -351,6 +404,37 @@ mod tests {
                     assert!((a[o + c] as f64 - mean).abs() < 1e-6, "block {j}");
                 }
                 o += 2;
+            }
+        }
+    }
+
+    /// The streaming product equals the features times the weights (odd lag count: the
+    /// four-at-a-time loop's remainder is used).
+    #[test]
+    fn streaming_product_matches_features_times_weights() {
+        let layout = config().layout(2);
+        assert_eq!(layout.lags.len() % 4, 1);
+        let e = layout.extra();
+        let w: Vec<f32> = (0..e * 8)
+            .map(|k| ((k * 29 % 23) as f32 - 11.0) / 7.0)
+            .collect();
+        let (mut a, mut b) = (FirStream::new(&layout), FirStream::new(&layout));
+        let (mut f, mut scratch) = (vec![0.0f32; e], vec![0.0f32; e]);
+        for i in 0..40 {
+            let x = [
+                ((i * 7 % 11) as f32 - 5.0) / 3.0,
+                ((i * 5 % 13) as f32 - 6.0) / 4.0,
+            ];
+            a.step(&x, &mut f);
+            let mut got = [0.0f32; 8];
+            b.step_dot8(&x, &w, &mut scratch, &mut got);
+            for j in 0..8 {
+                let want: f32 = (0..e).map(|r| f[r] * w[r * 8 + j]).sum();
+                assert!(
+                    (want - got[j]).abs() < 1e-4 * (1.0 + want.abs()),
+                    "sample {i}: {} vs {want}",
+                    got[j]
+                );
             }
         }
     }

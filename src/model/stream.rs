@@ -164,13 +164,22 @@ impl StreamingLstm {
             *yi += bi;
         }
         if let Some(f) = self.fir.as_mut() {
-            // The read-out's features: this step's LSTM channels, then the history.
-            f.history.step(x, &mut f.extra);
+            // The read-out: this step's LSTM channels, then the history, times its weights.
             let outputs = f.b.len();
             let (w_x, w_extra) = f.w.split_at(x.len() * outputs);
-            math::matvec(&[(x, w_x), (&f.extra, w_extra)], &mut f.out);
-            for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(&f.b) {
-                *yi += ri + bi;
+            if let Ok(out8) = <&mut [f32; 8]>::try_from(f.out.as_mut_slice()) {
+                let mut now = [0.0f32; 8];
+                math::matvec8(&[(x, w_x)], &mut now);
+                f.history.step_dot8(x, w_extra, &mut f.extra, out8);
+                for (j, yi) in y.iter_mut().enumerate() {
+                    *yi += now[j] + out8[j] + f.b[j];
+                }
+            } else {
+                f.history.step(x, &mut f.extra);
+                math::matvec(&[(x, w_x), (&f.extra, w_extra)], &mut f.out);
+                for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(&f.b) {
+                    *yi += ri + bi;
+                }
             }
         }
     }
