@@ -15,11 +15,16 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 fn tiny_dataset(dir: &Path) -> PathBuf {
-    let config: DataConfig = serde_json::from_str(
-        r#"{"input_set": "paper", "window": 16, "stride": 25,
-            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
-            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
-    )
+    tiny_dataset_with_stride(dir, 25)
+}
+
+/// Five 0.6 s runs, windows of 16 every `stride` samples (4: enough rows for linear fits).
+fn tiny_dataset_with_stride(dir: &Path, stride: usize) -> PathBuf {
+    let config: DataConfig = serde_json::from_value(serde_json::json!({
+        "input_set": "paper", "window": 16, "stride": stride,
+        "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+        "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3
+    }))
     .unwrap();
     let out = dir.join("ds");
     generate::generate(&config, &out, &|_, _| {}).unwrap();
@@ -467,14 +472,7 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
 fn least_squares_skip_start_beats_a_random_start() {
     let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("skip-init");
-    let config: DataConfig = serde_json::from_str(
-        r#"{"input_set": "paper", "window": 16, "stride": 4,
-            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
-            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
-    )
-    .unwrap();
-    let ds = dir.join("ds");
-    generate::generate(&config, &ds, &|_, _| {}).unwrap();
+    let ds = tiny_dataset_with_stride(&dir, 4);
     let run = |name: &str, init: &str| {
         let mut c = tiny_train(&ds, &dir.join(name), 1);
         c.initial_learning_rate = 1e-9;
@@ -507,14 +505,7 @@ fn least_squares_skip_start_beats_a_random_start() {
 fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("fir");
-    let config: DataConfig = serde_json::from_str(
-        r#"{"input_set": "paper", "window": 16, "stride": 4,
-            "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
-            "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3}"#,
-    )
-    .unwrap();
-    let ds = dir.join("ds");
-    generate::generate(&config, &ds, &|_, _| {}).unwrap();
+    let ds = tiny_dataset_with_stride(&dir, 4);
     let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
         r#"{"taps": [{"every_samples": 1, "until_samples": 4}, {"every_samples": 4, "until_samples": 40}],
             "blocks": {"length_samples": 20, "count": 5}}"#,

@@ -271,9 +271,7 @@ impl FirStream {
     /// Take one sample (`inputs` raw normalised values) and write the extra features.
     pub fn step(&mut self, x: &[f32], out: &mut [f32]) {
         let n = self.layout.inputs;
-        let (row, len) = (self.head, self.ring_len);
-        self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
-        self.ring[(row + len) * n..(row + len + 1) * n].copy_from_slice(&x[..n]);
+        let (row, len) = (self.push(x), self.ring_len);
         // Lag l (1 ≤ l < len) sits at row + len − l of the doubled ring.
         // Element by element: a `copy_from_slice` of 5 values per lag was a memcpy call each.
         for (o, &l) in out.chunks_exact_mut(n).zip(&self.layout.lags) {
@@ -282,8 +280,18 @@ impl FirStream {
                 o[c] = past[c];
             }
         }
+        self.block_means(&mut out[self.layout.lags.len() * n..]);
+    }
+
+    /// Write a sample into both rings (the input ring and, with `S[i + 1] = S[i] + x[i]`,
+    /// the prefix sums; slots never written hold S = 0, before the start) and move them on.
+    /// Returns the input ring's row the sample went to.
+    fn push(&mut self, x: &[f32]) -> usize {
+        let n = self.layout.inputs;
+        let (row, len) = (self.head, self.ring_len);
+        self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
+        self.ring[(row + len) * n..(row + len + 1) * n].copy_from_slice(&x[..n]);
         self.head = if row + 1 == len { 0 } else { row + 1 };
-        // S[i + 1] = S[i] + x[i]; slots never written hold S = 0 (before the start).
         let (srow, slen) = (self.sums_head, self.sums_len);
         for c in 0..n {
             self.total[c] += x[c] as f64;
@@ -291,7 +299,7 @@ impl FirStream {
         self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
         self.sums[(srow + slen) * n..(srow + slen + 1) * n].copy_from_slice(&self.total);
         self.sums_head = if srow + 1 == slen { 0 } else { srow + 1 };
-        self.block_means(&mut out[self.layout.lags.len() * n..]);
+        row
     }
 
     /// The block means at the current sample (after the rings moved on), `count × inputs`.
@@ -322,17 +330,7 @@ impl FirStream {
     pub fn step_dot8(&mut self, x: &[f32], w: &[f32], blocks: &mut [f32], out: &mut [f32; 8]) {
         let n = self.layout.inputs;
         assert_eq!(w.len(), self.layout.extra() * 8, "fir: weights");
-        let (row, len) = (self.head, self.ring_len);
-        self.ring[row * n..(row + 1) * n].copy_from_slice(&x[..n]);
-        self.ring[(row + len) * n..(row + len + 1) * n].copy_from_slice(&x[..n]);
-        self.head = if row + 1 == len { 0 } else { row + 1 };
-        let (srow, slen) = (self.sums_head, self.sums_len);
-        for c in 0..n {
-            self.total[c] += x[c] as f64;
-        }
-        self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
-        self.sums[(srow + slen) * n..(srow + slen + 1) * n].copy_from_slice(&self.total);
-        self.sums_head = if srow + 1 == slen { 0 } else { srow + 1 };
+        let (row, len) = (self.push(x), self.ring_len);
         let blocks = &mut blocks[..self.layout.count * n];
         self.block_means(blocks);
         let taps = self.layout.lags.len() * n;

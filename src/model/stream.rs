@@ -169,7 +169,7 @@ impl StreamingLstm {
             let (w_x, w_extra) = f.w.split_at(x.len() * outputs);
             if let Ok(out8) = <&mut [f32; 8]>::try_from(f.out.as_mut_slice()) {
                 let mut now = [0.0f32; 8];
-                math::matvec8(&[(x, w_x)], &mut now);
+                math::matvec(&[(x, w_x)], &mut now);
                 f.history.step_dot8(x, w_extra, &mut f.extra, out8);
                 for (j, yi) in y.iter_mut().enumerate() {
                     *yi += now[j] + out8[j] + f.b[j];

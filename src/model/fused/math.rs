@@ -276,70 +276,13 @@ pub fn matvec(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
     matvec_generic::<64>(terms, out)
 }
 
-/// `out = Σ_terms a·B` for exactly eight columns (the estimator's outputs): each row of `B`
-/// is one AVX2 register, so the rows go round four independent accumulators (a chain of
-/// 2700 dependent multiply-adds per column was latency-bound: ≈ 15 µs per FIR read-out
-/// step), summed as (a0 + a1) + (a2 + a3) at the end — the same order on every path.
-pub fn matvec8(terms: &[(&[f32], &[f32])], out: &mut [f32; 8]) {
-    // Inlined into each target-feature wrapper, so `mul_add` compiles to FMA instructions
-    // there (a call from a wrapper into a plain function would run the software fmaf).
-    #[inline(always)]
-    fn generic(terms: &[(&[f32], &[f32])], out: &mut [f32; 8]) {
-        let (mut s0, mut s1, mut s2, mut s3) = ([0.0f32; 8], [0.0f32; 8], [0.0f32; 8], [0.0f32; 8]);
-        let fma = |s: &mut [f32; 8], av: f32, row: &[f32]| {
-            for j in 0..8 {
-                s[j] = av.mul_add(row[j], s[j]);
-            }
-        };
-        for (a, b) in terms {
-            assert_eq!(a.len() * 8, b.len(), "matvec8: operand sizes");
-            let mut rows = b.chunks_exact(32);
-            let mut xs = a.chunks_exact(4);
-            for (x4, r4) in (&mut xs).zip(&mut rows) {
-                fma(&mut s0, x4[0], &r4[0..8]);
-                fma(&mut s1, x4[1], &r4[8..16]);
-                fma(&mut s2, x4[2], &r4[16..24]);
-                fma(&mut s3, x4[3], &r4[24..32]);
-            }
-            for (k, (&av, row)) in xs
-                .remainder()
-                .iter()
-                .zip(rows.remainder().chunks_exact(8))
-                .enumerate()
-            {
-                match k {
-                    0 => fma(&mut s0, av, row),
-                    1 => fma(&mut s1, av, row),
-                    _ => fma(&mut s2, av, row),
-                }
-            }
-        }
-        for j in 0..8 {
-            out[j] = (s0[j] + s1[j]) + (s2[j] + s3[j]);
-        }
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn avx2(terms: &[(&[f32], &[f32])], out: &mut [f32; 8]) {
-            generic(terms, out)
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has the features the function was compiled for.
-            unsafe { avx2(terms, out) };
-            return;
-        }
-    }
-    generic(terms, out)
-}
-
-/// The FIR read-out's history product for eight outputs: `Σ_l Σ_c ring[base − l·n + c] ·
-/// W[(l, c), :] + Σ_r blocks[r] · Wb[r, :]`, four lags at a time in four accumulators, with
-/// FMA where the CPU has it (streaming only; training and window inference multiply the
-/// same features with burn).
+/// The FIR read-out's history product for eight outputs ([`history_dot8`]): `Σ_l Σ_c
+/// ring[base − l·n + c] · W[(l, c), :] + Σ_r blocks[r] · Wb[r, :]`, four lags at a time in four
+/// accumulators (streaming only; training and window inference multiply the same features
+/// with burn).
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub fn history_dot8(
+fn history_dot8_generic(
     ring: &[f32],
     base: usize,
     n: usize,
@@ -350,96 +293,59 @@ pub fn history_dot8(
     out: &mut [f32; 8],
 ) {
     #[inline(always)]
-    fn generic(
-        ring: &[f32],
-        base: usize,
-        n: usize,
-        lags: &[usize],
-        w_taps: &[f32],
-        blocks: &[f32],
-        w_blocks: &[f32],
-        out: &mut [f32; 8],
-    ) {
-        let mut s = [[0.0f32; 8]; 4];
-        #[inline(always)]
-        fn fma(s: &mut [f32; 8], x: &[f32], w: &[f32]) {
-            for (c, &v) in x.iter().enumerate() {
-                let wr: &[f32; 8] = w[c * 8..c * 8 + 8].try_into().expect("8 columns");
-                for j in 0..8 {
-                    s[j] = v.mul_add(wr[j], s[j]);
-                }
+    fn fma(s: &mut [f32; 8], x: &[f32], w: &[f32]) {
+        for (c, &v) in x.iter().enumerate() {
+            let wr: &[f32; 8] = w[c * 8..c * 8 + 8].try_into().expect("8 columns");
+            for j in 0..8 {
+                s[j] = v.mul_add(wr[j], s[j]);
             }
         }
-        let stride = n * 8;
-        let mut chunks = lags.chunks_exact(4);
-        let mut k = 0;
-        for l4 in &mut chunks {
-            let [s0, s1, s2, s3] = &mut s;
-            fma(
-                s0,
-                &ring[base - l4[0] * n..][..n],
-                &w_taps[k * stride..][..stride],
-            );
-            fma(
-                s1,
-                &ring[base - l4[1] * n..][..n],
-                &w_taps[(k + 1) * stride..][..stride],
-            );
-            fma(
-                s2,
-                &ring[base - l4[2] * n..][..n],
-                &w_taps[(k + 2) * stride..][..stride],
-            );
-            fma(
-                s3,
-                &ring[base - l4[3] * n..][..n],
-                &w_taps[(k + 3) * stride..][..stride],
-            );
-            k += 4;
-        }
-        for &l in chunks.remainder() {
-            fma(
-                &mut s[0],
-                &ring[base - l * n..][..n],
-                &w_taps[k * stride..][..stride],
-            );
-            k += 1;
-        }
-        let mut rows = blocks.chunks_exact(n);
-        let mut r = 0;
-        for b in &mut rows {
-            fma(&mut s[r & 3], b, &w_blocks[r * stride..][..stride]);
-            r += 1;
-        }
-        for j in 0..8 {
-            out[j] = (s[0][j] + s[1][j]) + (s[2][j] + s[3][j]);
-        }
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2,fma")]
-        #[allow(clippy::too_many_arguments)]
-        unsafe fn avx2(
-            ring: &[f32],
-            base: usize,
-            n: usize,
-            lags: &[usize],
-            w_taps: &[f32],
-            blocks: &[f32],
-            w_blocks: &[f32],
-            out: &mut [f32; 8],
-        ) {
-            generic(ring, base, n, lags, w_taps, blocks, w_blocks, out)
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has the features the function was compiled for.
-            unsafe { avx2(ring, base, n, lags, w_taps, blocks, w_blocks, out) };
-            return;
-        }
+    let mut s = [[0.0f32; 8]; 4];
+    let stride = n * 8;
+    let mut chunks = lags.chunks_exact(4);
+    let mut k = 0;
+    for l4 in &mut chunks {
+        let [s0, s1, s2, s3] = &mut s;
+        fma(
+            s0,
+            &ring[base - l4[0] * n..][..n],
+            &w_taps[k * stride..][..stride],
+        );
+        fma(
+            s1,
+            &ring[base - l4[1] * n..][..n],
+            &w_taps[(k + 1) * stride..][..stride],
+        );
+        fma(
+            s2,
+            &ring[base - l4[2] * n..][..n],
+            &w_taps[(k + 2) * stride..][..stride],
+        );
+        fma(
+            s3,
+            &ring[base - l4[3] * n..][..n],
+            &w_taps[(k + 3) * stride..][..stride],
+        );
+        k += 4;
     }
-    generic(ring, base, n, lags, w_taps, blocks, w_blocks, out)
+    for &l in chunks.remainder() {
+        fma(
+            &mut s[0],
+            &ring[base - l * n..][..n],
+            &w_taps[k * stride..][..stride],
+        );
+        k += 1;
+    }
+    for (r, b) in blocks.chunks_exact(n).enumerate() {
+        fma(&mut s[r & 3], b, &w_blocks[r * stride..][..stride]);
+    }
+    for j in 0..8 {
+        out[j] = (s[0][j] + s[1][j]) + (s[2][j] + s[3][j]);
+    }
 }
+
+multiversion!(fn history_dot8(ring: &[f32], base: usize, n: usize, lags: &[usize], w_taps: &[f32], blocks: &[f32], w_blocks: &[f32], out: &mut [f32; 8]) => history_dot8_generic);
 
 /// Columns per panel of a [`PackedMatrix`]: two AVX2 registers.
 const NR: usize = 16;
@@ -637,13 +543,6 @@ mod tests {
             matvec(&[(&a1, &b1), (&a2, &b2)], &mut out);
             for (x, y) in out.iter().zip(&naive) {
                 assert!((x - y).abs() < 1e-4, "{k1}+{k2}x{n}: {x} vs {y}");
-            }
-            if n == 8 {
-                let mut out8 = [9.0f32; 8];
-                matvec8(&[(&a1, &b1), (&a2, &b2)], &mut out8);
-                for (x, y) in out8.iter().zip(&naive) {
-                    assert!((x - y).abs() < 1e-4, "matvec8 {k1}+{k2}: {x} vs {y}");
-                }
             }
         }
     }
