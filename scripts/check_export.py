@@ -6,7 +6,8 @@ CASE.json: {"inputs": [[[...]]] (batch, time, features; normalised), "outputs": 
 With a memory front-end in the export (metadata field "memory"), "inputs" are the normalised
 raw inputs of whole sequences from zero history and this script computes the front-end's
 channels itself, from the equations in the metadata's documentation (src/train/export.rs);
-likewise the FIR read-out's features (metadata field "fir").
+likewise the FIR read-out's features (metadata field "fir") and, with start-up gains, the
+read-out of the last sample's age band.
 Exits 0 when every output agrees to 1e-5 (absolute or relative), 1 otherwise.
 """
 import json
@@ -123,7 +124,13 @@ def main():
         x = front_end(meta, x)
     ours = forward(tensors, meta, x)
     if "fir" in meta:
-        ours = ours + fir_features(meta, raw, x) @ tensors["fir.weight"].T + tensors["fir.bias"]
+        # With start-up gains (field fir.startup) the read-outs sit side by side, 8 rows per
+        # age band; the last sample's age (steps − 1, from the start) picks the band.
+        edges = meta["fir"].get("startup", {}).get("edges_samples", [])
+        band = sum(1 for e in edges if e <= raw.shape[1] - 1)
+        w = tensors["fir.weight"][8 * band : 8 * (band + 1)]
+        b = tensors["fir.bias"][8 * band : 8 * (band + 1)]
+        ours = ours + fir_features(meta, raw, x) @ w.T + b
     theirs = np.array(case["outputs"], dtype=np.float64)
     err = np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))
     print(f"max error {err.max():.3e} over {err.size} outputs")

@@ -236,6 +236,7 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
         (true, false, false),
         (true, true, false),
         (false, true, true),
+        (false, false, true),
     ]
     .into_iter()
     .enumerate()
@@ -251,13 +252,20 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
             .unwrap();
         }
         if fir {
-            config.model.fir = Some(
-                serde_json::from_str(
-                    r#"{"taps": [{"every_samples": 1, "until_samples": 1}, {"every_samples": 19, "until_samples": 20}],
-                        "blocks": {"length_samples": 5, "count": 4}}"#,
-                )
-                .unwrap(),
-            );
+            let mut f: roadsense::model::fir::FirConfig = serde_json::from_str(
+                r#"{"taps": [{"every_samples": 1, "until_samples": 1}, {"every_samples": 19, "until_samples": 20}],
+                    "blocks": {"length_samples": 5, "count": 4}}"#,
+            )
+            .unwrap();
+            // The last case with start-up gains: the 16-sample sequences end in the middle
+            // band (ages 12 to 39), so the check must pick it out of three.
+            if case_no == 4 {
+                f.startup = Some(
+                    serde_json::from_str(r#"{"edges_samples": [12, 40], "fit_every_samples": 1}"#)
+                        .unwrap(),
+                );
+            }
+            config.model.fir = Some(f);
         }
         train::train(&config, Path::new("t.json"), false, None, &Quiet).unwrap();
         let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
@@ -294,14 +302,15 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
             let mut all = Vec::new();
             for seq in x.chunks(t * f) {
                 let mut history = roadsense::model::fir::FirStream::new(layout);
-                let mut row = vec![0.0f32; layout.extra()];
+                let mut row = vec![0.0f32; layout.width()];
                 for s in seq.chunks(f) {
-                    history.step(s, &mut row);
+                    history.step(s, &mut row[..layout.extra()]);
                 }
+                layout.write_band(t - 1, &mut row[layout.extra()..]);
                 all.extend_from_slice(&row);
             }
             burn::Tensor::from_data(
-                burn::tensor::TensorData::new(all, [b, layout.extra()]),
+                burn::tensor::TensorData::new(all, [b, layout.width()]),
                 &device,
             )
         });
@@ -562,6 +571,54 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
             );
         }
     }
+    // Start-up gains (read-outs per age band, edges 40 and 80 samples): with the LSTM
+    // untrained (learning rate 1e-9; its head starts at zero) window and streaming inference
+    // are the read-out alone, and agree at every age, across both band edges.
+    let mut banded = fir.clone();
+    banded.startup = Some(
+        serde_json::from_str(r#"{"edges_samples": [40, 80], "fit_every_samples": 1}"#).unwrap(),
+    );
+    let mut c = tiny_train(&ds, &dir.join("bands"), 1);
+    c.initial_learning_rate = 1e-9;
+    c.model.fir = Some(banded);
+    c.validate("tiny").unwrap();
+    train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap();
+    let ck = dir.join("bands");
+    let w = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
+        .unwrap()
+        .estimate(&trace, "run")
+        .unwrap();
+    let s = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming)
+        .unwrap()
+        .estimate(&trace, "run")
+        .unwrap();
+    for k in 0..trace.rows() {
+        for i in 0..4 {
+            assert!(
+                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                "bands, k {k}: {} vs {}",
+                w.fz_n[i][k],
+                s.fz_n[i][k]
+            );
+        }
+    }
+    // Each band's read-out is its own fit.
+    let m = {
+        let ck = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
+        let device = burn::prelude::Device::flex();
+        ck.load_model_best(ck.model.init(&device)).unwrap()
+    };
+    let wt = m.fir.as_ref().unwrap().weight.val();
+    let [rows, cols] = wt.dims();
+    assert_eq!(cols, 24, "three bands of eight outputs");
+    let v = wt.into_data().try_to_vec::<f32>().unwrap();
+    let band = |b: usize| -> Vec<f32> {
+        (0..rows)
+            .flat_map(|j| v[j * cols + b * 8..j * cols + b * 8 + 8].to_vec())
+            .collect()
+    };
+    assert_ne!(band(0), band(1));
+    assert_ne!(band(1), band(2));
     // Refusals, by field.
     let mut c = tiny_train(&ds, &dir.join("x"), 1);
     c.model.fir = Some(fir.clone());
@@ -576,5 +633,11 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     c.training_mode = train::TrainingMode::Sequence;
     let err = c.validate("cfg.json").unwrap_err().to_string();
     assert!(err.contains("field model.fir"), "{err}");
+    c.training_mode = train::TrainingMode::Window;
+    let mut f = fir.clone();
+    f.startup = Some(serde_json::from_str(r#"{"edges_samples": [80, 40]}"#).unwrap());
+    c.model.fir = Some(f);
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(err.contains("model.fir.startup.edges_samples"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

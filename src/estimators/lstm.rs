@@ -170,17 +170,20 @@ impl Estimator for LstmRunner {
             LstmMode::Window => {
                 // The FIR read-out's history features of every sample, as in training.
                 let fir = self.model.fir_layout.as_ref().map(|layout| {
+                    // Per sample: the history features, then (start-up bands) its one-hot band.
                     let mut history = crate::model::fir::FirStream::new(layout);
-                    let e = layout.extra();
-                    let mut all = vec![0.0f32; samples * e];
+                    let (e, width) = (layout.extra(), layout.width());
+                    let mut all = vec![0.0f32; samples * width];
                     let mut x = vec![0.0f32; layout.inputs];
                     for k in 0..samples {
                         for (xi, c) in x.iter_mut().zip(&cols) {
                             *xi = c[k];
                         }
-                        history.step(&x, &mut all[k * e..(k + 1) * e]);
+                        let row = &mut all[k * width..(k + 1) * width];
+                        history.step(&x, &mut row[..e]);
+                        layout.write_band(k, &mut row[e..]);
                     }
-                    (all, e)
+                    (all, width)
                 });
                 let extra = |from: usize, count: usize| {
                     fir.as_ref().map(|(all, e)| {

@@ -48,6 +48,26 @@ pub struct Blocks {
     pub count: usize,
 }
 
+/// Start-up gains: a separate read-out for each band of the sample's age (samples since the
+/// run's start). With zeros before the start, the history features mean something else while
+/// the history fills; a Kalman filter's gain likewise moves from its start to its steady
+/// state. Band `b` holds the ages `[edges[b − 1], edges[b])`; the last band, from the last
+/// edge on, is fitted on the training windows as the single read-out is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Startup {
+    /// Band edges, samples since the start, ascending.
+    pub edges_samples: Vec<usize>,
+    /// The start-up bands' fit uses every `fit_every_samples`-th sample of each training run
+    /// in the band (the windows are too sparse there); default 4.
+    #[serde(default = "four")]
+    pub fit_every_samples: usize,
+}
+
+fn four() -> usize {
+    4
+}
+
 /// The read-out's config (part of the model config).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -65,6 +85,9 @@ pub struct FirConfig {
     /// 4 keeps the fit to minutes.
     #[serde(default = "one")]
     pub fit_every_windows: usize,
+    /// Start-up gains per age band; default none (one read-out for every age).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub startup: Option<Startup>,
 }
 
 /// Longest history the read-out may reach, samples (60 s at 1 kHz).
@@ -110,6 +133,27 @@ impl FirConfig {
         if self.taps.is_empty() && self.blocks.is_none() {
             return Err(bad("taps", "give at least one tap span or blocks".into()));
         }
+        if let Some(st) = &self.startup {
+            if st.edges_samples.is_empty()
+                || st.edges_samples[0] == 0
+                || st.edges_samples.windows(2).any(|w| w[1] <= w[0])
+                || st.edges_samples.iter().any(|&e| e > MAX_HISTORY)
+            {
+                return Err(bad(
+                    "startup.edges_samples",
+                    format!(
+                        "must be ascending, at least 1 and at most {MAX_HISTORY}, got {:?}",
+                        st.edges_samples
+                    ),
+                ));
+            }
+            if st.fit_every_samples == 0 {
+                return Err(bad(
+                    "startup.fit_every_samples",
+                    "must be at least 1".into(),
+                ));
+            }
+        }
         if self.fit_every_windows == 0 {
             return Err(bad("fit_every_windows", "must be at least 1".into()));
         }
@@ -148,6 +192,10 @@ impl FirConfig {
             lags: self.lags(),
             block,
             count,
+            edges: self
+                .startup
+                .as_ref()
+                .map_or_else(Vec::new, |s| s.edges_samples.clone()),
         }
     }
 }
@@ -161,12 +209,38 @@ pub struct FirLayout {
     /// Samples per block, and blocks.
     pub block: usize,
     pub count: usize,
+    /// Start-up band edges, samples since the start (empty: one band).
+    pub edges: Vec<usize>,
 }
 
 impl FirLayout {
     /// Features beyond the LSTM's channels.
     pub fn extra(&self) -> usize {
         self.inputs * (self.lags.len() + self.count)
+    }
+
+    /// Read-outs (age bands): 1 without start-up gains.
+    pub fn bands(&self) -> usize {
+        self.edges.len() + 1
+    }
+
+    /// The band of a sample `age` samples after the start.
+    pub fn band(&self, age: usize) -> usize {
+        self.edges.partition_point(|&e| e <= age)
+    }
+
+    /// Values per sample the model's `forward_with` takes: the extra features and, with
+    /// start-up bands, the one-hot band after them.
+    pub fn width(&self) -> usize {
+        self.extra() + if self.bands() > 1 { self.bands() } else { 0 }
+    }
+
+    /// Write the one-hot band of `age` into `out` (`bands()` values; nothing with one band).
+    pub fn write_band(&self, age: usize, out: &mut [f32]) {
+        if self.bands() > 1 {
+            out.fill(0.0);
+            out[self.band(age)] = 1.0;
+        }
     }
 
     /// Prefix sums `S[k]`, `(samples + 1) × inputs`, of a run's rows (`samples × stride`,
@@ -239,6 +313,8 @@ pub struct FirStream {
     total: Vec<f64>,
     head: usize,
     sums_head: usize,
+    /// Samples taken since the start (saturating).
+    seen: usize,
 }
 
 impl FirStream {
@@ -256,7 +332,18 @@ impl FirStream {
             total: vec![0.0; n],
             head: 0,
             sums_head: 0,
+            seen: 0,
         }
+    }
+
+    /// Samples taken since the start: the age of the next sample.
+    pub fn age(&self) -> usize {
+        self.seen
+    }
+
+    /// The start-up band of the next sample.
+    pub fn band(&self) -> usize {
+        self.layout.band(self.seen)
     }
 
     /// Back to zero history.
@@ -266,6 +353,7 @@ impl FirStream {
         self.total.fill(0.0);
         self.head = 0;
         self.sums_head = 0;
+        self.seen = 0;
     }
 
     /// Take one sample (`inputs` raw normalised values) and write the extra features.
@@ -299,6 +387,7 @@ impl FirStream {
         self.sums[srow * n..(srow + 1) * n].copy_from_slice(&self.total);
         self.sums[(srow + slen) * n..(srow + slen + 1) * n].copy_from_slice(&self.total);
         self.sums_head = if srow + 1 == slen { 0 } else { srow + 1 };
+        self.seen = self.seen.saturating_add(1);
         row
     }
 
@@ -435,6 +524,32 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Band `b` holds the ages `[edges[b − 1], edges[b])`; the stream's band follows its age.
+    #[test]
+    fn startup_bands_follow_the_age() {
+        let mut c = config();
+        c.startup = Some(Startup {
+            edges_samples: vec![3, 5],
+            fit_every_samples: 1,
+        });
+        let layout = c.layout(2);
+        let bands: Vec<usize> = (0..7).map(|a| layout.band(a)).collect();
+        assert_eq!(bands, vec![0, 0, 0, 1, 1, 2, 2]);
+        assert_eq!(layout.width(), layout.extra() + 3);
+        let mut stream = FirStream::new(&layout);
+        let mut out = vec![0.0; layout.extra()];
+        for (age, want) in bands.iter().enumerate() {
+            assert_eq!(stream.band(), *want, "age {age}");
+            stream.step(&[0.5, -0.5], &mut out);
+        }
+        let mut one_hot = vec![9.0; 3];
+        layout.write_band(4, &mut one_hot);
+        assert_eq!(one_hot, vec![0.0, 1.0, 0.0]);
+        c.startup.as_mut().unwrap().edges_samples = vec![0, 5];
+        let e = c.validate("f.json").unwrap_err().to_string();
+        assert!(e.contains("model.fir.startup.edges_samples"), "{e}");
     }
 
     #[test]

@@ -138,9 +138,11 @@ impl ModelConfig {
             skip: self
                 .linear_skip
                 .then(|| LinearConfig::new(self.lstm_inputs(), self.outputs).init(device)),
-            fir: self
-                .fir_features()
-                .map(|f| LinearConfig::new(f, self.outputs).init(device)),
+            // One read-out per start-up band, side by side: outputs `b·outputs..` are band b's.
+            fir: self.fir_features().zip(self.fir.as_ref()).map(|(f, c)| {
+                let bands = c.layout(self.inputs).bands();
+                LinearConfig::new(f, self.outputs * bands).init(device)
+            }),
             fir_layout: self.fir.as_ref().map(|f| f.layout(self.inputs)),
             kernel: self.kernel,
         }
@@ -287,18 +289,30 @@ impl LstmEstimator {
         self.forward_with(x, None)
     }
 
-    /// Window mode with the FIR read-out's history features `[batch, extra]` (see [`fir`];
-    /// the LSTM channels of the last step are taken from `x`). The read-out is held fixed:
-    /// no gradient reaches its weights.
+    /// Window mode with the FIR read-out's history features `[batch, width]` (see [`fir`]:
+    /// the extra features, then with start-up bands the one-hot band of the last sample's
+    /// age; the LSTM channels of the last step are taken from `x`). The read-out is held
+    /// fixed: no gradient reaches its weights.
     pub fn forward_with(&self, x: Tensor<3>, fir_extra: Option<Tensor<2>>) -> Tensor<2> {
         let [batch, time, inputs] = x.dims();
-        let fir = self.fir.as_ref().map(|f| {
+        let fir = self.fir.as_ref().zip(self.fir_layout.as_ref()).map(|(f, layout)| {
             let extra = fir_extra.expect("a model with a FIR read-out needs its history features");
             let last = x
                 .clone()
                 .slice([0..batch, time - 1..time, 0..inputs])
                 .reshape([batch, inputs]);
-            f.forward(Tensor::cat(vec![last, extra], 1)).detach()
+            let bands = layout.bands();
+            if bands == 1 {
+                return f.forward(Tensor::cat(vec![last, extra], 1)).detach();
+            }
+            let e = layout.extra();
+            let one_hot = extra.clone().slice([0..batch, e..e + bands]);
+            let all = f.forward(Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
+            let outputs = all.dims()[1] / bands;
+            (all.reshape([batch, bands, outputs]) * one_hot.reshape([batch, bands, 1]))
+                .sum_dim(1)
+                .reshape([batch, outputs])
+                .detach()
         });
         let skip = self.skip.as_ref().map(|s| {
             s.forward(

@@ -22,8 +22,8 @@ struct Layer {
 #[derive(Debug, Clone)]
 struct Fir {
     history: FirStream,
-    w: Vec<f32>,
-    b: Vec<f32>,
+    /// Per start-up band (one without): weights `[features, outputs]` and bias.
+    bands: Vec<(Vec<f32>, Vec<f32>)>,
     extra: Vec<f32>,
     out: Vec<f32>,
 }
@@ -90,16 +90,28 @@ impl StreamingLstm {
                 .as_ref()
                 .zip(model.fir_layout.as_ref())
                 .map(|(f, layout)| {
+                    let [rows, cols] = f.weight.dims();
                     let b = match &f.bias {
                         Some(b) => values(b.val()),
-                        None => vec![0.0; f.weight.dims()[1]],
+                        None => vec![0.0; cols],
                     };
+                    // Columns b·outputs.. of the side-by-side read-outs are band b's.
+                    let w = values(f.weight.val());
+                    let outputs = cols / layout.bands();
+                    let bands = (0..layout.bands())
+                        .map(|band| {
+                            let wb = (0..rows)
+                                .flat_map(|j| &w[j * cols + band * outputs..][..outputs])
+                                .copied()
+                                .collect();
+                            (wb, b[band * outputs..][..outputs].to_vec())
+                        })
+                        .collect();
                     Fir {
                         history: FirStream::new(layout),
-                        w: values(f.weight.val()),
+                        bands,
                         extra: vec![0.0; layout.extra()],
-                        out: vec![0.0; b.len()],
-                        b,
+                        out: vec![0.0; outputs],
                     }
                 }),
             gates: vec![0.0; 4 * hidden],
@@ -165,19 +177,21 @@ impl StreamingLstm {
         }
         if let Some(f) = self.fir.as_mut() {
             // The read-out: this step's LSTM channels, then the history, times its weights.
-            let outputs = f.b.len();
-            let (w_x, w_extra) = f.w.split_at(x.len() * outputs);
+            // The start-up band of this sample's age.
+            let (w, b) = &f.bands[f.history.band()];
+            let outputs = b.len();
+            let (w_x, w_extra) = w.split_at(x.len() * outputs);
             if let Ok(out8) = <&mut [f32; 8]>::try_from(f.out.as_mut_slice()) {
                 let mut now = [0.0f32; 8];
                 math::matvec(&[(x, w_x)], &mut now);
                 f.history.step_dot8(x, w_extra, &mut f.extra, out8);
                 for (j, yi) in y.iter_mut().enumerate() {
-                    *yi += now[j] + out8[j] + f.b[j];
+                    *yi += now[j] + out8[j] + b[j];
                 }
             } else {
                 f.history.step(x, &mut f.extra);
                 math::matvec(&[(x, w_x), (&f.extra, w_extra)], &mut f.out);
-                for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(&f.b) {
+                for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(b) {
                     *yi += ri + bi;
                 }
             }

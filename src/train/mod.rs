@@ -329,7 +329,7 @@ impl FirInputs {
         model.fir_layout.as_ref().map(|l| FirInputs::new(ds, l))
     }
 
-    /// The history features of a window's last sample, into `out` (resized).
+    /// The history features of a window's last sample, into `out` (resized to `extra()`).
     pub fn window_features(&self, ds: &Dataset, w: Window, out: &mut Vec<f32>) {
         let run = &ds.runs[w.run as usize];
         out.resize(self.layout.extra(), 0.0);
@@ -342,13 +342,27 @@ impl FirInputs {
         );
     }
 
-    /// The history features of a batch of windows, `[windows, extra]`.
-    pub fn batch(&self, ds: &Dataset, windows: &[Window], device: &Device) -> Tensor<2> {
+    /// What the model's `forward_with` takes for a window: its history features and, with
+    /// start-up bands, the one-hot band of its last sample (`width()` values).
+    pub fn window_row(&self, ds: &Dataset, w: Window, out: &mut Vec<f32>) {
+        self.window_features(ds, w, out);
         let e = self.layout.extra();
+        out.resize(self.layout.width(), 0.0);
+        self.layout.write_band(w.end as usize, &mut out[e..]);
+    }
+
+    /// The feature layout.
+    pub fn layout(&self) -> &crate::model::fir::FirLayout {
+        &self.layout
+    }
+
+    /// The model's read-out rows of a batch of windows, `[windows, width]`.
+    pub fn batch(&self, ds: &Dataset, windows: &[Window], device: &Device) -> Tensor<2> {
+        let e = self.layout.width();
         let mut data = Vec::with_capacity(windows.len() * e);
         let mut row = Vec::new();
         for w in windows {
-            self.window_features(ds, *w, &mut row);
+            self.window_row(ds, *w, &mut row);
             data.extend_from_slice(&row);
         }
         Tensor::from_data(TensorData::new(data, [windows.len(), e]), device)
@@ -593,12 +607,12 @@ fn fit_fir(
     windows: &[Window],
     config: &TrainConfig,
 ) -> Result<()> {
-    let (ridge, every) = config
+    let fc = config
         .model
         .fir
         .as_ref()
-        .map_or((1e-7, 1), |f| (f.ridge, f.fit_every_windows));
-    let (w, b) = skip_init::fit_fir(ds, fir, windows, ridge, every)?;
+        .ok_or_else(|| Error::Invalid("model.fir: the config has no read-out".into()))?;
+    let (w, b) = skip_init::fit_fir(ds, fir, windows, fc)?;
     let layer = model
         .fir
         .as_mut()

@@ -36,28 +36,80 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
 }
 
 /// The FIR read-out's fit (`model.fir`): the targets on the LSTM channels of the last sample
-/// and the history features, ridge `ridge` per row. Same layout as [`fit`].
+/// and the history features, ridge `config.ridge` per row; one fit per start-up band
+/// (`config.startup`): the last band (or the only one) on every `fit_every_windows`-th
+/// training window that ends in it, each earlier band on every `fit_every_samples`-th sample
+/// of the training runs in it. Returns `W` as `[inputs, bands·outputs]` row-major (band b's
+/// outputs at columns `b·outputs..`) and `b`.
 pub fn fit_fir(
     ds: &Dataset,
     fir: &super::FirInputs,
     windows: &[Window],
-    ridge: f64,
-    every: usize,
+    config: &crate::model::fir::FirConfig,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     let n_ch = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
-    let rows: Vec<Window> = windows.iter().step_by(every.max(1)).copied().collect();
-    let mut probe = Vec::new();
-    fir.window_features(ds, windows[0], &mut probe);
-    let n_in = n_ch + probe.len();
-    fit_rows(n_in, n_out, rows.len(), ridge, |r, x, y| {
-        let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
-        ds.last_inputs(rows[r], &mut last);
-        fir.window_features(ds, rows[r], &mut extra);
-        x[..n_ch].copy_from_slice(&last);
-        x[n_ch..].copy_from_slice(&extra);
-        ds.window_targets(rows[r], y);
-    })
+    let layout = fir.layout();
+    let n_in = n_ch + layout.extra();
+    let fit = |rows: &[Window]| {
+        fit_rows(n_in, n_out, rows.len(), config.ridge, |r, x, y| {
+            let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
+            ds.last_inputs(rows[r], &mut last);
+            fir.window_features(ds, rows[r], &mut extra);
+            x[..n_ch].copy_from_slice(&last);
+            x[n_ch..].copy_from_slice(&extra);
+            ds.window_targets(rows[r], y);
+        })
+    };
+    let edges = &layout.edges;
+    let from = edges.last().copied().unwrap_or(0);
+    let last_rows: Vec<Window> = windows
+        .iter()
+        .filter(|w| w.end as usize >= from)
+        .step_by(config.fit_every_windows.max(1))
+        .copied()
+        .collect();
+    let band_error = |lo: usize, hi: Option<usize>, e: Error| {
+        let hi = hi.map_or("on".to_string(), |h| format!("to {h}"));
+        Error::Invalid(format!(
+            "model.fir.startup: the read-out of ages {lo} {hi} samples: {e}"
+        ))
+    };
+    let mut fits = Vec::with_capacity(edges.len() + 1);
+    if !edges.is_empty() {
+        let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
+        runs.sort_unstable();
+        runs.dedup();
+        let every = config.startup.as_ref().map_or(4, |s| s.fit_every_samples.max(1));
+        for (b, &hi) in edges.iter().enumerate() {
+            let lo = if b == 0 { 0 } else { edges[b - 1] };
+            let rows: Vec<Window> = runs
+                .iter()
+                .flat_map(|&run| {
+                    let samples = ds.runs[run as usize].samples;
+                    (lo..hi.min(samples))
+                        .step_by(every)
+                        .map(move |end| Window { run, end: end as u32 })
+                })
+                .collect();
+            fits.push(fit(&rows).map_err(|e| band_error(lo, Some(hi), e))?);
+        }
+    }
+    fits.push(if edges.is_empty() {
+        fit(&last_rows)?
+    } else {
+        fit(&last_rows).map_err(|e| band_error(from, None, e))?
+    });
+    let bands = fits.len();
+    let mut w = vec![0.0f32; n_in * bands * n_out];
+    let mut bias = vec![0.0f32; bands * n_out];
+    for (b, (wb, bb)) in fits.iter().enumerate() {
+        for j in 0..n_in {
+            w[(j * bands + b) * n_out..][..n_out].copy_from_slice(&wb[j * n_out..][..n_out]);
+        }
+        bias[b * n_out..][..n_out].copy_from_slice(bb);
+    }
+    Ok((w, bias))
 }
 
 /// Rows per block of the normal equations, and blocks computed side by side (a fixed
