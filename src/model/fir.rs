@@ -495,12 +495,17 @@ mod tests {
         }
     }
 
-    /// The streaming product equals the features times the weights (odd lag count: the
-    /// four-at-a-time loop's remainder is used).
+    /// The streaming product equals the features times the weights (11 lags: one pass of the
+    /// eight-at-a-time loop and its remainder).
     #[test]
     fn streaming_product_matches_features_times_weights() {
-        let layout = config().layout(2);
-        assert_eq!(layout.lags.len() % 4, 1);
+        let mut c = config();
+        c.taps = vec![TapSpan {
+            every_samples: 1,
+            until_samples: 11,
+        }];
+        let layout = c.layout(2);
+        assert_eq!(layout.lags.len(), 11);
         let e = layout.extra();
         let w: Vec<f32> = (0..e * 8)
             .map(|k| ((k * 29 % 23) as f32 - 11.0) / 7.0)

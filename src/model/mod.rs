@@ -295,25 +295,30 @@ impl LstmEstimator {
     /// fixed: no gradient reaches its weights.
     pub fn forward_with(&self, x: Tensor<3>, fir_extra: Option<Tensor<2>>) -> Tensor<2> {
         let [batch, time, inputs] = x.dims();
-        let fir = self.fir.as_ref().zip(self.fir_layout.as_ref()).map(|(f, layout)| {
-            let extra = fir_extra.expect("a model with a FIR read-out needs its history features");
-            let last = x
-                .clone()
-                .slice([0..batch, time - 1..time, 0..inputs])
-                .reshape([batch, inputs]);
-            let bands = layout.bands();
-            if bands == 1 {
-                return f.forward(Tensor::cat(vec![last, extra], 1)).detach();
-            }
-            let e = layout.extra();
-            let one_hot = extra.clone().slice([0..batch, e..e + bands]);
-            let all = f.forward(Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
-            let outputs = all.dims()[1] / bands;
-            (all.reshape([batch, bands, outputs]) * one_hot.reshape([batch, bands, 1]))
-                .sum_dim(1)
-                .reshape([batch, outputs])
-                .detach()
-        });
+        let fir = self
+            .fir
+            .as_ref()
+            .zip(self.fir_layout.as_ref())
+            .map(|(f, layout)| {
+                let extra =
+                    fir_extra.expect("a model with a FIR read-out needs its history features");
+                let last = x
+                    .clone()
+                    .slice([0..batch, time - 1..time, 0..inputs])
+                    .reshape([batch, inputs]);
+                let bands = layout.bands();
+                if bands == 1 {
+                    return f.forward(Tensor::cat(vec![last, extra], 1)).detach();
+                }
+                let e = layout.extra();
+                let one_hot = extra.clone().slice([0..batch, e..e + bands]);
+                let all = f.forward(Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
+                let outputs = all.dims()[1] / bands;
+                (all.reshape([batch, bands, outputs]) * one_hot.reshape([batch, bands, 1]))
+                    .sum_dim(1)
+                    .reshape([batch, outputs])
+                    .detach()
+            });
         let skip = self.skip.as_ref().map(|s| {
             s.forward(
                 x.clone()

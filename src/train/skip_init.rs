@@ -80,16 +80,20 @@ pub fn fit_fir(
         let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
         runs.sort_unstable();
         runs.dedup();
-        let every = config.startup.as_ref().map_or(4, |s| s.fit_every_samples.max(1));
+        let every = config
+            .startup
+            .as_ref()
+            .map_or(4, |s| s.fit_every_samples.max(1));
         for (b, &hi) in edges.iter().enumerate() {
             let lo = if b == 0 { 0 } else { edges[b - 1] };
             let rows: Vec<Window> = runs
                 .iter()
                 .flat_map(|&run| {
                     let samples = ds.runs[run as usize].samples;
-                    (lo..hi.min(samples))
-                        .step_by(every)
-                        .map(move |end| Window { run, end: end as u32 })
+                    (lo..hi.min(samples)).step_by(every).map(move |end| Window {
+                        run,
+                        end: end as u32,
+                    })
                 })
                 .collect();
             fits.push(fit(&rows).map_err(|e| band_error(lo, Some(hi), e))?);
