@@ -547,6 +547,42 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     assert_eq!(fir_1, fir_3, "the read-out moved in training");
     assert!(fir_1.iter().any(|v| *v != 0.0));
     assert_ne!(head_1, head_3, "the LSTM did not train");
+    // Fine-tuning on other runs (another seed): `--init-from` keeps the loaded read-out,
+    // unless `refit_fir_on_init_from`, which fits it again on the new training data.
+    let other: DataConfig = serde_json::from_value(serde_json::json!({
+        "input_set": "paper", "window": 16, "stride": 4,
+        "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+        "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 4
+    }))
+    .unwrap();
+    let other_ds = dir.join("ds-other");
+    generate::generate(&other, &other_ds, &|_, _| {}).unwrap();
+    let fine_tune = |name: &str, refit: bool| {
+        let mut c = tiny_train(&other_ds, &dir.join(name), 1);
+        c.initial_learning_rate = 1e-9;
+        c.model.fir = Some(fir.clone());
+        c.refit_fir_on_init_from = refit;
+        c.validate("tiny").unwrap();
+        train::train(
+            &c,
+            Path::new("c.json"),
+            false,
+            Some(&dir.join("one")),
+            &Quiet,
+        )
+        .unwrap();
+        weights(name).0
+    };
+    assert_eq!(
+        fine_tune("ft-keep", false),
+        fir_1,
+        "the loaded read-out was not kept"
+    );
+    assert_ne!(
+        fine_tune("ft-refit", true),
+        fir_1,
+        "the read-out was not refitted"
+    );
     // Window and streaming inference: the same until the window is full.
     let sim: roadsense::sim::SimConfig =
         serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
@@ -639,5 +675,9 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     c.model.fir = Some(f);
     let err = c.validate("cfg.json").unwrap_err().to_string();
     assert!(err.contains("model.fir.startup.edges_samples"), "{err}");
+    c.model.fir = None;
+    c.refit_fir_on_init_from = true;
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(err.contains("refit_fir_on_init_from"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -162,6 +162,12 @@ pub struct TrainConfig {
     /// `--init-from` keep the weights they load.
     #[serde(default, skip_serializing_if = "SkipInit::is_random")]
     pub skip_init: SkipInit,
+    /// With `--init-from`: fit the FIR read-out (`model.fir`) again on this config's training
+    /// data before the first epoch — the logged data of the car being fine-tuned to — and
+    /// start the LSTM's head at zero, keeping the rest of the loaded LSTM; default false (keep
+    /// the loaded read-out). `--resume` always keeps what it loads.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub refit_fir_on_init_from: bool,
     /// Backend; default flex.
     #[serde(default = "default_backend")]
     pub backend: Backend,
@@ -235,6 +241,11 @@ impl TrainConfig {
                         .into(),
                 ));
             }
+        } else if self.refit_fir_on_init_from {
+            return Err(bad(
+                "refit_fir_on_init_from",
+                "the model has no FIR read-out to refit (model.fir)".into(),
+            ));
         }
         Ok(())
     }
@@ -754,7 +765,12 @@ pub fn train(
         set_linear(skip, w, b);
     }
     let fir = FirInputs::of_model(&ds, &model);
-    if fresh && let Some(f) = &fir {
+    let refit = init_from.is_some()
+        && !(resume && checkpoint::exists(&dir))
+        && config.refit_fir_on_init_from;
+    if (fresh || refit)
+        && let Some(f) = &fir
+    {
         fit_fir(&mut model, &ds, f, &train_windows, config)?;
     }
     let weights = loss_weights(config, &device);
