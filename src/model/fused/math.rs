@@ -301,8 +301,9 @@ fn history_dot8_generic(
             }
         }
     }
-    // Eight accumulators: an FMA's latency is four cycles and two issue per cycle, so eight
-    // independent chains keep both units busy (four measured ≈ 1.5× slower).
+    // Eight accumulators (an FMA's latency is four cycles, two issue per cycle). Measured
+    // against four on the same checkpoint: 70.2 → 69.4 ms per 9 s run — the product is bound
+    // by reading the weights, not by the FMA chains.
     let mut s = [[0.0f32; 8]; 8];
     let stride = n * 8;
     let mut chunks = lags.chunks_exact(8);
