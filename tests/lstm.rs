@@ -588,25 +588,28 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
         serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
     let road = roadsense::sim::road_for(&sim, None).unwrap();
     let trace = roadsense::sim::simulate(&sim, &road).unwrap();
-    let ck = dir.join("three");
-    let w = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
-        .unwrap()
-        .estimate(&trace, "run")
-        .unwrap();
-    let s = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming)
-        .unwrap()
-        .estimate(&trace, "run")
-        .unwrap();
-    for k in 0..15 {
-        for i in 0..4 {
-            assert!(
-                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
-                "k {k}: {} vs {}",
-                w.fz_n[i][k],
-                s.fz_n[i][k]
-            );
+    // Window and streaming estimates of a checkpoint agree on the first `samples` samples.
+    let modes_agree = |ck: &Path, samples: usize| {
+        let estimate = |mode| {
+            LstmRunner::load(ck, Backend::Flex, mode)
+                .unwrap()
+                .estimate(&trace, "run")
+                .unwrap()
+        };
+        let (w, s) = (estimate(LstmMode::Window), estimate(LstmMode::Streaming));
+        for k in 0..samples {
+            for i in 0..4 {
+                assert!(
+                    (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                    "{}, k {k}: {} vs {}",
+                    ck.display(),
+                    w.fz_n[i][k],
+                    s.fz_n[i][k]
+                );
+            }
         }
-    }
+    };
+    modes_agree(&dir.join("three"), 15);
     // Start-up gains (read-outs per age band, edges 40 and 80 samples): with the LSTM
     // untrained (learning rate 1e-9; its head starts at zero) window and streaming inference
     // are the read-out alone, and agree at every age, across both band edges.
@@ -620,24 +623,7 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     c.validate("tiny").unwrap();
     train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap();
     let ck = dir.join("bands");
-    let w = LstmRunner::load(&ck, Backend::Flex, LstmMode::Window)
-        .unwrap()
-        .estimate(&trace, "run")
-        .unwrap();
-    let s = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming)
-        .unwrap()
-        .estimate(&trace, "run")
-        .unwrap();
-    for k in 0..trace.rows() {
-        for i in 0..4 {
-            assert!(
-                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
-                "bands, k {k}: {} vs {}",
-                w.fz_n[i][k],
-                s.fz_n[i][k]
-            );
-        }
-    }
+    modes_agree(&ck, trace.rows());
     // Each band's read-out is its own fit.
     let m = {
         let ck = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
