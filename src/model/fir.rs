@@ -336,11 +336,6 @@ impl FirStream {
         }
     }
 
-    /// Samples taken since the start: the age of the next sample.
-    pub fn age(&self) -> usize {
-        self.seen
-    }
-
     /// The start-up band of the next sample.
     pub fn band(&self) -> usize {
         self.layout.band(self.seen)

@@ -62,48 +62,44 @@ pub fn fit_fir(
         })
     };
     let edges = &layout.edges;
-    let from = edges.last().copied().unwrap_or(0);
-    let last_rows: Vec<Window> = windows
-        .iter()
-        .filter(|w| w.end as usize >= from)
-        .step_by(config.fit_every_windows.max(1))
-        .copied()
-        .collect();
     let band_error = |lo: usize, hi: Option<usize>, e: Error| {
+        if edges.is_empty() {
+            return e;
+        }
         let hi = hi.map_or("on".to_string(), |h| format!("to {h}"));
         Error::Invalid(format!(
             "model.fir.startup: the read-out of ages {lo} {hi} samples: {e}"
         ))
     };
+    let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
+    runs.sort_unstable();
+    runs.dedup();
+    let every = config.startup.as_ref().map_or(1, |s| s.fit_every_samples);
     let mut fits = Vec::with_capacity(edges.len() + 1);
-    if !edges.is_empty() {
-        let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
-        runs.sort_unstable();
-        runs.dedup();
-        let every = config
-            .startup
-            .as_ref()
-            .map_or(4, |s| s.fit_every_samples.max(1));
-        for (b, &hi) in edges.iter().enumerate() {
-            let lo = if b == 0 { 0 } else { edges[b - 1] };
-            let rows: Vec<Window> = runs
-                .iter()
-                .flat_map(|&run| {
-                    let samples = ds.runs[run as usize].samples;
-                    (lo..hi.min(samples)).step_by(every).map(move |end| Window {
-                        run,
-                        end: end as u32,
-                    })
+    let mut lo = 0;
+    for &hi in edges {
+        // A start-up band: every `every`-th sample of each training run in [lo, hi).
+        let rows: Vec<Window> = runs
+            .iter()
+            .flat_map(|&run| {
+                let samples = ds.runs[run as usize].samples;
+                (lo..hi.min(samples)).step_by(every).map(move |end| Window {
+                    run,
+                    end: end as u32,
                 })
-                .collect();
-            fits.push(fit(&rows).map_err(|e| band_error(lo, Some(hi), e))?);
-        }
+            })
+            .collect();
+        fits.push(fit(&rows).map_err(|e| band_error(lo, Some(hi), e))?);
+        lo = hi;
     }
-    fits.push(if edges.is_empty() {
-        fit(&last_rows)?
-    } else {
-        fit(&last_rows).map_err(|e| band_error(from, None, e))?
-    });
+    // The last band (or the only one): the training windows that end in it.
+    let rows: Vec<Window> = windows
+        .iter()
+        .filter(|w| w.end as usize >= lo)
+        .step_by(config.fit_every_windows.max(1))
+        .copied()
+        .collect();
+    fits.push(fit(&rows).map_err(|e| band_error(lo, None, e))?);
     let bands = fits.len();
     let mut w = vec![0.0f32; n_in * bands * n_out];
     let mut bias = vec![0.0f32; bands * n_out];
