@@ -80,6 +80,12 @@ pub struct FirConfig {
     /// Ridge parameter of the fit per training row (the inputs are standardised); default 1e-7.
     #[serde(default = "default_ridge")]
     pub ridge: f64,
+    /// Ridge parameters to choose from, per start-up band and output, by the error of each
+    /// fit on the same rows of the validation runs (`ridge` is then not used); default none.
+    /// The choice and every candidate's validation error go to `fir-fit.json` in the run's
+    /// checkpoint folder.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ridge_candidates: Vec<f64>,
     /// The fit uses every `fit_every_windows`-th training window; default 1 (all). The
     /// normal equations cost rows × features²: with ≈ 3000 features and 8·10⁵ windows,
     /// 4 keeps the fit to minutes.
@@ -156,6 +162,17 @@ impl FirConfig {
         }
         if self.fit_every_windows == 0 {
             return Err(bad("fit_every_windows", "must be at least 1".into()));
+        }
+        if let Some((i, r)) = self
+            .ridge_candidates
+            .iter()
+            .enumerate()
+            .find(|(_, r)| !(r.is_finite() && **r > 0.0))
+        {
+            return Err(bad(
+                &format!("ridge_candidates[{i}]"),
+                format!("must be positive, got {r}"),
+            ));
         }
         if !(self.ridge.is_finite() && self.ridge > 0.0) {
             return Err(bad(

@@ -618,12 +618,23 @@ fn fit_fir(
     windows: &[Window],
     config: &TrainConfig,
 ) -> Result<()> {
+    let dir = Path::new(&config.checkpoint);
     let fc = config
         .model
         .fir
         .as_ref()
         .ok_or_else(|| Error::Invalid("model.fir: the config has no read-out".into()))?;
-    let (w, b) = skip_init::fit_fir(ds, fir, windows, fc)?;
+    let validation = ds.windows(Split::Validation);
+    let (w, b, choices) = skip_init::fit_fir(ds, fir, windows, &validation, fc)?;
+    if !choices.is_empty() {
+        // The ridge chosen on the validation runs, and every candidate's score: a record
+        // of the fit, beside the checkpoint it made.
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        crate::io::write_atomic(
+            &dir.join("fir-fit.json"),
+            &crate::io::to_json_bytes(&choices),
+        )?;
+    }
     let layer = model
         .fir
         .as_mut()

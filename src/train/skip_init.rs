@@ -36,23 +36,25 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
 }
 
 /// The FIR read-out's fit (`model.fir`): the targets on the LSTM channels of the last sample
-/// and the history features, ridge `config.ridge` per row; one fit per start-up band
-/// (`config.startup`): the last band (or the only one) on every `fit_every_windows`-th
-/// training window that ends in it, each earlier band on every `fit_every_samples`-th sample
-/// of the training runs in it. Returns `W` as `[inputs, bands·outputs]` row-major (band b's
-/// outputs at columns `b·outputs..`) and `b`.
+/// and the history features; one fit per start-up band (`config.startup`): the last band (or
+/// the only one) on every `fit_every_windows`-th training window that ends in it, each earlier
+/// band on every `fit_every_samples`-th sample of the training runs in it. The ridge is
+/// `config.ridge`, or with `config.ridge_candidates` the candidate of least error per band and
+/// output on the same rows of the `validation` runs (then also returned, per band). Returns
+/// `W` as `[inputs, bands·outputs]` row-major (band b's outputs at columns `b·outputs..`), `b`.
 pub fn fit_fir(
     ds: &Dataset,
     fir: &super::FirInputs,
     windows: &[Window],
+    validation: &[Window],
     config: &crate::model::fir::FirConfig,
-) -> Result<(Vec<f32>, Vec<f32>)> {
+) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
     let n_ch = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
     let layout = fir.layout();
     let n_in = n_ch + layout.extra();
-    let fit = |rows: &[Window]| {
-        fit_rows(n_in, n_out, rows.len(), config.ridge, |r, x, y| {
+    let gram = |rows: &[Window]| {
+        Gram::of_rows(n_in, n_out, rows.len(), |r, x, y| {
             let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
             ds.last_inputs(rows[r], &mut last);
             fir.window_features(ds, rows[r], &mut extra);
@@ -60,6 +62,22 @@ pub fn fit_fir(
             x[n_ch..].copy_from_slice(&extra);
             ds.window_targets(rows[r], y);
         })
+    };
+    let candidates = &config.ridge_candidates;
+    let fit = |rows: &[Window], held: &[Window], lo: usize| {
+        let train = gram(rows)?;
+        if candidates.is_empty() {
+            let coef = train.solve(&vec![config.ridge; n_out])?;
+            return Ok((train.split(&coef), None));
+        }
+        let validation = gram(held)?;
+        if validation.count == 0 {
+            return Err(Error::Invalid(
+                "ridge_candidates: the validation split has no rows to choose the ridge on".into(),
+            ));
+        }
+        let (wb, choice) = fit_validated(&train, &validation, candidates, lo)?;
+        Ok((wb, Some(choice)))
     };
     let edges = &layout.edges;
     let band_error = |lo: usize, hi: Option<usize>, e: Error| {
@@ -71,16 +89,17 @@ pub fn fit_fir(
             "model.fir.startup: the read-out of ages {lo} {hi} samples: {e}"
         ))
     };
-    let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
-    runs.sort_unstable();
-    runs.dedup();
+    let runs_of = |windows: &[Window]| {
+        let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
+        runs.sort_unstable();
+        runs.dedup();
+        runs
+    };
+    let (runs, held_runs) = (runs_of(windows), runs_of(validation));
     let every = config.startup.as_ref().map_or(1, |s| s.fit_every_samples);
-    let mut fits = Vec::with_capacity(edges.len() + 1);
-    let mut lo = 0;
-    for &hi in edges {
-        // A start-up band: every `every`-th sample of each training run in [lo, hi).
-        let rows: Vec<Window> = runs
-            .iter()
+    // A start-up band's rows: every `every`-th sample of each run in [lo, hi).
+    let band_rows = |runs: &[u32], lo: usize, hi: usize| -> Vec<Window> {
+        runs.iter()
             .flat_map(|&run| {
                 let samples = ds.runs[run as usize].samples;
                 (lo..hi.min(samples)).step_by(every).map(move |end| Window {
@@ -88,18 +107,32 @@ pub fn fit_fir(
                     end: end as u32,
                 })
             })
-            .collect();
-        fits.push(fit(&rows).map_err(|e| band_error(lo, Some(hi), e))?);
-        lo = hi;
+            .collect()
+    };
+    // The last band's rows: the windows that end in it.
+    let last_rows = |windows: &[Window], lo: usize| -> Vec<Window> {
+        windows
+            .iter()
+            .filter(|w| w.end as usize >= lo)
+            .step_by(config.fit_every_windows.max(1))
+            .copied()
+            .collect()
+    };
+    let mut fits = Vec::with_capacity(edges.len() + 1);
+    let mut choices = Vec::new();
+    let mut lo = 0;
+    for hi in edges.iter().copied().map(Some).chain([None]) {
+        let (rows, held) = match hi {
+            Some(hi) => (band_rows(&runs, lo, hi), band_rows(&held_runs, lo, hi)),
+            None => (last_rows(windows, lo), last_rows(validation, lo)),
+        };
+        let (wb, choice) = fit(&rows, &held, lo).map_err(|e| band_error(lo, hi, e))?;
+        fits.push(wb);
+        choices.extend(choice);
+        if let Some(hi) = hi {
+            lo = hi;
+        }
     }
-    // The last band (or the only one): the training windows that end in it.
-    let rows: Vec<Window> = windows
-        .iter()
-        .filter(|w| w.end as usize >= lo)
-        .step_by(config.fit_every_windows.max(1))
-        .copied()
-        .collect();
-    fits.push(fit(&rows).map_err(|e| band_error(lo, None, e))?);
     let bands = fits.len();
     let mut w = vec![0.0f32; n_in * bands * n_out];
     let mut bias = vec![0.0f32; bands * n_out];
@@ -109,7 +142,7 @@ pub fn fit_fir(
         }
         bias[b * n_out..][..n_out].copy_from_slice(bb);
     }
-    Ok((w, bias))
+    Ok((w, bias, choices))
 }
 
 /// Rows per block of the normal equations, and blocks computed side by side (a fixed
@@ -127,110 +160,244 @@ fn fit_rows(
     ridge: f64,
     fill: impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
-    use rayon::prelude::*;
-    let p = n_in + 1;
-    if count < p {
-        return Err(Error::Invalid(format!(
-            "least-squares fit: {count} training samples are too few to fit {p} coefficients per output"
-        )));
+    let gram = Gram::of_rows(n_in, n_out, count, fill)?;
+    let coef = gram.solve(&vec![ridge; n_out])?;
+    Ok(gram.split(&coef))
+}
+
+/// The normal equations of a set of rows: `AᵀA`, `AᵀY` and `Σ y²` per output, where `A`
+/// holds the inputs and a 1 for the bias.
+struct Gram {
+    n_in: usize,
+    n_out: usize,
+    count: usize,
+    ata: DMatrix<f64>,
+    aty: DMatrix<f64>,
+    yty: Vec<f64>,
+}
+
+impl Gram {
+    /// Sum the normal equations over `count` rows; `fill` as in `fit_rows`.
+    fn of_rows(
+        n_in: usize,
+        n_out: usize,
+        count: usize,
+        fill: impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync,
+    ) -> Result<Gram> {
+        use rayon::prelude::*;
+        let p = n_in + 1;
+        // One block: AᵀA (p × p), Aᵀ[Y] (p × n_out) row-major by matrixmultiply, and Σ y².
+        let block = |start: usize| -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+            let len = BLOCK_ROWS.min(count - start);
+            let mut a = vec![0.0f64; len * p];
+            let mut t = vec![0.0f64; len * n_out];
+            let mut yy = vec![0.0f64; n_out];
+            let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
+            for r in 0..len {
+                y.clear();
+                fill(start + r, &mut x, &mut y);
+                if y.len() != n_out {
+                    return Err(Error::Invalid(format!(
+                        "least-squares fit: a sample has {} targets, expected {n_out}",
+                        y.len()
+                    )));
+                }
+                for (j, v) in x.iter().enumerate() {
+                    a[r * p + j] = *v as f64;
+                }
+                a[r * p + n_in] = 1.0;
+                for (j, v) in y.iter().enumerate() {
+                    t[r * n_out + j] = *v as f64;
+                    yy[j] += (*v as f64) * (*v as f64);
+                }
+            }
+            let mut ata = vec![0.0f64; p * p];
+            let mut aty = vec![0.0f64; p * n_out];
+            // SAFETY: the buffers hold exactly the shapes and strides passed.
+            unsafe {
+                let ap = a.as_ptr();
+                matrixmultiply::dgemm(
+                    p,
+                    len,
+                    p,
+                    1.0,
+                    ap,
+                    1,
+                    p as isize,
+                    ap,
+                    p as isize,
+                    1,
+                    0.0,
+                    ata.as_mut_ptr(),
+                    p as isize,
+                    1,
+                );
+                matrixmultiply::dgemm(
+                    p,
+                    len,
+                    n_out,
+                    1.0,
+                    ap,
+                    1,
+                    p as isize,
+                    t.as_ptr(),
+                    n_out as isize,
+                    1,
+                    0.0,
+                    aty.as_mut_ptr(),
+                    n_out as isize,
+                    1,
+                );
+            }
+            Ok((ata, aty, yy))
+        };
+        let starts: Vec<usize> = (0..count).step_by(BLOCK_ROWS).collect();
+        let mut ata = DMatrix::<f64>::zeros(p, p);
+        let mut aty = DMatrix::<f64>::zeros(p, n_out);
+        let mut yty = vec![0.0f64; n_out];
+        for group in starts.chunks(GROUP) {
+            let parts: Vec<Result<(Vec<f64>, Vec<f64>, Vec<f64>)>> =
+                group.par_iter().map(|&s| block(s)).collect();
+            for part in parts {
+                let (ba, by, yy) = part?;
+                ata += DMatrix::from_row_slice(p, p, &ba);
+                aty += DMatrix::from_row_slice(p, n_out, &by);
+                for (s, v) in yty.iter_mut().zip(yy) {
+                    *s += v;
+                }
+            }
+        }
+        Ok(Gram {
+            n_in,
+            n_out,
+            count,
+            ata,
+            aty,
+            yty,
+        })
     }
-    // One block: AᵀA (p × p) and Aᵀ[Y] (p × n_out), row-major, by matrixmultiply.
-    let block = |start: usize| -> Result<(Vec<f64>, Vec<f64>)> {
-        let len = BLOCK_ROWS.min(count - start);
-        let mut a = vec![0.0f64; len * p];
-        let mut t = vec![0.0f64; len * n_out];
-        let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
-        for r in 0..len {
-            y.clear();
-            fill(start + r, &mut x, &mut y);
-            if y.len() != n_out {
-                return Err(Error::Invalid(format!(
-                    "least-squares fit: a sample has {} targets, expected {n_out}",
-                    y.len()
-                )));
+
+    /// The coefficients (`p × n_out`, the bias last) with shrinkage `ridge[o]·count` for
+    /// output `o`; one Cholesky factor per distinct ridge.
+    fn solve(&self, ridge: &[f64]) -> Result<DMatrix<f64>> {
+        let p = self.n_in + 1;
+        if self.count < p {
+            return Err(Error::Invalid(format!(
+                "least-squares fit: {} training samples are too few to fit {p} coefficients per output",
+                self.count
+            )));
+        }
+        let mut coef = DMatrix::<f64>::zeros(p, self.n_out);
+        let mut done = vec![false; self.n_out];
+        for o in 0..self.n_out {
+            if done[o] {
+                continue;
             }
-            for (j, v) in x.iter().enumerate() {
-                a[r * p + j] = *v as f64;
+            let mut ata = self.ata.clone();
+            let lambda = ridge[o] * self.count as f64;
+            for j in 0..self.n_in {
+                ata[(j, j)] += lambda; // the bias column is not shrunk
             }
-            a[r * p + n_in] = 1.0;
-            for (j, v) in y.iter().enumerate() {
-                t[r * n_out + j] = *v as f64;
+            let chol = ata.cholesky().ok_or_else(|| {
+                Error::Invalid(
+                    "least-squares fit: the normal equations are not positive definite (non-finite inputs?)"
+                        .into(),
+                )
+            })?;
+            let solved = chol.solve(&self.aty); // p × n_out
+            for q in o..self.n_out {
+                if !done[q] && ridge[q] == ridge[o] {
+                    coef.set_column(q, &solved.column(q));
+                    done[q] = true;
+                }
             }
         }
-        let mut ata = vec![0.0f64; p * p];
-        let mut aty = vec![0.0f64; p * n_out];
-        // SAFETY: the buffers hold exactly the shapes and strides passed.
-        unsafe {
-            let ap = a.as_ptr();
-            matrixmultiply::dgemm(
-                p,
-                len,
-                p,
-                1.0,
-                ap,
-                1,
-                p as isize,
-                ap,
-                p as isize,
-                1,
-                0.0,
-                ata.as_mut_ptr(),
-                p as isize,
-                1,
-            );
-            matrixmultiply::dgemm(
-                p,
-                len,
-                n_out,
-                1.0,
-                ap,
-                1,
-                p as isize,
-                t.as_ptr(),
-                n_out as isize,
-                1,
-                0.0,
-                aty.as_mut_ptr(),
-                n_out as isize,
-                1,
-            );
+        if coef.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Invalid(
+                "least-squares fit: the fit is not finite".into(),
+            ));
         }
-        Ok((ata, aty))
+        Ok(coef)
+    }
+
+    /// Mean squared error per output of `coef` over these rows, from the sums alone:
+    /// `(yᵀy − 2 cᵀAᵀy + cᵀAᵀA c) / count`.
+    fn mse(&self, coef: &DMatrix<f64>) -> Vec<f64> {
+        (0..self.n_out)
+            .map(|o| {
+                let c = coef.column(o);
+                let cross = c.dot(&self.aty.column(o));
+                let quad = c.dot(&(&self.ata * c));
+                ((self.yty[o] - 2.0 * cross + quad) / self.count.max(1) as f64).max(0.0)
+            })
+            .collect()
+    }
+
+    /// `W` as `[inputs, outputs]` row-major and `b`, in f32.
+    fn split(&self, coef: &DMatrix<f64>) -> (Vec<f32>, Vec<f32>) {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let w = (0..n_in)
+            .flat_map(|j| (0..n_out).map(move |o| (j, o)))
+            .map(|(j, o)| coef[(j, o)] as f32)
+            .collect();
+        let b = (0..n_out).map(|o| coef[(n_in, o)] as f32).collect();
+        (w, b)
+    }
+}
+
+/// The validation-chosen ridge of one band: the validation error of each candidate per
+/// output, and the ridge chosen per output.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RidgeChoice {
+    /// The band's first age, samples.
+    pub from_age_samples: usize,
+    /// Its rows: training, validation.
+    pub training_rows: usize,
+    pub validation_rows: usize,
+    /// The candidates, as given.
+    pub candidates: Vec<f64>,
+    /// `validation_mse[c][o]`: candidate `c`'s validation mean squared error on output `o`
+    /// (normalised units).
+    pub validation_mse: Vec<Vec<f64>>,
+    /// The ridge chosen per output (the candidate of least validation error).
+    pub chosen: Vec<f64>,
+}
+
+/// Fit the rows of `train` with each candidate ridge, score each on `validation`, and keep
+/// per output the candidate of least validation error.
+fn fit_validated(
+    train: &Gram,
+    validation: &Gram,
+    candidates: &[f64],
+    from_age: usize,
+) -> Result<((Vec<f32>, Vec<f32>), RidgeChoice)> {
+    let n_out = train.n_out;
+    let mut scores = Vec::with_capacity(candidates.len());
+    let mut coefs = Vec::with_capacity(candidates.len());
+    for &r in candidates {
+        let coef = train.solve(&vec![r; n_out])?;
+        scores.push(validation.mse(&coef));
+        coefs.push(coef);
+    }
+    let mut best = DMatrix::<f64>::zeros(train.n_in + 1, n_out);
+    let mut chosen = vec![0.0; n_out];
+    for o in 0..n_out {
+        // The first of equal scores: the smallest-index candidate wins ties (deterministic).
+        let c = (0..candidates.len())
+            .min_by(|&a, &b| scores[a][o].total_cmp(&scores[b][o]))
+            .unwrap_or(0);
+        best.set_column(o, &coefs[c].column(o));
+        chosen[o] = candidates[c];
+    }
+    let choice = RidgeChoice {
+        from_age_samples: from_age,
+        training_rows: train.count,
+        validation_rows: validation.count,
+        candidates: candidates.to_vec(),
+        validation_mse: scores,
+        chosen,
     };
-    let starts: Vec<usize> = (0..count).step_by(BLOCK_ROWS).collect();
-    let mut ata = DMatrix::<f64>::zeros(p, p);
-    let mut aty = DMatrix::<f64>::zeros(p, n_out);
-    for group in starts.chunks(GROUP) {
-        let parts: Vec<Result<(Vec<f64>, Vec<f64>)>> =
-            group.par_iter().map(|&s| block(s)).collect();
-        for part in parts {
-            let (ba, by) = part?;
-            ata += DMatrix::from_row_slice(p, p, &ba);
-            aty += DMatrix::from_row_slice(p, n_out, &by);
-        }
-    }
-    let lambda = ridge * count as f64;
-    for j in 0..n_in {
-        ata[(j, j)] += lambda; // the bias column is not shrunk
-    }
-    let chol = ata.cholesky().ok_or_else(|| {
-        Error::Invalid(
-            "least-squares fit: the normal equations are not positive definite (non-finite inputs?)"
-                .into(),
-        )
-    })?;
-    let coef = chol.solve(&aty); // p × n_out
-    if coef.iter().any(|v| !v.is_finite()) {
-        return Err(Error::Invalid(
-            "least-squares fit: the fit is not finite".into(),
-        ));
-    }
-    let w = (0..n_in)
-        .flat_map(|j| (0..n_out).map(move |o| (j, o)))
-        .map(|(j, o)| coef[(j, o)] as f32)
-        .collect();
-    let b = (0..n_out).map(|o| coef[(n_in, o)] as f32).collect();
-    Ok((w, b))
+    Ok((train.split(&best), choice))
 }
 
 #[cfg(test)]
@@ -268,6 +435,81 @@ mod tests {
         for o in 0..2 {
             assert!((b[o] - b_true[o]).abs() < 2e-3, "b[{o}] = {}", b[o]);
         }
+    }
+
+    /// The validation error from the sums alone equals the error computed row by row (the
+    /// definition), for a fit that is not the least-squares one of these rows.
+    #[test]
+    fn validation_error_from_the_sums_is_the_direct_one() {
+        let x_of = |r: usize, j: usize| (((r * 5 + j * 11) % 13) as f32 / 6.0 - 1.0);
+        let y_of = |r: usize, o: usize| ((r * 3 + o * 7) % 5) as f32 / 4.0 - 0.5;
+        let fill = |r: usize, x: &mut [f32], y: &mut Vec<f32>| {
+            for (j, v) in x.iter_mut().enumerate() {
+                *v = x_of(r, j);
+            }
+            y.extend((0..2).map(|o| y_of(r, o)));
+        };
+        let gram = Gram::of_rows(3, 2, 300, fill).unwrap();
+        let coef = DMatrix::from_row_slice(4, 2, &[0.3, -0.2, 0.1, 0.5, -0.7, 0.0, 0.25, -0.1]);
+        let mse = gram.mse(&coef);
+        for (o, m) in mse.iter().enumerate() {
+            let direct: f64 = (0..300)
+                .map(|r| {
+                    let pred = (0..3)
+                        .map(|j| coef[(j, o)] * x_of(r, j) as f64)
+                        .sum::<f64>()
+                        + coef[(3, o)];
+                    (y_of(r, o) as f64 - pred).powi(2)
+                })
+                .sum::<f64>()
+                / 300.0;
+            assert!(
+                (m - direct).abs() < 1e-9 * direct.max(1.0),
+                "output {o}: {m} vs {direct}"
+            );
+        }
+    }
+
+    /// The ridge chosen on held-out rows: an output that is pure noise on 40 features from
+    /// 60 rows is best predicted by its mean (the largest shrinkage wins), an output that
+    /// is an exact linear map of the features by the least-shrunk fit.
+    #[test]
+    fn validation_chooses_the_ridge_per_output() {
+        let n_in = 40;
+        // Deterministic pseudo-random numbers (splitmix64), independent per (row, column).
+        let rnd = |r: usize, j: usize| {
+            let mut z = (r as u64 * 1_000_003 + j as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
+        let rows = |offset: usize| {
+            move |r: usize, x: &mut [f32], y: &mut Vec<f32>| {
+                for (j, v) in x.iter_mut().enumerate() {
+                    *v = rnd(r + offset, j);
+                }
+                y.push(rnd(r + offset, 999)); // noise, unrelated to x
+                y.push(
+                    x.iter()
+                        .enumerate()
+                        .map(|(j, v)| v * (j as f32 / 20.0 - 1.0))
+                        .sum(),
+                );
+            }
+        };
+        let train = Gram::of_rows(n_in, 2, 60, rows(0)).unwrap();
+        let held = Gram::of_rows(n_in, 2, 2000, rows(10_000)).unwrap();
+        let candidates = [1e-7, 1e-2, 1e3];
+        let (_, choice) = fit_validated(&train, &held, &candidates, 0).unwrap();
+        assert_eq!(
+            choice.chosen,
+            vec![1e3, 1e-7],
+            "{:?}",
+            choice.validation_mse
+        );
+        assert_eq!(choice.validation_mse.len(), 3);
+        // The least-shrunk fit overfits the noise: its held-out error exceeds the variance.
+        assert!(choice.validation_mse[0][0] > 1.2 * choice.validation_mse[2][0]);
     }
 
     #[test]
