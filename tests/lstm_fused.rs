@@ -185,3 +185,63 @@ fn allocation_free_streaming_matches_tensor_step() {
     );
     assert_close("after reset", &y, &values(y0), 1e-5);
 }
+
+/// A whole run at once (`StreamingLstm::run`: layer-wise input products, the FIR read-out
+/// over all samples per feature) against the streaming steps from the zero state, sample by
+/// sample: with a memory front-end's channels (the read-out's "now" rows wider than its raw
+/// inputs), the skip path, tap spans, block means and three start-up bands, over a run
+/// that crosses both band edges and ends off the kernel's block of samples.
+#[test]
+fn whole_run_equals_the_streaming_steps() {
+    use roadsense::model::stream::StreamingLstm;
+    let device = Device::flex();
+    device.seed(11);
+    let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 1, "until_samples": 5}, {"every_samples": 3, "until_samples": 47}],
+            "blocks": {"length_samples": 7, "count": 9},
+            "startup": {"edges_samples": [37, 101]}}"#,
+    )
+    .unwrap();
+    let memory: roadsense::model::memory::MemoryConfig = serde_json::from_str(
+        r#"{"delays_s": [0.01], "laguerre": [{"time_constant_s": 0.05, "order": 2}]}"#,
+    )
+    .unwrap();
+    for (skip, fir) in [(true, None), (false, Some(fir.clone())), (true, Some(fir))] {
+        let config = ModelConfig {
+            inputs: 5,
+            layers: 2,
+            hidden: 12,
+            dropout: 0.0,
+            outputs: 8,
+            kernel: LstmKernel::Fused,
+            memory: memory.clone(),
+            linear_skip: skip,
+            fir,
+        };
+        let model = config.init(&device);
+        let with_fir = model.fir.is_some();
+        let mut stream = StreamingLstm::new(&model);
+        let (n, samples) = (stream.inputs(), 263);
+        let xs = values(Tensor::<2>::random(
+            [samples, n],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ));
+        let mut steps = vec![0.0f32; samples * 8];
+        for (x, y) in xs.chunks(n).zip(steps.chunks_mut(8)) {
+            stream.step(x, y);
+        }
+        let mut whole = vec![0.0f32; samples * 8];
+        stream.run(&xs, &mut whole);
+        assert_close(
+            &format!("run, fir {with_fir}, skip {skip}"),
+            &whole,
+            &steps,
+            1e-5,
+        );
+        assert!(
+            steps.iter().any(|v| v.abs() > 1e-2),
+            "outputs all near zero"
+        );
+    }
+}

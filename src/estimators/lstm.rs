@@ -33,6 +33,9 @@ pub struct LstmRunner {
     pub mode: LstmMode,
     /// Windows per inference batch in window mode.
     pub batch: usize,
+    /// Streaming mode: step sample by sample as a car does, instead of the whole logged run
+    /// at once (`StreamingLstm::run`, the same function to float rounding); default false.
+    pub per_sample: bool,
 }
 
 impl LstmRunner {
@@ -58,6 +61,7 @@ impl LstmRunner {
             device,
             mode,
             batch: 512,
+            per_sample: false,
         })
     }
 
@@ -153,6 +157,20 @@ impl Estimator for LstmRunner {
                 // steps every `decimation` samples and holds its estimate in between.
                 let mut stream = StreamingLstm::new(&self.model);
                 let dec = self.checkpoint.meta.decimation.max(1);
+                if dec == 1 && !self.per_sample {
+                    // A logged run: all samples at once (`StreamingLstm::run`, the same
+                    // function as the per-sample steps to float rounding, and faster).
+                    let mut xs = vec![0.0f32; samples * n_in];
+                    for (k, row) in xs.chunks_exact_mut(n_in).enumerate() {
+                        for (xi, c) in row.iter_mut().zip(&cols) {
+                            *xi = c[k];
+                        }
+                    }
+                    let mut rows = vec![0.0f32; samples * stream.outputs()];
+                    stream.run(&xs, &mut rows);
+                    self.denormalise(&rows, &mut out);
+                    return Ok(out);
+                }
                 let mut x = vec![0.0f32; n_in];
                 let mut y = vec![0.0f32; stream.outputs()];
                 let mut rows = Vec::with_capacity(samples * y.len());

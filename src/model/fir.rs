@@ -358,6 +358,11 @@ impl FirStream {
         self.layout.band(self.seen)
     }
 
+    /// The layout this history follows.
+    pub fn layout(&self) -> &FirLayout {
+        &self.layout
+    }
+
     /// Back to zero history.
     pub fn reset(&mut self) {
         self.ring.fill(0.0);

@@ -28,6 +28,119 @@ struct Fir {
     out: Vec<f32>,
 }
 
+/// `c (+)= a · b` for row-major `a` (`m × k`), `b` (`k × n`), `c` (`m × n`).
+fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], accumulate: bool) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    // SAFETY: the slices hold the shapes and strides passed (asserted above).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            if accumulate { 1.0 } else { 0.0 },
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+impl Fir {
+    /// The read-out over a whole run from the zero history (see [`StreamingLstm::run`]):
+    /// `xs` is `samples × n_ch` (the LSTM's channels, the raw inputs first); returns
+    /// `samples × outputs`. Every feature is a signal at a lag — the LSTM channels at lag 0,
+    /// the raw inputs at the tap lags, and the 1-block means at the lags `jB` (block `j` at
+    /// sample `i` is block 0 at `i − jB`, the same sums as [`super::fir::FirLayout::features_at`])
+    /// — laid out zero-padded so a block of samples of one feature is contiguous.
+    fn run(&self, xs: &[f32], n_ch: usize, samples: usize) -> Vec<f32> {
+        let outputs = self.out.len();
+        let layout = self.history.layout();
+        let mut y = vec![0.0f32; samples * outputs];
+        if outputs != 8 {
+            // Any other output count: the streaming steps (not a shipped shape).
+            let mut history = FirStream::new(layout);
+            let mut extra = vec![0.0f32; layout.extra()];
+            let mut out = vec![0.0f32; outputs];
+            for (k, row) in y.chunks_exact_mut(outputs).enumerate() {
+                let x = &xs[k * n_ch..(k + 1) * n_ch];
+                let (w, b) = &self.bands[history.band()];
+                history.step(x, &mut extra);
+                math::matvec(
+                    &[(x, &w[..n_ch * outputs]), (&extra, &w[n_ch * outputs..])],
+                    &mut out,
+                );
+                for ((v, r), bi) in row.iter_mut().zip(&out).zip(b) {
+                    *v = r + bi;
+                }
+            }
+            return y;
+        }
+        let n = layout.inputs;
+        let blk = math::shifted_block();
+        let block_lag = |j: usize| j * layout.block;
+        let pad = layout
+            .lags
+            .last()
+            .copied()
+            .unwrap_or(0)
+            .max(block_lag(layout.count.max(1) - 1));
+        let len = pad + samples + blk;
+        // Signals: raw inputs 0..n, 1-block means n..2n, LSTM channels 2n..2n + n_ch.
+        let mut sig = vec![0.0f32; (2 * n + n_ch) * len];
+        let sums = layout.prefix_sums(xs, n_ch);
+        let inv = 1.0 / layout.block as f64;
+        for k in 0..samples {
+            for c in 0..n_ch {
+                sig[(2 * n + c) * len + pad + k] = xs[k * n_ch + c];
+            }
+            for c in 0..n {
+                sig[c * len + pad + k] = xs[k * n_ch + c];
+                let lo = (k + 1).saturating_sub(layout.block);
+                let s_lo = if lo == 0 { 0.0 } else { sums[lo * n + c] };
+                sig[(n + c) * len + pad + k] = ((sums[(k + 1) * n + c] - s_lo) * inv) as f32;
+            }
+        }
+        // Each feature's offset in `sig` at sample 0, in the weights' row order.
+        let mut bases = Vec::with_capacity(n_ch + layout.extra());
+        bases.extend((0..n_ch).map(|c| (2 * n + c) * len + pad));
+        for &l in &layout.lags {
+            bases.extend((0..n).map(|c| c * len + pad - l));
+        }
+        for j in 0..layout.count {
+            bases.extend((0..n).map(|c| (n + c) * len + pad - block_lag(j)));
+        }
+        let mut out = vec![[0.0f32; 8]; blk];
+        let mut lo = 0;
+        for (band, (w, b)) in self.bands.iter().enumerate() {
+            let hi = layout
+                .edges
+                .get(band)
+                .copied()
+                .unwrap_or(usize::MAX)
+                .min(samples);
+            let mut t0 = lo;
+            while t0 < hi {
+                math::shifted_dot8(&sig[t0..], &bases, w, &mut out);
+                for (t, o) in (t0..hi.min(t0 + blk)).zip(&out) {
+                    for j in 0..8 {
+                        y[t * 8 + j] = o[j] + b[j];
+                    }
+                }
+                t0 += blk;
+            }
+            lo = hi;
+        }
+        y
+    }
+}
+
 /// An estimator ready to stream, with its state.
 #[derive(Debug, Clone)]
 pub struct StreamingLstm {
@@ -139,6 +252,83 @@ impl StreamingLstm {
         if let Some(f) = self.fir.as_mut() {
             f.history.reset();
         }
+    }
+
+    /// A whole run from the zero state: `xs` is `samples × inputs` (normalised, row-major),
+    /// `ys` gets `samples × outputs`. The same function as [`StreamingLstm::step`] after
+    /// [`StreamingLstm::reset`] sample by sample, to float rounding (the sums run in another
+    /// order; the tests bound the difference), computed for logged data: layer by layer,
+    /// each layer's input products for all samples as one matrix product and only the
+    /// recurrent product per step; the FIR read-out over the whole run by
+    /// [`math::shifted_dot8`], on the second core beside the LSTM. This object's own state
+    /// is not touched.
+    pub fn run(&self, xs: &[f32], ys: &mut [f32]) {
+        let (n_in, n_out) = (self.inputs(), self.outputs());
+        let samples = xs.len() / n_in;
+        assert_eq!(xs.len(), samples * n_in, "streaming lstm: run inputs");
+        assert_eq!(ys.len(), samples * n_out, "streaming lstm: run outputs");
+        let (lstm, fir) = rayon::join(
+            || self.run_lstm(xs, samples),
+            || self.fir.as_ref().map(|f| f.run(xs, n_in, samples)),
+        );
+        ys.copy_from_slice(&lstm);
+        if let Some(fir) = fir {
+            for (y, r) in ys.iter_mut().zip(fir) {
+                *y += r;
+            }
+        }
+    }
+
+    /// The LSTM layers, head and skip over a whole run (see [`StreamingLstm::run`]).
+    fn run_lstm(&self, xs: &[f32], samples: usize) -> Vec<f32> {
+        let (n_in, n_out) = (self.inputs(), self.outputs());
+        let mut input = std::borrow::Cow::Borrowed(xs);
+        let mut width = n_in;
+        for layer in &self.layers {
+            let g = layer.bias.len();
+            let hidden = g / 4;
+            let mut pre = vec![0.0f32; samples * g];
+            sgemm(samples, width, g, &input, &layer.w_ih, &mut pre, false);
+            let (mut h, mut c) = (vec![0.0f32; hidden], vec![0.0f32; hidden]);
+            let (mut h_new, mut c_new) = (vec![0.0f32; hidden], vec![0.0f32; hidden]);
+            let (mut gates, mut tanh_c) = (vec![0.0f32; g], vec![0.0f32; hidden]);
+            let mut out = vec![0.0f32; samples * hidden];
+            for t in 0..samples {
+                // The input product enters as a one-row term: 1 · pre[t].
+                math::matvec(
+                    &[(&h, &layer.w_hh), (&[1.0], &pre[t * g..(t + 1) * g])],
+                    &mut gates,
+                );
+                math::cell_forward(
+                    &mut gates,
+                    &layer.bias,
+                    &c,
+                    &mut c_new,
+                    &mut tanh_c,
+                    &mut h_new,
+                );
+                std::mem::swap(&mut c, &mut c_new);
+                std::mem::swap(&mut h, &mut h_new);
+                out[t * hidden..(t + 1) * hidden].copy_from_slice(&h);
+            }
+            input = std::borrow::Cow::Owned(out);
+            width = hidden;
+        }
+        let mut y = vec![0.0f32; samples * n_out];
+        sgemm(samples, width, n_out, &input, &self.head_w, &mut y, false);
+        let mut bias = self.head_b.clone();
+        if let Some((w, b)) = &self.skip {
+            sgemm(samples, n_in, n_out, xs, w, &mut y, true);
+            for (s, v) in bias.iter_mut().zip(b) {
+                *s += v;
+            }
+        }
+        for row in y.chunks_exact_mut(n_out) {
+            for (v, b) in row.iter_mut().zip(&bias) {
+                *v += b;
+            }
+        }
+        y
     }
 
     /// One sample `x` (normalised inputs) → `y` (normalised outputs); the state moves on.

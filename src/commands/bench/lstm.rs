@@ -234,12 +234,27 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
             ),
             (
                 LstmMode::Streaming,
-                "streaming mode",
+                "streaming mode, the whole run at once",
                 "lstm_run9s_stream",
-                Some(0.05),
+                Some(0.921 / 20.0),
             ),
         ] {
             let mut runner = LstmRunner::load(dir, Backend::Flex, mode)?;
+            if mode == LstmMode::Streaming {
+                // The deployment path, a step per sample, over the same 9 s.
+                runner.per_sample = true;
+                out.push(
+                    bench::time(
+                        "LSTM checkpoints/paper: a 9 s run end to end, streaming mode, a step per sample",
+                        1,
+                        if quick { 1 } else { 7 },
+                        None,
+                        || runner.estimate(run, "bench run").expect("valid run"),
+                    )
+                    .keyed("lstm_run9s_steps"),
+                );
+                runner.per_sample = false;
+            }
             out.push(
                 bench::time(
                     &format!("LSTM checkpoints/paper: a 9 s run end to end, {label}"),

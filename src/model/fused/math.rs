@@ -337,6 +337,127 @@ fn history_dot8_generic(
 
 multiversion!(fn history_dot8(ring: &[f32], base: usize, n: usize, lags: &[usize], w_taps: &[f32], blocks: &[f32], w_blocks: &[f32], out: &mut [f32; 8]) => history_dot8_generic);
 
+/// The FIR read-out over a whole run at once ([`shifted_dot8`]), `T` consecutive samples per
+/// call: `out[t][o] = Σ_e sig[bases[e] + t] · w[e][o]` for `t < T` — every feature of the
+/// read-out is a signal (an input, a block mean, an LSTM channel) at a fixed lag, so `T`
+/// samples of one feature are contiguous and each weight is read once per `T` samples
+/// instead of once per sample as in streaming. Each element is the same ordered chain of
+/// fused multiply-adds for any `T` (the same bits on every path).
+#[inline(always)]
+fn shifted_dot8_generic<const T: usize>(
+    sig: &[f32],
+    bases: &[usize],
+    w: &[f32],
+    out: &mut [[f32; 8]],
+) {
+    assert!(w.len() == bases.len() * 8 && out.len() >= T);
+    let mut acc = [[0.0f32; T]; 8];
+    for (e, &base) in bases.iter().enumerate() {
+        let xs: &[f32; T] = sig[base..base + T].try_into().expect("T samples");
+        let we: &[f32; 8] = w[e * 8..e * 8 + 8].try_into().expect("8 outputs");
+        for o in 0..8 {
+            for t in 0..T {
+                acc[o][t] = xs[t].mul_add(we[o], acc[o][t]);
+            }
+        }
+    }
+    for t in 0..T {
+        for o in 0..8 {
+            out[t][o] = acc[o][t];
+        }
+    }
+}
+
+/// Samples per call of [`shifted_dot8`] on this CPU: 16 with AVX-512 (eight registers of
+/// accumulators), else 8.
+pub fn shifted_block() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        return 16;
+    }
+    8
+}
+
+/// See [`shifted_dot8_generic`]; `out` holds [`shifted_block`] rows and `sig` reaches
+/// `bases[e] + shifted_block()` for every `e`. On x86-64 with AVX-512 or AVX2 + FMA by
+/// intrinsics (the compiler's own vectorisation of the generic loop gathered and scattered
+/// across the outputs: 1.5× slower than streaming); the same fused multiply-adds in the same
+/// order as the generic loop, so the same bits.
+pub fn shifted_dot8(sig: &[f32], bases: &[usize], w: &[f32], out: &mut [[f32; 8]]) {
+    assert!(w.len() == bases.len() * 8, "shifted_dot8: weights");
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        let reach = bases.iter().copied().max().unwrap_or(0);
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        unsafe fn avx512(sig: &[f32], bases: &[usize], w: &[f32], out: &mut [[f32; 8]]) {
+            // SAFETY (whole body): every load reads sig[base..base + 16] with base ≤ reach,
+            // and w[e·8..e·8 + 8], both checked by the caller below.
+            unsafe {
+                let mut acc = [_mm512_setzero_ps(); 8];
+                for (e, &base) in bases.iter().enumerate() {
+                    let x = _mm512_loadu_ps(sig.as_ptr().add(base));
+                    let we = w.as_ptr().add(e * 8);
+                    for (o, a) in acc.iter_mut().enumerate() {
+                        *a = _mm512_fmadd_ps(x, _mm512_set1_ps(*we.add(o)), *a);
+                    }
+                }
+                let mut lanes = [[0.0f32; 16]; 8];
+                for (l, a) in lanes.iter_mut().zip(acc) {
+                    _mm512_storeu_ps(l.as_mut_ptr(), a);
+                }
+                for (t, row) in out.iter_mut().take(16).enumerate() {
+                    for o in 0..8 {
+                        row[o] = lanes[o][t];
+                    }
+                }
+            }
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(sig: &[f32], bases: &[usize], w: &[f32], out: &mut [[f32; 8]]) {
+            // SAFETY (whole body): as above with 8 samples.
+            unsafe {
+                let mut acc = [_mm256_setzero_ps(); 8];
+                for (e, &base) in bases.iter().enumerate() {
+                    let x = _mm256_loadu_ps(sig.as_ptr().add(base));
+                    let we = w.as_ptr().add(e * 8);
+                    for (o, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_fmadd_ps(x, _mm256_set1_ps(*we.add(o)), *a);
+                    }
+                }
+                let mut lanes = [[0.0f32; 8]; 8];
+                for (l, a) in lanes.iter_mut().zip(acc) {
+                    _mm256_storeu_ps(l.as_mut_ptr(), a);
+                }
+                for (t, row) in out.iter_mut().take(8).enumerate() {
+                    for o in 0..8 {
+                        row[o] = lanes[o][t];
+                    }
+                }
+            }
+        }
+        if is_x86_feature_detected!("avx512f") {
+            assert!(
+                reach + 16 <= sig.len() && out.len() >= 16,
+                "shifted_dot8: bounds"
+            );
+            // SAFETY: the CPU has the features; the bounds are checked just above.
+            unsafe { avx512(sig, bases, w, out) };
+            return;
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            assert!(
+                reach + 8 <= sig.len() && out.len() >= 8,
+                "shifted_dot8: bounds"
+            );
+            // SAFETY: as above.
+            unsafe { avx2(sig, bases, w, out) };
+            return;
+        }
+    }
+    shifted_dot8_generic::<8>(sig, bases, w, out)
+}
+
 /// Columns per panel of a [`PackedMatrix`]: two AVX2 registers.
 const NR: usize = 16;
 
@@ -481,6 +602,43 @@ pub fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: boo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The run-at-once read-out product on this CPU's path (intrinsics) equals the generic
+    /// loop bit for bit, and both equal the definition `Σ_e sig[base_e + t]·w[e][o]` to
+    /// rounding (summed in f64 here).
+    #[test]
+    fn shifted_product_matches_the_generic_loop_and_the_definition() {
+        let sig: Vec<f32> = (0..400)
+            .map(|k| ((k * 37 % 101) as f32 - 50.0) / 17.0)
+            .collect();
+        let bases: Vec<usize> = (0..23).map(|e| (e * 13) % 300).collect();
+        let w: Vec<f32> = (0..23 * 8)
+            .map(|k| ((k * 29 % 31) as f32 - 15.0) / 9.0)
+            .collect();
+        let blk = shifted_block();
+        let mut fast = vec![[0.0f32; 8]; blk];
+        shifted_dot8(&sig, &bases, &w, &mut fast);
+        let mut generic = vec![[0.0f32; 8]; blk];
+        if blk == 16 {
+            shifted_dot8_generic::<16>(&sig, &bases, &w, &mut generic);
+        } else {
+            shifted_dot8_generic::<8>(&sig, &bases, &w, &mut generic);
+        }
+        assert_eq!(fast, generic);
+        for (t, row) in fast.iter().enumerate() {
+            for (o, v) in row.iter().enumerate() {
+                let exact: f64 = bases
+                    .iter()
+                    .enumerate()
+                    .map(|(e, &b)| sig[b + t] as f64 * w[e * 8 + o] as f64)
+                    .sum();
+                assert!(
+                    (*v as f64 - exact).abs() < 1e-4,
+                    "t {t}, o {o}: {v} vs {exact}"
+                );
+            }
+        }
+    }
 
     /// Against the standard library (libm) over the range the LSTM meets.
     #[test]
