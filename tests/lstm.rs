@@ -667,3 +667,74 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     assert!(err.contains("refit_fir_on_init_from"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The read-out's fit reports its progress to the end, writes the ridge it chose on the
+/// validation runs beside the checkpoint, and a stop during it (Ctrl-C) fails clearly with
+/// nothing saved.
+#[test]
+fn fir_fit_reports_progress_chooses_its_ridge_and_stops_cleanly() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("fir-fit");
+    let ds = tiny_dataset_with_stride(&dir, 4);
+    let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 2, "until_samples": 20}], "ridge_candidates": [1e-6, 1e-2, 10],
+            "startup": {"edges_samples": [60], "fit_every_samples": 1}}"#,
+    )
+    .unwrap();
+    let mut c = tiny_train(&ds, &dir.join("ck"), 1);
+    c.model.fir = Some(fir);
+    c.validate("tiny").unwrap();
+    struct Seen(std::sync::Mutex<Vec<(usize, usize)>>, bool);
+    impl TrainObserver for Seen {
+        fn fit(&self, done: usize, total: usize) {
+            self.0.lock().unwrap().push((done, total));
+        }
+        fn should_stop(&self) -> bool {
+            self.1
+        }
+    }
+    let stopping = Seen(Default::default(), true);
+    let err = train::train(&c, Path::new("c.json"), false, None, &stopping).unwrap_err();
+    assert!(err.to_string().contains("interrupted"), "{err}");
+    assert!(
+        !dir.join("ck/checkpoint.json").exists(),
+        "a stopped fit saved a checkpoint"
+    );
+    assert_eq!(
+        stopping.0.lock().unwrap().len(),
+        1,
+        "the fit went on after the stop"
+    );
+    let seen = Seen(Default::default(), false);
+    train::train(&c, Path::new("c.json"), false, None, &seen).unwrap();
+    let calls = seen.0.lock().unwrap().clone();
+    let total = calls[0].1;
+    assert!(total > 0 && calls.iter().all(|&(_, t)| t == total));
+    assert!(
+        calls.windows(2).all(|w| w[1].0 > w[0].0),
+        "progress not increasing"
+    );
+    assert_eq!(
+        calls.last().unwrap().0,
+        total,
+        "progress did not reach the end"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("ck/fir-fit.json")).unwrap()).unwrap();
+    let bands = report.as_array().unwrap();
+    assert_eq!(bands.len(), 2, "a choice per band");
+    for band in bands {
+        let chosen = band["chosen"].as_array().unwrap();
+        assert_eq!(chosen.len(), 8);
+        // Each chosen ridge is a candidate and has the least validation error of its output.
+        let mse = band["validation_mse"].as_array().unwrap();
+        for (o, r) in chosen.iter().enumerate() {
+            let c = [1e-6, 1e-2, 10.0]
+                .iter()
+                .position(|v| *v == r.as_f64().unwrap())
+                .expect("a candidate");
+            let of = |k: usize| mse[k][o].as_f64().unwrap();
+            assert!((0..3).all(|k| of(c) <= of(k)), "output {o}");
+        }
+    }
+}

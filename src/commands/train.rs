@@ -29,10 +29,26 @@ impl TrainObserver for Bar {
             self.bar.println(line);
         }
     }
+    fn fit(&self, done: usize, total: usize) {
+        let pct = |d: usize| (100 * d).checked_div(total).unwrap_or(100);
+        let line = format!("fitting the read-out: {done}/{total} rows ({}%)", pct(done));
+        if self.bar.is_hidden() {
+            // A log file: a line per tenth.
+            let before = done.saturating_sub(BLOCK_GROUP_ROWS);
+            if pct(done) / 10 != pct(before) / 10 {
+                eprintln!("{line}");
+            }
+        } else {
+            self.bar.set_message(line);
+        }
+    }
     fn should_stop(&self) -> bool {
         self.stop.load(Ordering::SeqCst)
     }
 }
+
+/// Rows the fit reports at a time, at most (its blocks of 2048 rows, four side by side).
+const BLOCK_GROUP_ROWS: usize = 8192;
 
 pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let mut config = TrainConfig::load(&args.config)?;

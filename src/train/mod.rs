@@ -286,7 +286,11 @@ pub trait TrainObserver {
     fn batch(&self, _epoch: usize, _batch: usize, _batches: usize) {}
     /// Called after each epoch.
     fn epoch(&self, _log: &EpochLog) {}
-    /// Polled between batches: stop after saving when true (Ctrl-C).
+    /// Called while the FIR read-out is fitted (before the first epoch) with the rows summed
+    /// so far and all of them.
+    fn fit(&self, _rows_done: usize, _rows: usize) {}
+    /// Polled between batches (and during the read-out's fit): stop after saving when true
+    /// (Ctrl-C).
     fn should_stop(&self) -> bool {
         false
     }
@@ -617,6 +621,7 @@ fn fit_fir(
     fir: &FirInputs,
     windows: &[Window],
     config: &TrainConfig,
+    observer: &dyn TrainObserver,
 ) -> Result<()> {
     let dir = Path::new(&config.checkpoint);
     let fc = config
@@ -625,7 +630,17 @@ fn fit_fir(
         .as_ref()
         .ok_or_else(|| Error::Invalid("model.fir: the config has no read-out".into()))?;
     let validation = ds.windows(Split::Validation);
-    let (w, b, choices) = skip_init::fit_fir(ds, fir, windows, &validation, fc)?;
+    let progress = |done: usize, total: usize| {
+        observer.fit(done, total);
+        !observer.should_stop()
+    };
+    let (w, b, choices) = skip_init::fit_fir(ds, fir, windows, &validation, fc, &progress)
+        .map_err(|e| match observer.should_stop() {
+            true => Error::Invalid(format!(
+                "{e} (interrupted; nothing was saved, the next run fits again)"
+            )),
+            false => e,
+        })?;
     if !choices.is_empty() {
         // The ridge chosen on the validation runs, and every candidate's score: a record
         // of the fit, beside the checkpoint it made.
@@ -782,7 +797,7 @@ pub fn train(
     if (fresh || refit)
         && let Some(f) = &fir
     {
-        fit_fir(&mut model, &ds, f, &train_windows, config)?;
+        fit_fir(&mut model, &ds, f, &train_windows, config, observer)?;
     }
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();

@@ -48,20 +48,33 @@ pub fn fit_fir(
     windows: &[Window],
     validation: &[Window],
     config: &crate::model::fir::FirConfig,
+    progress: &dyn Fn(usize, usize) -> bool,
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
     let n_ch = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
     let layout = fir.layout();
     let n_in = n_ch + layout.extra();
+    // Rows summed so far, of `total` (set once every band's rows are listed).
+    let (done, total) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
+    let tick = |rows: usize| {
+        done.set(done.get() + rows);
+        progress(done.get(), total.get())
+    };
     let gram = |rows: &[Window]| {
-        Gram::of_rows(n_in, n_out, rows.len(), |r, x, y| {
-            let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
-            ds.last_inputs(rows[r], &mut last);
-            fir.window_features(ds, rows[r], &mut extra);
-            x[..n_ch].copy_from_slice(&last);
-            x[n_ch..].copy_from_slice(&extra);
-            ds.window_targets(rows[r], y);
-        })
+        Gram::of_rows(
+            n_in,
+            n_out,
+            rows.len(),
+            |r, x, y| {
+                let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
+                ds.last_inputs(rows[r], &mut last);
+                fir.window_features(ds, rows[r], &mut extra);
+                x[..n_ch].copy_from_slice(&last);
+                x[n_ch..].copy_from_slice(&extra);
+                ds.window_targets(rows[r], y);
+            },
+            &tick,
+        )
     };
     let candidates = &config.ridge_candidates;
     let fit = |rows: &[Window], held: &[Window], lo: usize| {
@@ -118,20 +131,32 @@ pub fn fit_fir(
             .copied()
             .collect()
     };
-    let mut fits = Vec::with_capacity(edges.len() + 1);
-    let mut choices = Vec::new();
+    // Every band's rows (training, validation), its first age and its end.
+    let mut bands_rows = Vec::with_capacity(edges.len() + 1);
     let mut lo = 0;
     for hi in edges.iter().copied().map(Some).chain([None]) {
         let (rows, held) = match hi {
             Some(hi) => (band_rows(&runs, lo, hi), band_rows(&held_runs, lo, hi)),
             None => (last_rows(windows, lo), last_rows(validation, lo)),
         };
-        let (wb, choice) = fit(&rows, &held, lo).map_err(|e| band_error(lo, hi, e))?;
-        fits.push(wb);
-        choices.extend(choice);
+        bands_rows.push((rows, held, lo, hi));
         if let Some(hi) = hi {
             lo = hi;
         }
+    }
+    let held_used = !candidates.is_empty();
+    total.set(
+        bands_rows
+            .iter()
+            .map(|(r, h, _, _)| r.len() + if held_used { h.len() } else { 0 })
+            .sum(),
+    );
+    let mut fits = Vec::with_capacity(bands_rows.len());
+    let mut choices = Vec::new();
+    for (rows, held, lo, hi) in &bands_rows {
+        let (wb, choice) = fit(rows, held, *lo).map_err(|e| band_error(*lo, *hi, e))?;
+        fits.push(wb);
+        choices.extend(choice);
     }
     let bands = fits.len();
     let mut w = vec![0.0f32; n_in * bands * n_out];
@@ -160,7 +185,7 @@ fn fit_rows(
     ridge: f64,
     fill: impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
-    let gram = Gram::of_rows(n_in, n_out, count, fill)?;
+    let gram = Gram::of_rows(n_in, n_out, count, fill, &|_| true)?;
     let coef = gram.solve(&vec![ridge; n_out])?;
     Ok(gram.split(&coef))
 }
@@ -177,12 +202,14 @@ struct Gram {
 }
 
 impl Gram {
-    /// Sum the normal equations over `count` rows; `fill` as in `fit_rows`.
+    /// Sum the normal equations over `count` rows; `fill` as in `fit_rows`. `progress(rows)`
+    /// is told each group of rows summed and stops the sums (an error) by returning false.
     fn of_rows(
         n_in: usize,
         n_out: usize,
         count: usize,
         fill: impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync,
+        progress: &dyn Fn(usize) -> bool,
     ) -> Result<Gram> {
         use rayon::prelude::*;
         let p = n_in + 1;
@@ -265,6 +292,12 @@ impl Gram {
                 for (s, v) in yty.iter_mut().zip(yy) {
                     *s += v;
                 }
+            }
+            let rows = group.iter().map(|&s| BLOCK_ROWS.min(count - s)).sum();
+            if !progress(rows) {
+                return Err(Error::Invalid(
+                    "stopped during the read-out's least-squares fit".into(),
+                ));
             }
         }
         Ok(Gram {
@@ -449,7 +482,7 @@ mod tests {
             }
             y.extend((0..2).map(|o| y_of(r, o)));
         };
-        let gram = Gram::of_rows(3, 2, 300, fill).unwrap();
+        let gram = Gram::of_rows(3, 2, 300, fill, &|_| true).unwrap();
         let coef = DMatrix::from_row_slice(4, 2, &[0.3, -0.2, 0.1, 0.5, -0.7, 0.0, 0.25, -0.1]);
         let mse = gram.mse(&coef);
         for (o, m) in mse.iter().enumerate() {
@@ -497,8 +530,8 @@ mod tests {
                 );
             }
         };
-        let train = Gram::of_rows(n_in, 2, 60, rows(0)).unwrap();
-        let held = Gram::of_rows(n_in, 2, 2000, rows(10_000)).unwrap();
+        let train = Gram::of_rows(n_in, 2, 60, rows(0), &|_| true).unwrap();
+        let held = Gram::of_rows(n_in, 2, 2000, rows(10_000), &|_| true).unwrap();
         let candidates = [1e-7, 1e-2, 1e3];
         let (_, choice) = fit_validated(&train, &held, &candidates, 0).unwrap();
         assert_eq!(
