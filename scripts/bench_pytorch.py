@@ -118,6 +118,12 @@ def main():
                 outs.append(y)
             return torch.cat(outs)
 
+        def whole_run():
+            out, _ = model.lstm(run[None])
+            return model.head(out[0])
+
+        timings.append({"key": "lstm_run9s_whole_2x64", **timed(whole_run, 1, 3 if args.quick else 11),
+                        "name": "9 s run at once (nn.LSTM over the sequence)"})
         r = 1 if args.quick else 3
         timings.append({"key": "lstm_run9s_window", **timed(window_mode, 1, r),
                         "name": "9 s run, window mode"})

@@ -176,6 +176,25 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
         .per(steps as f64)
         .keyed("lstm_stream_step"),
     );
+    // A whole 9 s run (9001 samples) at once, the plain 2 × 64 LSTM as PyTorch's nn.LSTM
+    // runs a sequence (its counterpart: one call over the run).
+    let xs: Vec<f32> = (0..9001 * 5)
+        .map(|k| ((k * 37 % 101) as f32 - 50.0) / 50.0)
+        .collect();
+    let mut ys = vec![0.0f32; 9001 * 8];
+    out.push(
+        bench::time(
+            "LSTM 2×64: a 9 s run (9001 samples) at once (StreamingLstm::run)",
+            1,
+            if quick { 1 } else { 11 },
+            None,
+            || {
+                stream.run(std::hint::black_box(&xs), &mut ys);
+                ys[0]
+            },
+        )
+        .keyed("lstm_run9s_whole_2x64"),
+    );
     // The shipped architecture: the memory front-end's 12 channels per input and the skip path.
     let memory: roadsense::model::memory::MemoryConfig = serde_json::from_str(
         r#"{"delays_s": [0.1], "laguerre": [{"time_constant_s": 0.3, "order": 6},
@@ -235,13 +254,14 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
             (
                 LstmMode::Streaming,
                 "streaming mode, the whole run at once",
-                "lstm_run9s_stream",
+                "lstm_run9s_whole",
                 Some(0.921 / 20.0),
             ),
         ] {
             let mut runner = LstmRunner::load(dir, Backend::Flex, mode)?;
             if mode == LstmMode::Streaming {
-                // The deployment path, a step per sample, over the same 9 s.
+                // The deployment path, a step per sample, over the same 9 s (PyTorch's
+                // counterpart steps its plain 2 × 64 LSTM sample by sample).
                 runner.per_sample = true;
                 out.push(
                     bench::time(
@@ -251,7 +271,7 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
                         None,
                         || runner.estimate(run, "bench run").expect("valid run"),
                     )
-                    .keyed("lstm_run9s_steps"),
+                    .keyed("lstm_run9s_stream"),
                 );
                 runner.per_sample = false;
             }
