@@ -578,6 +578,17 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
         fir_1,
         "the loaded read-out was not kept"
     );
+    // The fine-tuned checkpoint says what it started from.
+    let meta = roadsense::train::checkpoint::Checkpoint::read(&dir.join("ft-keep"))
+        .unwrap()
+        .meta;
+    let origin = meta.initialised_from.expect("initialised_from recorded");
+    assert_eq!(
+        Path::new(&origin.train.checkpoint),
+        dir.join("one"),
+        "the wrong origin"
+    );
+    assert!(origin.initialised_from.is_none());
     assert_ne!(
         fine_tune("ft-refit", true),
         fir_1,

@@ -32,6 +32,10 @@ pub struct CheckpointMeta {
     pub decimation: usize,
     pub normalization: Normalization,
     pub dataset_fingerprint: String,
+    /// With `--init-from`: the `checkpoint.json` of the checkpoint the weights started from
+    /// (and so on back), so a fine-tuned or continued checkpoint says how it was made.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initialised_from: Option<Box<CheckpointMeta>>,
 }
 
 /// Progress of a training run (`state.json`).
@@ -100,6 +104,7 @@ pub fn write(
     optim: &ModuleOptimizer,
     state: &TrainState,
     improved: bool,
+    initialised_from: Option<&CheckpointMeta>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let meta = CheckpointMeta {
@@ -114,6 +119,7 @@ pub fn write(
         decimation: ds.manifest.config.decimation,
         normalization: normalization.clone(),
         dataset_fingerprint: fingerprint.into(),
+        initialised_from: initialised_from.map(|m| Box::new(m.clone())),
     };
     write_atomic(&dir.join("checkpoint.json"), &to_json_bytes(&meta))?;
     let epoch = state.next_epoch;

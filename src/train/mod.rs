@@ -738,6 +738,8 @@ pub fn train(
     let mut optim = config.optimizer();
     let mut state = TrainState::new();
     let mut normalization = ds.manifest.normalization.clone();
+    // The checkpoint.json of the checkpoint the weights started from (`--init-from`).
+    let mut origin: Option<checkpoint::CheckpointMeta> = None;
     if !resume && checkpoint::exists(&dir) {
         return Err(Error::Invalid(format!(
             "{}: a checkpoint is already there; continue it with --resume, or train into another folder (nothing was changed)",
@@ -747,6 +749,7 @@ pub fn train(
     if resume && checkpoint::exists(&dir) {
         let ck = Checkpoint::read(&dir)?;
         ck.check_compatible(config, &ds)?;
+        origin = ck.meta.initialised_from.as_deref().cloned();
         model = ck.load_model_last(model)?;
         optim = ck.load_optimizer(optim)?;
         state = ck.state.clone();
@@ -762,6 +765,7 @@ pub fn train(
         model = ck.load_model_best(model)?;
         // Fine-tuning keeps the pretrained normalisation so the weights see the inputs they know.
         normalization = ck.normalization.clone();
+        origin = Some(ck.meta.clone());
     }
     let ds = Dataset {
         manifest: crate::dataset::store::Manifest {
@@ -933,6 +937,7 @@ pub fn train(
             &optim,
             &state,
             improved,
+            origin.as_ref(),
         )?;
         observer.epoch(&log);
         if let Some(p) = config.early_stopping_patience_epochs
