@@ -17,6 +17,19 @@ use burn::tensor::{Distribution, TensorData};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+/// `layer` applied with its weights detached: a fixed map (the FIR read-out). Detaching the
+/// output instead leaves the forward graph hanging on the tracked weights, never consumed by a
+/// backward pass: burn's autodiff kept every batch's nodes, its node sets grew, and training
+/// slowed from epoch to epoch (49 → 192 s per epoch over 13 epochs, 9.4 GB, rehashing
+/// `HashSet<NodeId>` most of the time).
+fn fixed_linear(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
+    burn::tensor::module::linear(
+        x,
+        layer.weight.val().detach(),
+        layer.bias.as_ref().map(|b| b.val().detach()),
+    )
+}
+
 fn default_layers() -> usize {
     2
 }
@@ -308,16 +321,16 @@ impl LstmEstimator {
                     .reshape([batch, inputs]);
                 let bands = layout.bands();
                 if bands == 1 {
-                    return f.forward(Tensor::cat(vec![last, extra], 1)).detach();
+                    return fixed_linear(f, Tensor::cat(vec![last, extra], 1));
                 }
                 let e = layout.extra();
                 let one_hot = extra.clone().slice([0..batch, e..e + bands]);
-                let all = f.forward(Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
+                let all =
+                    fixed_linear(f, Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
                 let outputs = all.dims()[1] / bands;
                 (all.reshape([batch, bands, outputs]) * one_hot.reshape([batch, bands, 1]))
                     .sum_dim(1)
                     .reshape([batch, outputs])
-                    .detach()
             });
         let skip = self.skip.as_ref().map(|s| {
             s.forward(
