@@ -474,7 +474,7 @@ mod tests {
     /// definition), for a fit that is not the least-squares one of these rows.
     #[test]
     fn validation_error_from_the_sums_is_the_direct_one() {
-        let x_of = |r: usize, j: usize| (((r * 5 + j * 11) % 13) as f32 / 6.0 - 1.0);
+        let x_of = |r: usize, j: usize| ((r * 5 + j * 11) % 13) as f32 / 6.0 - 1.0;
         let y_of = |r: usize, o: usize| ((r * 3 + o * 7) % 5) as f32 / 4.0 - 0.5;
         let fill = |r: usize, x: &mut [f32], y: &mut Vec<f32>| {
             for (j, v) in x.iter_mut().enumerate() {
