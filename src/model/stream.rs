@@ -30,29 +30,33 @@ struct Fir {
 
 /// `c (+)= a · b` for row-major `a` (`m × k`), `b` (`k × n`), `c` (`m × n`).
 fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], accumulate: bool) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    // SAFETY: the slices hold the shapes and strides passed (asserted above).
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            n as isize,
-            1,
-            if accumulate { 1.0 } else { 0.0 },
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
+    let beta = if accumulate { 1.0 } else { 0.0 };
+    super::fused::kernel::gemm(m, k, n, a, (k, 1), b, (n, 1), beta, c);
 }
 
 impl Fir {
+    /// One streaming step of the read-out: adds this step's LSTM channels `x`, then the
+    /// history, times the weights of the start-up band of this sample's age, to `y`.
+    fn step(&mut self, x: &[f32], y: &mut [f32]) {
+        let (w, b) = &self.bands[self.history.band()];
+        let outputs = b.len();
+        let (w_x, w_extra) = w.split_at(x.len() * outputs);
+        if let Ok(out8) = <&mut [f32; 8]>::try_from(self.out.as_mut_slice()) {
+            let mut now = [0.0f32; 8];
+            math::matvec(&[(x, w_x)], &mut now);
+            self.history.step_dot8(x, w_extra, &mut self.extra, out8);
+            for (j, yi) in y.iter_mut().enumerate() {
+                *yi += now[j] + out8[j] + b[j];
+            }
+        } else {
+            self.history.step(x, &mut self.extra);
+            math::matvec(&[(x, w_x), (&self.extra, w_extra)], &mut self.out);
+            for ((yi, ri), bi) in y.iter_mut().zip(&self.out).zip(b) {
+                *yi += ri + bi;
+            }
+        }
+    }
+
     /// The read-out over a whole run from the zero history (see [`StreamingLstm::run`]):
     /// `xs` is `samples × n_ch` (the LSTM's channels, the raw inputs first); returns
     /// `samples × outputs`. Every feature is a signal at a lag — the LSTM channels at lag 0,
@@ -65,20 +69,10 @@ impl Fir {
         let mut y = vec![0.0f32; samples * outputs];
         if outputs != 8 {
             // Any other output count: the streaming steps (not a shipped shape).
-            let mut history = FirStream::new(layout);
-            let mut extra = vec![0.0f32; layout.extra()];
-            let mut out = vec![0.0f32; outputs];
-            for (k, row) in y.chunks_exact_mut(outputs).enumerate() {
-                let x = &xs[k * n_ch..(k + 1) * n_ch];
-                let (w, b) = &self.bands[history.band()];
-                history.step(x, &mut extra);
-                math::matvec(
-                    &[(x, &w[..n_ch * outputs]), (&extra, &w[n_ch * outputs..])],
-                    &mut out,
-                );
-                for ((v, r), bi) in row.iter_mut().zip(&out).zip(b) {
-                    *v = r + bi;
-                }
+            let mut fir = self.clone();
+            fir.history.reset();
+            for (x, row) in xs.chunks_exact(n_ch).zip(y.chunks_exact_mut(outputs)) {
+                fir.step(x, row);
             }
             return y;
         }
@@ -366,25 +360,7 @@ impl StreamingLstm {
             *yi += bi;
         }
         if let Some(f) = self.fir.as_mut() {
-            // The read-out: this step's LSTM channels, then the history, times its weights.
-            // The start-up band of this sample's age.
-            let (w, b) = &f.bands[f.history.band()];
-            let outputs = b.len();
-            let (w_x, w_extra) = w.split_at(x.len() * outputs);
-            if let Ok(out8) = <&mut [f32; 8]>::try_from(f.out.as_mut_slice()) {
-                let mut now = [0.0f32; 8];
-                math::matvec(&[(x, w_x)], &mut now);
-                f.history.step_dot8(x, w_extra, &mut f.extra, out8);
-                for (j, yi) in y.iter_mut().enumerate() {
-                    *yi += now[j] + out8[j] + b[j];
-                }
-            } else {
-                f.history.step(x, &mut f.extra);
-                math::matvec(&[(x, w_x), (&f.extra, w_extra)], &mut f.out);
-                for ((yi, ri), bi) in y.iter_mut().zip(&f.out).zip(b) {
-                    *yi += ri + bi;
-                }
-            }
+            f.step(x, y);
         }
     }
 }

@@ -87,7 +87,7 @@ pub struct Gradients {
 /// `c[m×n] = a[m×k] · b[k×n] + beta · c`, with row and column strides for `a` and `b`
 /// (so transposed operands cost nothing) and `c` row-major with row stride `n`.
 #[allow(clippy::too_many_arguments)]
-fn gemm(
+pub(crate) fn gemm(
     m: usize,
     k: usize,
     n: usize,
