@@ -1,7 +1,8 @@
 """An independent NumPy implementation of roadsense's exported LSTM (PyTorch nn.LSTM layout,
 gate order i, f, g, o; PyTorch's equations), used by tests/lstm.rs to check `roadsense export`.
 
-usage: python3 scripts/check_export.py MODEL.safetensors CASE.json
+usage: python3 scripts/check_export.py MODEL.safetensors CASE.json [--write OUT.json]
+(--write also stores this implementation's outputs in OUT.json: the golden files of tests/data/export)
 CASE.json: {"inputs": [[[...]]] (batch, time, features; normalised), "outputs": [[...]] (roadsense's)}
 With a memory front-end in the export (metadata field "memory"), "inputs" are the normalised
 raw inputs of whole sequences from zero history and this script computes the front-end's
@@ -117,6 +118,9 @@ def front_end(meta, x):
 
 def main():
     tensors, meta = read_safetensors(sys.argv[1])
+    if meta.get("format_version") != 1:
+        print(f"export format_version {meta.get('format_version')!r}: this script reads version 1")
+        sys.exit(1)
     case = json.load(open(sys.argv[2]))
     x = np.array(case["inputs"], dtype=np.float64)
     raw = x
@@ -126,11 +130,17 @@ def main():
     if "fir" in meta:
         # With start-up gains (field fir.startup) the read-outs sit side by side, 8 rows per
         # age band; the last sample's age (steps − 1, from the start) picks the band.
-        edges = meta["fir"].get("startup", {}).get("edges_samples", [])
+        edges = meta["fir"]["startup_edges_samples"]
         band = sum(1 for e in edges if e <= raw.shape[1] - 1)
         w = tensors["fir.weight"][8 * band : 8 * (band + 1)]
         b = tensors["fir.bias"][8 * band : 8 * (band + 1)]
         ours = ours + fir_features(meta, raw, x) @ w.T + b
+    if "--write" in sys.argv[3:]:
+        # The golden file for machines without NumPy (tests/data/export, see
+        # scripts/make_export_golden.sh): this implementation's own outputs.
+        path = sys.argv[sys.argv.index("--write") + 1]
+        with open(path, "w") as f:
+            json.dump({"made_by": "scripts/check_export.py (NumPy, float64)", "outputs": ours.tolist()}, f)
     theirs = np.array(case["outputs"], dtype=np.float64)
     err = np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))
     print(f"max error {err.max():.3e} over {err.size} outputs")

@@ -38,7 +38,7 @@ pub enum Command {
         after_help = "Example:\n  roadsense train --config configs/train/paper.json [--resume]"
     )]
     Train(TrainArgs),
-    /// Run an estimator over a run CSV; writes t_s and the est_* columns (dkf-ui; lstm not built yet).
+    /// Run an estimator (dkf-ui or lstm) over a run CSV; writes t_s and the est_* columns.
     #[command(
         after_help = "Example:\n  roadsense infer --estimator dkf-ui --input runs/c60.csv --out est.csv"
     )]
@@ -154,8 +154,8 @@ pub struct TireArgs {
     /// Tyre property file (.tir, MF 5.2 / PAC2002, SI units).
     #[arg(long)]
     pub tir: PathBuf,
-    /// Vertical load, N.
-    #[arg(long = "fz-n")]
+    /// Vertical load, N (≥ 0; a negative value is read as a number and refused by name).
+    #[arg(long = "fz-n", allow_negative_numbers = true)]
     pub fz_n: f64,
     /// Longitudinal slip κ (positive driving).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
@@ -215,6 +215,10 @@ pub struct TrainArgs {
     /// Start from this checkpoint's trained weights (fine-tuning).
     #[arg(long = "init-from")]
     pub init_from: Option<PathBuf>,
+    /// Checkpoint folder to write (overrides the config's `checkpoint`; relative to the
+    /// current folder), e.g. to retrain a shipped model into `runs/` without touching it.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// burn CPU backend (overrides the config).
     #[arg(long, value_parser = ["flex", "ndarray"])]
     pub backend: Option<String>,
@@ -241,6 +245,10 @@ pub struct DatasetArgs {
     /// Output folder (manifest.json and runs/).
     #[arg(long)]
     pub out: PathBuf,
+    /// Write over a dataset in --out that another config (or an import) made; without it
+    /// that is refused and nothing is changed. The same config resumes without it.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Debug, Args)]

@@ -205,6 +205,53 @@ pub fn normalize(path: &Path) -> PathBuf {
     }
 }
 
+/// `path` made absolute against the current folder and normalised (no file-system access
+/// beyond the current folder: the path need not exist).
+pub fn absolute(path: &Path) -> Result<PathBuf> {
+    if path.is_absolute() {
+        return Ok(normalize(path));
+    }
+    let here = std::env::current_dir().map_err(|e| Error::io(Path::new("."), e))?;
+    Ok(normalize(&here.join(path)))
+}
+
+/// The path that leads from folder `base` to `path`, both absolute and normalised
+/// (`../` where they part), as a config beside `base` would name it.
+pub fn relative_to(path: &Path, base: &Path) -> PathBuf {
+    let (p, b): (Vec<_>, Vec<_>) = (path.components().collect(), base.components().collect());
+    let common = p.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    let mut out = PathBuf::new();
+    for _ in common..b.len() {
+        out.push("..");
+    }
+    for c in &p[common..] {
+        out.push(c);
+    }
+    if out.as_os_str().is_empty() {
+        PathBuf::from(".")
+    } else {
+        out
+    }
+}
+
+/// Refuse an output path that is an input (the same file, however it is spelled), or the
+/// input's sidecar: writing it would destroy the data being read.
+pub fn refuse_overwriting_input(out: &Path, input: &Path, flag: &str) -> Result<()> {
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    };
+    let sidecar = input.with_extension("json");
+    if same(out, input) || same(out, &sidecar) {
+        return Err(Error::Invalid(format!(
+            "{flag} {}: that is the input {} (or its sidecar); write the estimates elsewhere (nothing was written)",
+            out.display(),
+            input.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Read a JSON file into `T`; serde's message (with line and column) names the file.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
@@ -213,6 +260,8 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 
 /// Parse JSON text that came from `path` (used in messages).
 pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str, path: &Path) -> Result<T> {
+    // A UTF-8 byte-order mark (some Windows editors write one) is not part of the JSON.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     serde_json::from_str(text)
         .map_err(|e| Error::line(path, e.line(), format!("column {}: {}", e.column(), e)))
 }
@@ -239,6 +288,35 @@ mod tests {
         let back = Table::read_csv(&path).unwrap();
         assert_eq!(back, t);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Joining the relative path to its base and normalising gives the path back.
+    #[test]
+    fn relative_to_leads_from_the_base_to_the_path() {
+        for (path, base, want) in [
+            ("/r/datasets/tiny", "/r/search/x", "../../datasets/tiny"),
+            ("/r/search/x/ck", "/r/search/x", "ck"),
+            ("/r", "/r", "."),
+            ("/a/b", "/c", "../a/b"),
+        ] {
+            let got = relative_to(Path::new(path), Path::new(base));
+            assert_eq!(got, PathBuf::from(want), "{path} from {base}");
+            assert_eq!(normalize(&Path::new(base).join(&got)), PathBuf::from(path));
+        }
+    }
+
+    /// A float that serde_json's default parser reads one bit off (issue 18) round-trips.
+    #[test]
+    fn json_floats_round_trip_bit_for_bit() {
+        for v in [
+            0.10708883023199041f64,
+            1.0 / 3.0,
+            2.2250738585072014e-308,
+            0.1,
+        ] {
+            let back: f64 = serde_json::from_str(&serde_json::to_string(&v).unwrap()).unwrap();
+            assert_eq!(back.to_bits(), v.to_bits(), "{v}");
+        }
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The `roadsense` binary: parse arguments, run the command, map errors to exit codes
-//! (0 success, 1 user error, 2 usage error or a command not built yet).
+//! (0 success, 1 user error, 2 usage error, 130 stopped by Ctrl-C).
 
 mod cli;
 mod commands;

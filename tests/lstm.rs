@@ -220,138 +220,245 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// `export` checked by an independent NumPy implementation (scripts/check_export.py), without
-/// with the linear skip path, and with the memory front-end.
+/// The five export cases: (linear skip, memory front-end, FIR read-out, start-up gains).
+const EXPORT_CASES: [(bool, bool, bool, bool); 5] = [
+    (false, false, false, false),
+    (true, false, false, false),
+    (true, true, false, false),
+    (false, true, true, false),
+    (false, false, true, true),
+];
+
+/// The tiny train config of export case `case_no`.
+fn export_case_config(case_no: usize, ds: &Path, ck: &Path) -> TrainConfig {
+    let (linear_skip, memory, fir, startup) = EXPORT_CASES[case_no];
+    let mut config = tiny_train(ds, ck, 1);
+    config.model.linear_skip = linear_skip;
+    if memory {
+        config.model.memory = serde_json::from_str(
+            r#"{"delays_s": [0.003], "laguerre": [{"time_constant_s": 0.004, "order": 2},
+                {"time_constant_s": 0.01, "order": 3}]}"#,
+        )
+        .unwrap();
+    }
+    if fir {
+        // History reaching past the start of the 16-sample sequences (zeros there).
+        let mut f: roadsense::model::fir::FirConfig = serde_json::from_str(
+            r#"{"taps": [{"every_samples": 1, "until_samples": 1}, {"every_samples": 19, "until_samples": 20}],
+                "blocks": {"length_samples": 5, "count": 4}}"#,
+        )
+        .unwrap();
+        // With start-up gains the 16-sample sequences end in the middle band (ages 12 to
+        // 39), so the check must pick it out of three.
+        if startup {
+            f.startup = Some(
+                serde_json::from_str(r#"{"edges_samples": [12, 40], "fit_every_samples": 1}"#)
+                    .unwrap(),
+            );
+        }
+        config.model.fir = Some(f);
+    }
+    config
+}
+
+/// Three fixed normalised sequences of 16 samples of the 5 inputs (batch, time, inputs).
+fn export_inputs() -> Vec<Vec<Vec<f32>>> {
+    let (b, t, f) = (3, 16, 5);
+    let x: Vec<f32> = (0..b * t * f)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
+        .collect();
+    (0..b)
+        .map(|i| {
+            (0..t)
+                .map(|s| x[(i * t + s) * f..(i * t + s + 1) * f].to_vec())
+                .collect()
+        })
+        .collect()
+}
+
+/// roadsense's normalised outputs at the last step of each sequence, each from zero history.
+fn roadsense_outputs(ck: &Path, inputs: &[Vec<Vec<f32>>]) -> Vec<Vec<f32>> {
+    use burn::module::Module;
+    let device = burn::prelude::Device::flex();
+    let c = roadsense::train::checkpoint::Checkpoint::read(ck).unwrap();
+    let model = c.load_model_best(c.model.init(&device)).unwrap().valid();
+    let (b, t, f) = (inputs.len(), inputs[0].len(), inputs[0][0].len());
+    let m = &c.meta;
+    // Through the front-end (when the model has one).
+    let lstm_in: Vec<f32> = inputs
+        .iter()
+        .flat_map(|seq| {
+            let flat: Vec<f32> = seq.iter().flatten().copied().collect();
+            roadsense::model::memory::FrontEnd::new(
+                &m.model.memory,
+                f,
+                m.sample_rate_hz,
+                &m.normalization.memory_mean,
+                &m.normalization.memory_std,
+            )
+            .run(&flat)
+        })
+        .collect();
+    // The FIR read-out's history features at each sequence's last sample.
+    let extra = model.fir_layout.as_ref().map(|layout| {
+        let mut all = Vec::new();
+        for seq in inputs {
+            let mut history = roadsense::model::fir::FirStream::new(layout);
+            let mut row = vec![0.0f32; layout.width()];
+            for s in seq {
+                history.step(s, &mut row[..layout.extra()]);
+            }
+            layout.write_band(t - 1, &mut row[layout.extra()..]);
+            all.extend_from_slice(&row);
+        }
+        burn::Tensor::from_data(
+            burn::tensor::TensorData::new(all, [b, layout.width()]),
+            &device,
+        )
+    });
+    let y = model.forward_with(
+        burn::Tensor::from_data(
+            burn::tensor::TensorData::new(lstm_in, [b, t, m.model.lstm_inputs()]),
+            &device,
+        ),
+        extra,
+    );
+    let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
+    y.chunks(8).map(|c| c.to_vec()).collect()
+}
+
+/// Whether `python3` with NumPy is on this machine (the live check needs it).
+fn numpy_available() -> bool {
+    std::process::Command::new("python3")
+        .args(["-c", "import numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+/// Run scripts/check_export.py (the independent NumPy implementation) on a model and a case;
+/// with `write`, it also writes its own outputs there.
+fn check_with_numpy(model: &Path, case: &Path, write: Option<&Path>) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py");
+    let mut cmd = std::process::Command::new("python3");
+    cmd.arg(&script).arg(model).arg(case);
+    if let Some(w) = write {
+        cmd.arg("--write").arg(w);
+    }
+    let o = cmd.output().expect("python3 runs");
+    assert!(
+        o.status.success(),
+        "NumPy disagrees: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn golden_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/export")
+}
+
+/// `export` checked live by an independent NumPy implementation (scripts/check_export.py):
+/// plain, with the linear skip path, with the memory front-end, with the FIR read-out and
+/// with start-up gains. Where NumPy is missing this test says so and passes; the committed
+/// golden files (next test) check the export there. `scripts/make_export_golden.sh` runs
+/// this test with ROADSENSE_WRITE_EXPORT_GOLDEN=1 to write those files anew.
 #[test]
 fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
+    let write_golden = std::env::var_os("ROADSENSE_WRITE_EXPORT_GOLDEN").is_some();
+    if !numpy_available() {
+        assert!(!write_golden, "writing the golden files needs NumPy");
+        eprintln!(
+            "NumPy not found: the live export check is skipped; the committed golden files check the export"
+        );
+        return;
+    }
     let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("export");
     let ds = tiny_dataset(&dir);
-    // Plain; with the linear skip; with the skip and the memory front-end, whose channels
-    // the NumPy side computes itself from the raw (normalised) inputs.
-    // Last: the memory front-end and the FIR read-out (fitted by least squares at the start),
-    // whose history reaches past the start of the 16-sample sequences (zeros there).
-    for (case_no, (linear_skip, memory, fir)) in [
-        (false, false, false),
-        (true, false, false),
-        (true, true, false),
-        (false, true, true),
-        (false, false, true),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    let inputs = export_inputs();
+    for case_no in 0..EXPORT_CASES.len() {
         let ck = dir.join(format!("ck-{case_no}"));
-        let mut config = tiny_train(&ds, &ck, 1);
-        config.model.linear_skip = linear_skip;
-        if memory {
-            config.model.memory = serde_json::from_str(
-                r#"{"delays_s": [0.003], "laguerre": [{"time_constant_s": 0.004, "order": 2},
-                    {"time_constant_s": 0.01, "order": 3}]}"#,
-            )
-            .unwrap();
-        }
-        if fir {
-            let mut f: roadsense::model::fir::FirConfig = serde_json::from_str(
-                r#"{"taps": [{"every_samples": 1, "until_samples": 1}, {"every_samples": 19, "until_samples": 20}],
-                    "blocks": {"length_samples": 5, "count": 4}}"#,
-            )
-            .unwrap();
-            // The last case with start-up gains: the 16-sample sequences end in the middle
-            // band (ages 12 to 39), so the check must pick it out of three.
-            if case_no == 4 {
-                f.startup = Some(
-                    serde_json::from_str(r#"{"edges_samples": [12, 40], "fit_every_samples": 1}"#)
-                        .unwrap(),
-                );
-            }
-            config.model.fir = Some(f);
-        }
+        let config = export_case_config(case_no, &ds, &ck);
         train::train(&config, Path::new("t.json"), false, None, &Quiet).unwrap();
         let (bytes, meta) = roadsense::train::export::export(&ck).unwrap();
-        let model_path = dir.join(format!("model-{case_no}.safetensors"));
-        std::fs::write(&model_path, bytes).unwrap();
         assert_eq!(meta.input_names.len(), 5);
-        // Random normalised windows through roadsense's model.
-        let device = burn::prelude::Device::flex();
-        let c = roadsense::train::checkpoint::Checkpoint::read(&ck).unwrap();
-        let model = c.load_model_best(c.model.init(&device)).unwrap();
-        use burn::module::Module;
-        let model = model.valid();
-        let (b, t, f) = (3, 16, 5);
-        let x: Vec<f32> = (0..b * t * f)
-            .map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0)
-            .collect();
-        // Through the front-end (when the model has one), each sequence from zero history.
-        let m = &c.meta;
-        let lstm_in: Vec<f32> = x
-            .chunks(t * f)
-            .flat_map(|seq| {
-                roadsense::model::memory::FrontEnd::new(
-                    &m.model.memory,
-                    f,
-                    m.sample_rate_hz,
-                    &m.normalization.memory_mean,
-                    &m.normalization.memory_std,
-                )
-                .run(seq)
-            })
-            .collect();
-        // The FIR read-out's history features at each sequence's last sample.
-        let extra = model.fir_layout.as_ref().map(|layout| {
-            let mut all = Vec::new();
-            for seq in x.chunks(t * f) {
-                let mut history = roadsense::model::fir::FirStream::new(layout);
-                let mut row = vec![0.0f32; layout.width()];
-                for s in seq.chunks(f) {
-                    history.step(s, &mut row[..layout.extra()]);
-                }
-                layout.write_band(t - 1, &mut row[layout.extra()..]);
-                all.extend_from_slice(&row);
-            }
-            burn::Tensor::from_data(
-                burn::tensor::TensorData::new(all, [b, layout.width()]),
-                &device,
-            )
-        });
-        assert_eq!(extra.is_some(), fir);
-        let y = model.forward_with(
-            burn::Tensor::from_data(
-                burn::tensor::TensorData::new(lstm_in, [b, t, m.model.lstm_inputs()]),
-                &device,
-            ),
-            extra,
+        assert_eq!(
+            meta.format_version,
+            roadsense::train::export::FORMAT_VERSION
         );
-        let y: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
-        let nested: Vec<Vec<Vec<f32>>> = (0..b)
-            .map(|i| {
-                (0..t)
-                    .map(|s| x[(i * t + s) * f..(i * t + s + 1) * f].to_vec())
-                    .collect()
-            })
-            .collect();
-        let outs: Vec<Vec<f32>> = y.chunks(8).map(|c| c.to_vec()).collect();
+        let model_path = dir.join(format!("model-{case_no}.safetensors"));
+        std::fs::write(&model_path, &bytes).unwrap();
+        let outputs = roadsense_outputs(&ck, &inputs);
         let case = dir.join(format!("case-{case_no}.json"));
         std::fs::write(
             &case,
-            serde_json::json!({"inputs": nested, "outputs": outs}).to_string(),
+            serde_json::json!({"inputs": inputs, "outputs": outputs}).to_string(),
         )
         .unwrap();
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_export.py");
-        let o = std::process::Command::new("python3")
-            .arg(&script)
-            .arg(&model_path)
-            .arg(&case)
-            .output()
-            .expect("python3 runs (CI installs numpy)");
-        assert!(
-            o.status.success(),
-            "NumPy disagrees: {}{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        );
+        if write_golden {
+            let g = golden_dir().join(format!("case-{case_no}"));
+            let _ = std::fs::remove_dir_all(&g);
+            std::fs::create_dir_all(g.join("checkpoint")).unwrap();
+            for f in ["checkpoint.json", "state.json", "best.bpk"] {
+                std::fs::copy(ck.join(f), g.join("checkpoint").join(f)).unwrap();
+            }
+            std::fs::write(g.join("model.safetensors"), &bytes).unwrap();
+            std::fs::copy(&case, g.join("case.json")).unwrap();
+            check_with_numpy(&model_path, &case, Some(&g.join("numpy.json")));
+        } else {
+            check_with_numpy(&model_path, &case, None);
+        }
     }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The tensors of a safetensors file by name: (shape, little-endian bytes).
+fn tensors_of(bytes: &[u8]) -> std::collections::BTreeMap<String, (Vec<usize>, Vec<u8>)> {
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(n, v)| (n, (v.shape().to_vec(), v.data().to_vec())))
+        .collect()
+}
+
+/// The export checked against golden outputs of the independent NumPy implementation
+/// (tests/data/export/case-K/numpy.json, written by scripts/check_export.py from the
+/// committed model.safetensors), with or without NumPy on this machine: the committed
+/// checkpoint exports to the same tensors bit for bit and the same metadata (but for the
+/// revision that wrote it), and roadsense's outputs on the committed inputs agree with
+/// NumPy's to 1e-5 (absolute, or relative above 1), the script's own tolerance.
+#[test]
+fn export_agrees_with_the_committed_numpy_golden_files() {
+    let inputs = export_inputs();
+    for case_no in 0..EXPORT_CASES.len() {
+        let g = golden_dir().join(format!("case-{case_no}"));
+        let ck = g.join("checkpoint");
+        let (bytes, _) = roadsense::train::export::export(&ck).unwrap();
+        let committed = std::fs::read(g.join("model.safetensors")).unwrap();
+        assert_eq!(
+            tensors_of(&bytes),
+            tensors_of(&committed),
+            "case {case_no}: exported tensors differ from the golden model"
+        );
+        let meta = |b: &[u8]| -> serde_json::Value {
+            let (_, m) = safetensors::SafeTensors::read_metadata(b).unwrap();
+            let text = &m.metadata().as_ref().unwrap()["roadsense"];
+            let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+            v["source_revision"] = serde_json::Value::Null;
+            v["roadsense_version"] = serde_json::Value::Null;
+            v
+        };
+        assert_eq!(meta(&bytes), meta(&committed), "case {case_no}: metadata");
+        let numpy: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(g.join("numpy.json")).unwrap()).unwrap();
+        let numpy: Vec<Vec<f64>> = serde_json::from_value(numpy["outputs"].clone()).unwrap();
+        let ours = roadsense_outputs(&ck, &inputs);
+        assert_eq!(ours.len(), numpy.len());
+        for (a, b) in ours.iter().flatten().zip(numpy.iter().flatten()) {
+            let err = (*a as f64 - b).abs() / b.abs().max(1.0);
+            assert!(err < 1e-5, "case {case_no}: roadsense {a} vs NumPy {b}");
+        }
+    }
 }
 
 /// Sequence training (truncated BPTT over whole runs): deterministic, learns (validation

@@ -110,6 +110,75 @@ fn pool_runs_all_trials_rerun_skips_and_summary_ranks() {
     );
     let summary = roadsense(&["search", "--summarize", o]);
     assert!(summary.status.success());
+    // The leaderboard ranks by validation loss and carries each trial's own figures.
+    let mut rows = csv::Reader::from_path(out.join("leaderboard.csv")).unwrap();
+    let header = rows.headers().unwrap().clone();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let mut last = f64::NEG_INFINITY;
+    for (rank, row) in rows.records().enumerate() {
+        let row = row.unwrap();
+        assert_eq!(row[col("rank")].parse::<usize>().unwrap(), rank + 1);
+        let k: usize = row[col("trial")].parse().unwrap();
+        let r = roadsense::train::search::read_result(&out, k).unwrap();
+        let loss: f64 = row[col("validation_loss")].parse().unwrap();
+        assert!(
+            (loss - r.validation_loss.unwrap()).abs() < 1e-6,
+            "trial {k}"
+        );
+        assert!(loss >= last, "ranked by validation loss");
+        last = loss;
+        assert_eq!(row[col("hidden")], r.params["hidden"].to_string());
+    }
+    // best-train.json is a train config read relative to its own folder.
+    let best = roadsense::train::TrainConfig::load(&out.join("best-train.json")).unwrap();
+    assert_eq!(
+        Path::new(&best.dataset),
+        roadsense::io::normalize(&dir.join("ds"))
+    );
+    // A folder that is not there is refused by name, and nothing is claimed.
+    let missing = dir.join("no-such-search");
+    let m = roadsense(&["search", "--summarize", o, missing.to_str().unwrap()]);
+    assert_eq!(m.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&m.stderr).contains("no-such-search"));
+}
+
+/// Every trial failing (the dataset is missing) is an error, not a leaderboard; once the
+/// cause is fixed a re-run retries the failed trials and finishes them.
+#[test]
+fn failed_trials_fail_the_search_and_are_retried() {
+    let dir = scratch("failed");
+    let search = setup(&dir);
+    let base = std::fs::read_to_string(dir.join("base.json")).unwrap();
+    std::fs::write(
+        dir.join("base.json"),
+        base.replace(r#""dataset": "ds""#, r#""dataset": "ds-later""#),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let (s, o) = (search.to_str().unwrap(), out.to_str().unwrap());
+    let first = roadsense(&["search", "--config", s, "--out", o, "--jobs", "2"]);
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert_eq!(first.status.code(), Some(1), "{err}");
+    assert!(err.contains("no trial") && err.contains("failed"), "{err}");
+    for k in 0..4 {
+        let r = roadsense::train::search::read_result(&out, k).unwrap();
+        assert_eq!(r.status, roadsense::train::search::TrialStatus::Failed);
+    }
+    std::fs::rename(dir.join("ds"), dir.join("ds-later")).unwrap();
+    let again = roadsense(&["search", "--config", s, "--out", o, "--jobs", "2"]);
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    for k in 0..4 {
+        let r = roadsense::train::search::read_result(&out, k).unwrap();
+        assert_ne!(
+            r.status,
+            roadsense::train::search::TrialStatus::Failed,
+            "{r:?}"
+        );
+    }
 }
 
 #[test]

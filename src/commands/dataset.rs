@@ -13,9 +13,18 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
             "test" => Split::Test,
             _ => Split::Train,
         };
+        if !args.force && args.out.join("manifest.json").exists() {
+            anyhow::bail!(
+                "--out {}: a dataset is already there; choose another folder, or --force to replace it (nothing was changed)",
+                args.out.display()
+            );
+        }
         import::import(csv, mapping, &args.out, split)?
     } else {
         let config = DataConfig::load(args.config.as_ref().expect("clap requires --config"))?;
+        if !args.force {
+            generate::check_target(&config, &args.out)?;
+        }
         let bar = ProgressBar::new(config.total_runs() as u64);
         bar.set_style(
             ProgressStyle::with_template(

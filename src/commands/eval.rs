@@ -8,11 +8,11 @@ use roadsense::io::{to_json_bytes, write_atomic};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-fn bar(total: usize, what: &str) -> ProgressBar {
+fn bar(total: usize, what: &str, unit: &str) -> ProgressBar {
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
         ProgressStyle::with_template(&format!(
-            "{{spinner}} {what} runs {{pos}}/{{len}} [{{bar:30}}] {{elapsed}} (eta {{eta}})"
+            "{{spinner}} {what}: {unit} {{pos}}/{{len}} [{{bar:30}}] {{elapsed}} (eta {{eta}})"
         ))
         .expect("valid template")
         .progress_chars("=> "),
@@ -29,9 +29,24 @@ fn evaluate_into(
     command: &str,
 ) -> anyhow::Result<EvalResult> {
     let config = EvalConfig::load(config_path)?;
-    let pb = bar(config.cases.len() * config.seeds.len(), title);
-    let result = evaluate(&config, config_path, checkpoint, &|d, _| {
-        pb.set_position(d as u64)
+    let pb = bar(
+        config.cases.len() * config.seeds.len() * config.estimators.len(),
+        title,
+        "estimator runs",
+    );
+    let hidden = pb.is_hidden();
+    if hidden {
+        eprintln!("{title}: {}", config_path.display());
+    }
+    let result = evaluate(&config, config_path, checkpoint, &|d, total| {
+        pb.set_position(d as u64);
+        // Not a terminal (a log file): a line per tenth instead of the bar.
+        if hidden && (10 * d / total) != (10 * (d - 1) / total) {
+            eprintln!(
+                "{title}: {d}/{total} estimator runs ({} s)",
+                pb.elapsed().as_secs()
+            );
+        }
     })?;
     pb.finish_and_clear();
     let nominal = &result.cases[0];
@@ -82,7 +97,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
             .unwrap_or_default();
         let data_path = PathBuf::from(format!("configs/data/{name}.json"));
         let data = roadsense::dataset::DataConfig::load(&data_path)?;
-        let pb = bar(data.total_runs(), "training data");
+        let pb = bar(data.total_runs(), "training data", "runs");
         roadsense::dataset::generate::generate(&data, &dataset, &|d, _| pb.set_position(d as u64))?;
         pb.finish_and_clear();
         super::train::run_training(&config, train_path, true, None)?;
@@ -116,6 +131,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
     index.push('\n');
     for (name, _) in studies {
         let text = std::fs::read_to_string(args.out.join(name).join("table6.md"))?;
+        let text = report::relink_images(&text, name);
         index.push_str(&text.replacen("# ", "## ", 1).replace("\n## ", "\n### "));
         index.push('\n');
     }

@@ -13,6 +13,7 @@ use roadsense::vehicle::VehicleParams;
 use std::process::ExitCode;
 
 pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
+    roadsense::io::refuse_overwriting_input(&args.out, &args.input, "--out")?;
     if args.estimator == "lstm" {
         let Some(dir) = &args.checkpoint else {
             anyhow::bail!("--checkpoint: `infer --estimator lstm` needs a checkpoint folder");

@@ -87,7 +87,7 @@ fn pool(
         .max(1);
     let exe = std::env::current_exe().context("locating the roadsense binary")?;
     let todo: Vec<usize> = (0..search.trials)
-        .filter(|&k| search::read_result(out, k).is_none())
+        .filter(|&k| search::needs_run(out, k))
         .collect();
     let done = search.trials - todo.len();
     let bar = ProgressBar::new(search.trials as u64);
@@ -101,7 +101,7 @@ fn pool(
     bar.set_position(done as u64);
     if done > 0 {
         eprintln!(
-            "{done} trials already finished in {}; skipping them",
+            "{done} trials already finished in {}; skipping them (failed trials run again)",
             out.display()
         );
     }
@@ -183,8 +183,18 @@ fn pool(
 }
 
 /// Leaderboard (CSV + markdown), the best trial as a ready train config, and plots of
-/// validation loss against each hyper-parameter, written into the first folder.
+/// validation loss against each hyper-parameter, written into the first folder. Every folder
+/// must exist; a search where no trial finished is an error (exit 1) after the leaderboard
+/// is written, so `search && train` stops there.
 fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
+    for d in dirs {
+        if !d.join("trials").is_dir() {
+            anyhow::bail!(
+                "{}: not a search folder (no trials/ inside); nothing was written",
+                d.display()
+            );
+        }
+    }
     let results = search::leaderboard(search::collect(dirs));
     let out = &dirs[0];
     if results.is_empty() {
@@ -203,85 +213,54 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
-    let mut csv = String::from(
-        "rank,trial,status,validation_loss,test_force_rmse_n,test_road_rmse_mm,test_force_mrmse_n,test_road_mrmse_mm,epochs,wall_s",
+    write_atomic(
+        &out.join("leaderboard.csv"),
+        &leaderboard_csv(&results, &names)?,
+    )?;
+    write_atomic(
+        &out.join("leaderboard.md"),
+        leaderboard_markdown(&results, &names, dirs).as_bytes(),
+    )?;
+    let failed = results
+        .iter()
+        .filter(|r| r.status == TrialStatus::Failed)
+        .count();
+    let Some(best) = results.iter().find(|r| r.validation_loss.is_some()) else {
+        anyhow::bail!(
+            "no trial of {} finished: all {failed} failed (reasons in {}); fix the cause and run the search again, failed trials are retried",
+            out.display(),
+            out.join("leaderboard.md").display()
+        );
+    };
+    // The best trial's full (unbudgeted) config when the search config is at hand.
+    let mut config = match &search_cfg {
+        Some(s) => search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone()),
+        None => best.config.clone(),
+    };
+    // best-train.json is read relative to its own folder, like every train config.
+    let here = roadsense::io::absolute(out)?;
+    config.dataset =
+        roadsense::io::relative_to(&roadsense::io::absolute(Path::new(&config.dataset))?, &here)
+            .display()
+            .to_string();
+    let checkpoint = roadsense::io::absolute(Path::new(&format!(
+        "checkpoints/search-best-trial-{:04}",
+        best.trial
+    )))?;
+    config.checkpoint = roadsense::io::relative_to(&checkpoint, &here)
+        .display()
+        .to_string();
+    write_atomic(&out.join("best-train.json"), &to_json_bytes(&config))?;
+    println!(
+        "best: trial {} (validation loss {:.5}); its train config: {}",
+        best.trial,
+        best.validation_loss.unwrap_or(f64::NAN),
+        out.join("best-train.json").display()
     );
-    for n in &names {
-        csv.push(',');
-        csv.push_str(n);
-    }
-    csv.push_str(",reason\n");
-    let mut md = format!(
-        "# Search leaderboard\n\n{} trials from {}; ranked by best validation loss (normalised units).\n\n| rank | trial | status | validation loss | test force RMSE, N | test road RMSE, mm | test force MRMSE, N | test road MRMSE, mm | epochs |",
-        results.len(),
-        dirs.iter()
-            .map(|d| format!("`{}`", d.display()))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
-    for n in &names {
-        md.push_str(&format!(" {n} |"));
-    }
-    md.push_str("\n|---|---|---|---|---|---|---|---|---|");
-    md.push_str(&"---|".repeat(names.len()));
-    md.push('\n');
-    let fmt = |v: Option<f64>, d: usize| v.map_or("".into(), |v| format!("{v:.d$}"));
-    for (rank, r) in results.iter().enumerate() {
-        let status = format!("{:?}", r.status).to_lowercase();
-        let param = |n: &str| r.params.get(n).map_or("".into(), |v| v.to_string());
-        csv.push_str(&format!(
-            "{},{},{status},{},{},{},{},{},{},{:.1}",
-            rank + 1,
-            r.trial,
-            fmt(r.validation_loss, 6),
-            fmt(r.test_force_rmse_n, 2),
-            fmt(r.test_road_rmse_mm, 3),
-            fmt(r.test_force_mrmse_n, 2),
-            fmt(r.test_road_mrmse_mm, 3),
-            r.epochs,
-            r.wall_s
-        ));
-        for n in &names {
-            csv.push(',');
-            csv.push_str(&param(n));
-        }
-        csv.push_str(&format!(
-            ",\"{}\"\n",
-            r.reason.clone().unwrap_or_default().replace('"', "'")
-        ));
-        md.push_str(&format!(
-            "| {} | {} | {status} | {} | {} | {} | {} | {} | {} |",
-            rank + 1,
-            r.trial,
-            fmt(r.validation_loss, 5),
-            fmt(r.test_force_rmse_n, 1),
-            fmt(r.test_road_rmse_mm, 2),
-            fmt(r.test_force_mrmse_n, 1),
-            fmt(r.test_road_mrmse_mm, 2),
-            r.epochs
-        ));
-        for n in &names {
-            md.push_str(&format!(" {} |", param(n)));
-        }
-        md.push('\n');
-    }
-    write_atomic(&out.join("leaderboard.csv"), csv.as_bytes())?;
-    write_atomic(&out.join("leaderboard.md"), md.as_bytes())?;
-    if let Some(best) = results.iter().find(|r| r.validation_loss.is_some()) {
-        // The best trial's full (unbudgeted) config when the search config is at hand.
-        let mut config = match &search_cfg {
-            Some(s) => {
-                search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone())
-            }
-            None => best.config.clone(),
-        };
-        config.checkpoint = format!("checkpoints/search-best-trial-{:04}", best.trial);
-        write_atomic(&out.join("best-train.json"), &to_json_bytes(&config))?;
-        println!(
-            "best: trial {} (validation loss {:.5}); its train config: {}",
-            best.trial,
-            best.validation_loss.unwrap_or(f64::NAN),
-            out.join("best-train.json").display()
+    if failed > 0 {
+        eprintln!(
+            "roadsense: {failed} of {} trials failed (reasons in the leaderboard); a re-run retries them",
+            results.len()
         );
     }
     let plots = out.join("plots");
@@ -308,4 +287,99 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
     }
     println!("leaderboard: {}", out.join("leaderboard.md").display());
     Ok(ExitCode::SUCCESS)
+}
+
+fn status_name(r: &TrialResult) -> String {
+    format!("{:?}", r.status).to_lowercase()
+}
+
+fn fmt(v: Option<f64>, digits: usize) -> String {
+    v.map_or(String::new(), |v| format!("{v:.digits$}"))
+}
+
+/// A parameter's value as a cell: numbers and strings plain, anything else as JSON.
+fn param_cell(r: &TrialResult, name: &str) -> String {
+    match r.params.get(name) {
+        None => String::new(),
+        Some(serde_json::Value::String(s)) => s.clone(),
+        Some(v) => v.to_string(),
+    }
+}
+
+/// `leaderboard.csv`, written by the `csv` crate (RFC 4180 quoting of every field).
+fn leaderboard_csv(results: &[TrialResult], names: &[String]) -> anyhow::Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header: Vec<String> = [
+        "rank",
+        "trial",
+        "status",
+        "validation_loss",
+        "test_force_rmse_n",
+        "test_road_rmse_mm",
+        "test_force_mrmse_n",
+        "test_road_mrmse_mm",
+        "epochs",
+        "wall_s",
+    ]
+    .map(String::from)
+    .to_vec();
+    header.extend(names.iter().cloned());
+    header.push("reason".into());
+    w.write_record(&header)?;
+    for (rank, r) in results.iter().enumerate() {
+        let mut row = vec![
+            (rank + 1).to_string(),
+            r.trial.to_string(),
+            status_name(r),
+            fmt(r.validation_loss, 6),
+            fmt(r.test_force_rmse_n, 2),
+            fmt(r.test_road_rmse_mm, 3),
+            fmt(r.test_force_mrmse_n, 2),
+            fmt(r.test_road_mrmse_mm, 3),
+            r.epochs.to_string(),
+            format!("{:.1}", r.wall_s),
+        ];
+        row.extend(names.iter().map(|n| param_cell(r, n)));
+        row.push(r.reason.clone().unwrap_or_default());
+        w.write_record(&row)?;
+    }
+    Ok(w.into_inner()?)
+}
+
+/// `leaderboard.md`: the same ranking as a markdown table.
+fn leaderboard_markdown(results: &[TrialResult], names: &[String], dirs: &[PathBuf]) -> String {
+    let mut md = format!(
+        "# Search leaderboard\n\n{} trials from {}; ranked by best validation loss (normalised units).\n\n| rank | trial | status | validation loss | test force RMSE, N | test road RMSE, mm | test force MRMSE, N | test road MRMSE, mm | epochs |",
+        results.len(),
+        dirs.iter()
+            .map(|d| format!("`{}`", d.display()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    for n in names {
+        md.push_str(&format!(" {n} |"));
+    }
+    md.push_str(" reason |\n|---|---|---|---|---|---|---|---|---|");
+    md.push_str(&"---|".repeat(names.len() + 1));
+    md.push('\n');
+    for (rank, r) in results.iter().enumerate() {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            rank + 1,
+            r.trial,
+            status_name(r),
+            fmt(r.validation_loss, 5),
+            fmt(r.test_force_rmse_n, 1),
+            fmt(r.test_road_rmse_mm, 2),
+            fmt(r.test_force_mrmse_n, 1),
+            fmt(r.test_road_mrmse_mm, 2),
+            r.epochs
+        ));
+        for n in names {
+            md.push_str(&format!(" {} |", param_cell(r, n)));
+        }
+        let reason = r.reason.clone().unwrap_or_default().replace('|', "\\|");
+        md.push_str(&format!(" {} |\n", reason.replace('\n', " ")));
+    }
+    md
 }

@@ -55,6 +55,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
     if let Some(b) = &args.backend {
         config.backend = Backend::parse(b).expect("clap checked the value");
     }
+    if let Some(ck) = &args.checkpoint {
+        config.checkpoint = roadsense::io::normalize(ck).display().to_string();
+    }
     run_training(
         &config,
         &args.config,
@@ -100,7 +103,9 @@ pub fn run_training(
         );
     }
     if stop.load(Ordering::SeqCst) {
+        // Interrupted by the user: non-zero, so `train && export` stops here.
         eprintln!("roadsense: stopped; continue with --resume");
+        return Ok(ExitCode::from(130));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -226,6 +226,46 @@ struct RunSidecar {
     plan: PlannedRun,
 }
 
+/// Refuse to generate into `dir` over a dataset another config made (a finished one's
+/// manifest, an import, or the run sidecars of an unfinished one): the same config resumes,
+/// anything else would replace data already saved. `dir` need not exist.
+pub fn check_target(config: &DataConfig, dir: &Path) -> Result<()> {
+    let refuse = |why: String| {
+        Err(Error::Invalid(format!(
+            "{}: {why}; choose another folder, or --force to replace it (nothing was changed)",
+            dir.display()
+        )))
+    };
+    let manifest = dir.join("manifest.json");
+    if manifest.exists() {
+        return match read_json::<Manifest>(&manifest) {
+            Ok(m) if m.import.is_some() => refuse("it holds an imported log".into()),
+            Ok(m) if m.config != *config => refuse("a dataset of another config is there".into()),
+            Ok(_) => Ok(()),
+            Err(e) => refuse(format!("its manifest cannot be read ({e})")),
+        };
+    }
+    let Ok(entries) = std::fs::read_dir(dir.join("runs")) else {
+        return Ok(());
+    };
+    let plans = plan(config)?;
+    for e in entries.flatten() {
+        let path = e.path();
+        if path.extension().is_none_or(|x| x != "json") {
+            continue;
+        }
+        let same = read_json::<RunSidecar>(&path)
+            .is_ok_and(|s| plans.get(s.plan.index).is_some_and(|p| *p == s.plan));
+        if !same {
+            return refuse(format!(
+                "{} belongs to another config's unfinished dataset",
+                path.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Generate (or resume) the dataset of `config` into `dir`. `progress(done, total)` is
 /// called as runs finish (from worker threads). Runs already written with a matching plan
 /// and checksum are kept.

@@ -42,67 +42,208 @@ pub struct EvalResult {
     pub machine: crate::bench::Machine,
     pub settle_s: f64,
     pub road_cutoff_hz: f64,
-    /// The first nominal run with its estimates, for the plots.
+    /// The estimators the plots show (indices into `labels`).
+    pub plotted: Vec<usize>,
+    /// The first run of each case with the plotted estimators' estimates.
     #[serde(skip)]
-    pub sample: Option<super::run::Sample>,
+    pub samples: Vec<super::run::Sample>,
 }
 
-/// Write the plots of an evaluation into `dir`; returns the file names.
+/// A case name as a file-name part: lower case, anything but letters and digits as `_`.
+pub fn slug(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    s.split('_')
+        .filter(|p| !p.is_empty())
+        .collect::<Vec<_>>()
+        .join("_")
+}
+
+/// The plots of an evaluation, as (file, caption), in report order.
+pub fn plot_files(result: &EvalResult) -> Vec<(String, String)> {
+    let mut files = Vec::new();
+    let Some(first) = result
+        .samples
+        .iter()
+        .find(|s| s.case == result.cases[0].name)
+    else {
+        return files;
+    };
+    let shown = result
+        .plotted
+        .iter()
+        .map(|&e| result.labels[e].as_str())
+        .collect::<Vec<_>>()
+        .join("; ");
+    files.push((
+        "road_psd.png".into(),
+        format!(
+            "Road profile of the first {} run and its PSD against the ISO 8608 classes (paper Fig. 4)",
+            first.case
+        ),
+    ));
+    files.push((
+        "mrmse_wheels.png".into(),
+        format!(
+            "{}: force and band-limited road MRMSE per wheel, mean ± standard deviation over the seeds (log axis), with the warp reference; shown: {shown}",
+            result.cases[0].name
+        ),
+    ));
+    if result.cases.len() > 1 {
+        files.push((
+            "mrmse_cases.png".into(),
+            format!(
+                "MRMSE per case, the worst wheel's mean ± standard deviation over the seeds (log axis; Eq. 35 per wheel in the table below); shown: {shown}"
+            ),
+        ));
+    }
+    for case in &result.cases {
+        if !result.samples.iter().any(|s| s.case == case.name) {
+            continue;
+        }
+        let part = slug(&case.name);
+        files.push((
+            format!("estimates_force_{part}.png"),
+            format!(
+                "Normal forces, truth and estimates, first run of {} (paper Fig. 8)",
+                case.name
+            ),
+        ));
+        files.push((
+            format!("estimates_road_{part}.png"),
+            format!(
+                "Road heights, truth and estimates, first run of {} (paper Fig. 9)",
+                case.name
+            ),
+        ));
+    }
+    files.push((
+        "rmse_k.png".into(),
+        format!(
+            "RMSE(k) (Eq. 34) of the normal forces, first {} run (log axis)",
+            first.case
+        ),
+    ));
+    files
+}
+
+/// Write the plots of an evaluation into `dir` (the files of [`plot_files`]).
 pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<String>> {
     use crate::report as plot;
-    let mut files = Vec::new();
-    if let Some(s) = &result.sample {
-        plot::road_and_psd(&s.road, &dir.join("road_psd.png"))?;
-        plot::estimates_vs_truth(&s.run, &s.estimates, true, &dir.join("estimates_force.png"))?;
-        plot::estimates_vs_truth(&s.run, &s.estimates, false, &dir.join("estimates_road.png"))?;
-        plot::rmse_k(&s.run, &s.estimates, &dir.join("rmse_k.png"))?;
-        files.extend(
-            [
-                "road_psd.png",
-                "estimates_force.png",
-                "estimates_road.png",
-                "rmse_k.png",
-            ]
-            .map(String::from),
-        );
+    let files = plot_files(result);
+    if files.is_empty() {
+        return Ok(Vec::new());
     }
+    let nominal = &result.cases[0];
+    let shown: Vec<usize> = result
+        .plotted
+        .iter()
+        .copied()
+        .filter(|&e| !nominal.scores[e].is_empty())
+        .collect();
+    let labels: Vec<String> = shown.iter().map(|&e| result.labels[e].clone()).collect();
+    for s in &result.samples {
+        let part = slug(&s.case);
+        if s.case == nominal.name {
+            plot::road_and_psd(&s.road, &dir.join("road_psd.png"))?;
+            plot::rmse_k(&s.run, &s.estimates, &dir.join("rmse_k.png"))?;
+        }
+        let force = dir.join(format!("estimates_force_{part}.png"));
+        plot::estimates_vs_truth(&s.run, &s.estimates, true, &s.case, &force)?;
+        let road = dir.join(format!("estimates_road_{part}.png"));
+        plot::estimates_vs_truth(&s.run, &s.estimates, false, &s.case, &road)?;
+    }
+    // Per wheel, mean ± std over the seeds, the nominal case.
+    let per_wheel = |f: fn(&RunScores, usize) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+        shown
+            .iter()
+            .map(|&e| {
+                (0..4)
+                    .map(|i| {
+                        let (m, s) = stat(&nominal.scores[e], |r| f(r, i));
+                        (m * scale, s * scale)
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    let warp = mean_std(
+        &nominal
+            .references
+            .iter()
+            .map(|r| r.warp_reference_n)
+            .collect::<Vec<_>>(),
+    )
+    .0;
+    let groups: Vec<String> = WHEELS.iter().map(|w| w.to_uppercase()).collect();
+    plot::bars_with_errors(
+        &groups,
+        &labels,
+        &[
+            (
+                "normal force MRMSE [N]".to_string(),
+                per_wheel(|r, i| r.force_mrmse[i], 1.0),
+                Some(("warp reference", warp)),
+            ),
+            (
+                "road MRMSE, band-limited [mm]".to_string(),
+                per_wheel(|r, i| r.road_mrmse_band[i], 1e3),
+                None,
+            ),
+        ],
+        &dir.join("mrmse_wheels.png"),
+    )?;
     if result.cases.len() > 1 {
-        let nominal = &result.cases[0];
-        let present: Vec<usize> = (0..result.labels.len())
-            .filter(|e| !nominal.scores[*e].is_empty())
-            .collect();
-        let names: Vec<String> = result.cases[1..].iter().map(|c| c.name.clone()).collect();
-        let labels: Vec<String> = present.iter().map(|e| result.labels[*e].clone()).collect();
-        let rel = |f: &dyn Fn(&RunScores) -> f64| -> Vec<Vec<f64>> {
-            result.cases[1..]
+        // Per case, the worst wheel's mean, ± its standard deviation over the seeds.
+        let worst = |f: fn(&RunScores, usize) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+            shown
                 .iter()
-                .map(|c| {
-                    present
+                .map(|&e| {
+                    result
+                        .cases
                         .iter()
-                        .map(|&e| {
-                            super::metrics::relative_error_percent(
-                                stat(&c.scores[e], f).0,
-                                stat(&nominal.scores[e], f).0,
-                            )
+                        .map(|c| {
+                            if c.scores[e].is_empty() {
+                                return (f64::NAN, 0.0);
+                            }
+                            (0..4)
+                                .map(|i| stat(&c.scores[e], |r| f(r, i)))
+                                .max_by(|a, b| a.0.total_cmp(&b.0))
+                                .map(|(m, s)| (m * scale, s * scale))
+                                .expect("four wheels")
                         })
                         .collect()
                 })
                 .collect()
         };
-        let panels = [
-            (
-                "LF normal force: relative error to nominal (Eq. 35)",
-                rel(&|r| r.force_mrmse[0]),
-            ),
-            (
-                "LF road (band-limited): relative error to nominal (Eq. 35)",
-                rel(&|r| r.road_mrmse_band[0]),
-            ),
-        ];
-        plot::relative_error_bars(&names, &labels, &panels, &dir.join("relative_error.png"))?;
-        files.push("relative_error.png".into());
+        let names: Vec<String> = result.cases.iter().map(|c| c.name.clone()).collect();
+        plot::bars_with_errors(
+            &names,
+            &labels,
+            &[
+                (
+                    "normal force MRMSE, worst wheel [N]".to_string(),
+                    worst(|r, i| r.force_mrmse[i], 1.0),
+                    Some(("warp reference", warp)),
+                ),
+                (
+                    "road MRMSE, band-limited, worst wheel [mm]".to_string(),
+                    worst(|r, i| r.road_mrmse_band[i], 1e3),
+                    None,
+                ),
+            ],
+            &dir.join("mrmse_cases.png"),
+        )?;
     }
-    Ok(files)
+    Ok(files.into_iter().map(|(f, _)| f).collect())
 }
 
 fn stat(runs: &[RunScores], f: impl Fn(&RunScores) -> f64) -> (f64, f64) {
@@ -252,31 +393,8 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
         }
         s.push('\n');
     }
-    for (file, caption) in [
-        (
-            "road_psd.png",
-            "Road profile of the first nominal run and its PSD against the ISO 8608 classes (paper Fig. 4)",
-        ),
-        (
-            "estimates_force.png",
-            "Normal forces, truth and estimates, first nominal run (paper Fig. 8)",
-        ),
-        (
-            "estimates_road.png",
-            "Road heights, truth and estimates, first nominal run (paper Fig. 9)",
-        ),
-        (
-            "rmse_k.png",
-            "RMSE(k) of the normal forces, first nominal run",
-        ),
-        (
-            "relative_error.png",
-            "Relative error to nominal, LF wheel (paper Figs. 16, 19)",
-        ),
-    ] {
-        if result.sample.is_some() && (file != "relative_error.png" || result.cases.len() > 1) {
-            s.push_str(&format!("![{caption}]({file})\n\n*{caption}.*\n\n"));
-        }
+    for (file, caption) in plot_files(result) {
+        s.push_str(&format!("![{caption}]({file})\n\n*{caption}.*\n\n"));
     }
     if result.cases.len() > 1 {
         let nominal = &result.cases[0];
@@ -317,46 +435,60 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
     s
 }
 
-/// A compact terminal table of the first case.
+/// A study's markdown with its image links made relative to the folder above it: the
+/// study's report links `x.png` beside it; the index that inlines it sits one folder up.
+pub fn relink_images(markdown: &str, folder: &str) -> String {
+    let mut out = String::with_capacity(markdown.len());
+    let mut rest = markdown;
+    while let Some(start) = rest.find("![") {
+        let Some(close) = rest[start..].find("](") else {
+            break;
+        };
+        let target = start + close + 2;
+        out.push_str(&rest[..target]);
+        out.push_str(folder);
+        out.push('/');
+        rest = &rest[target..];
+    }
+    out.push_str(rest);
+    out
+}
+
+/// A compact terminal table of the first case, columns as wide as their widest cell.
 pub fn terminal(result: &EvalResult) -> String {
     let case = &result.cases[0];
     let mut s = format!(
-        "{} — force MRMSE N (band) / road band-limited MRMSE mm, mean over {} seeds\n",
+        "{} — force MRMSE N / road band-limited MRMSE mm, mean over {} seeds\n",
         case.name,
         case.seeds.len()
     );
-    s.push_str(&format!(
-        "{:<28} {:>22} {:>22} {:>22} {:>22}\n",
-        "estimator", "LF", "LR", "RF", "RR"
-    ));
+    let mut rows: Vec<[String; 5]> = vec![["estimator", "LF", "LR", "RF", "RR"].map(String::from)];
     for (e, label) in result.labels.iter().enumerate() {
         if case.scores[e].is_empty() {
             continue;
         }
-        let mut row = format!("{label:<28}");
-        for i in 0..4 {
+        let cell = |i: usize| {
             let f = stat(&case.scores[e], |r| r.force_mrmse[i]).0;
             let rb = stat(&case.scores[e], |r| r.road_mrmse_band[i]).0;
-            row.push_str(&format!(
-                " {:>22}",
-                format!("{f:.0} N / {:.2} mm", rb * 1e3)
-            ));
-        }
-        s.push_str(&row);
-        s.push('\n');
+            format!("{f:.0} N / {:.2} mm", rb * 1e3)
+        };
+        rows.push([label.clone(), cell(0), cell(1), cell(2), cell(3)]);
     }
     for (label, paper) in [
         ("paper LSTM (raw)", PAPER_LSTM),
         ("paper DKF-UI (raw)", PAPER_DKF),
     ] {
-        let mut row = format!("{label:<28}");
-        for p in paper {
-            row.push_str(&format!(
-                " {:>22}",
-                format!("{:.0} N / {:.2} mm", p.0, p.1 * 1e3)
-            ));
+        let cell = |i: usize| format!("{:.0} N / {:.2} mm", paper[i].0, paper[i].1 * 1e3);
+        rows.push([label.to_string(), cell(0), cell(1), cell(2), cell(3)]);
+    }
+    let width = |c: usize| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0);
+    let widths: Vec<usize> = (0..5).map(width).collect();
+    for r in &rows {
+        let mut line = format!("{:<w$}", r[0], w = widths[0]);
+        for c in 1..5 {
+            line.push_str(&format!("  {:>w$}", r[c], w = widths[c]));
         }
-        s.push_str(&row);
+        s.push_str(line.trim_end());
         s.push('\n');
     }
     let (wr, _) = mean_std(

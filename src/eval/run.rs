@@ -36,6 +36,10 @@ pub struct EstimatorSpec {
     /// faster here, and within a few per cent of window mode on the shipped checkpoints).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mode: Option<String>,
+    /// Shown in the report's plots (truth and at most three estimators a panel; the rest
+    /// are in the tables). When no estimator is marked, the first three are shown.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub plot: bool,
 }
 
 /// One case of a study: changes to the nominal scenario (plant only; estimators keep
@@ -211,6 +215,12 @@ impl EvalConfig {
                 ));
             }
         }
+        if c.estimators.iter().filter(|e| e.plot).count() > 4 {
+            return Err(Error::field(
+                format!("{place}: field estimators"),
+                "at most four estimators can be marked `plot` (a panel shows truth and each)",
+            ));
+        }
         if c.cases.is_empty() {
             c.cases.push(Case {
                 name: "nominal".into(),
@@ -368,10 +378,12 @@ pub fn evaluate(
         })
         .collect();
     let labels: Vec<String> = probe.into_iter().map(|(l, _)| l).collect();
+    let plotted = plotted(config);
     let jobs: Vec<(usize, u64)> = (0..config.cases.len())
         .flat_map(|c| config.seeds.iter().map(move |s| (c, *s)))
         .collect();
-    let total = jobs.len();
+    // Progress counts estimator runs, so a bar moves within a run of many estimators.
+    let total = jobs.len() * labels.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
     type Job = (usize, RunReference, Vec<Option<RunScores>>, Option<Sample>);
     let results: Vec<Result<Job>> = jobs
@@ -382,22 +394,27 @@ pub fn evaluate(
             let run = simulate_case(&sim)?;
             let reference = reference(&run, config.settle_s)?;
             let mut scores = Vec::with_capacity(estimators.len());
-            let keep = c == 0 && seed == config.seeds[0];
+            // The first seed of each case is kept for its plots.
+            let keep = seed == config.seeds[0];
             let mut kept = Vec::new();
-            for (label, est) in estimators.iter_mut() {
+            for (e, (label, est)) in estimators.iter_mut().enumerate() {
                 let r =
                     run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?;
-                if keep && let Some((_, e)) = &r {
-                    kept.push((label.clone(), e.clone()));
+                if keep
+                    && plotted.contains(&e)
+                    && let Some((_, estimates)) = &r
+                {
+                    kept.push((label.clone(), estimates.clone()));
                 }
                 scores.push(r.map(|(s, _)| s));
+                progress(
+                    done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
+                    total,
+                );
             }
-            progress(
-                done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
-                total,
-            );
             let sample = if keep {
                 Some(Sample {
+                    case: config.cases[c].name.clone(),
                     road: sim::road_for(&sim, None)?,
                     run,
                     estimates: kept,
@@ -418,12 +435,10 @@ pub fn evaluate(
             references: Vec::new(),
         })
         .collect();
-    let mut sample = None;
+    let mut samples = Vec::new();
     for r in results {
         let (c, reference, scores, s) = r?;
-        if s.is_some() {
-            sample = s;
-        }
+        samples.extend(s);
         cases[c].references.push(reference);
         for (e, s) in scores.into_iter().enumerate() {
             if let Some(s) = s {
@@ -438,13 +453,29 @@ pub fn evaluate(
         machine: crate::bench::Machine::current(),
         settle_s: config.settle_s,
         road_cutoff_hz: config.road_cutoff_hz,
-        sample,
+        plotted,
+        samples,
     })
 }
 
-/// The first run of the nominal case with every estimator's estimates (for the plots).
+/// The estimators (indices in config order) a report plots: those marked `plot`, or the
+/// first three when none is.
+pub fn plotted(config: &EvalConfig) -> Vec<usize> {
+    let marked: Vec<usize> = (0..config.estimators.len())
+        .filter(|&e| config.estimators[e].plot)
+        .collect();
+    if marked.is_empty() {
+        (0..config.estimators.len().min(3)).collect()
+    } else {
+        marked
+    }
+}
+
+/// The first run of a case with the plotted estimators' estimates (for the plots).
 #[derive(Debug, Clone)]
 pub struct Sample {
+    /// The case's name.
+    pub case: String,
     pub road: crate::road::RoadProfile,
     pub run: Table,
     pub estimates: Vec<(String, crate::estimators::Estimates)>,

@@ -1,6 +1,7 @@
 //! PNG plots of an evaluation (plotters, bitmap backend, the DejaVu Sans font compiled in):
 //! the road and its PSD against the ISO 8608 class lines (paper Fig. 4), estimates against
-//! truth per wheel (Figs. 8–9), RMSE(k) curves, and relative-error bars (Figs. 16, 19).
+//! truth per wheel (Figs. 8–9, the headline estimators only), RMSE(k) curves, and bars of
+//! MRMSE per wheel or per case with error bars over seeds on log axes.
 
 use crate::error::{Error, Result};
 use crate::estimators::Estimates;
@@ -158,11 +159,41 @@ pub fn road_and_psd(road: &RoadProfile, path: &Path) -> Result<()> {
     })
 }
 
-/// Truth against each estimator per wheel (Figs. 8–9): `force` true for normal forces.
+/// A legend strip across the top of a figure: one entry per (label, colour).
+fn legend_strip(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    entries: &[(String, RGBColor)],
+    path: &Path,
+) -> Result<()> {
+    let (w, _) = area.dim_in_pixel();
+    let per_row = 2usize;
+    let col = w as i32 / per_row as i32;
+    for (k, (label, color)) in entries.iter().enumerate() {
+        let x = 20 + (k % per_row) as i32 * col;
+        let y = 14 + (k / per_row) as i32 * 24;
+        area.draw(&PathElement::new(
+            vec![(x, y + 8), (x + 30, y + 8)],
+            color.stroke_width(3),
+        ))
+        .map_err(err(path))?;
+        area.draw(&Text::new(label.clone(), (x + 38, y), ("sans-serif", 17)))
+            .map_err(err(path))?;
+    }
+    Ok(())
+}
+
+/// The colour of the k-th estimator (truth is black).
+fn estimator_color(k: usize) -> RGBColor {
+    COLORS[1 + k % 7]
+}
+
+/// Truth against the shown estimators per wheel (Figs. 8–9), 1–4 s of one run of `case`:
+/// `force` true for normal forces. The legend sits in a strip above the panels.
 pub fn estimates_vs_truth(
     run: &Table,
     estimates: &[(String, Estimates)],
     force: bool,
+    case: &str,
     path: &Path,
 ) -> Result<()> {
     let t = run.column("t_s", "run")?.to_vec();
@@ -171,14 +202,26 @@ pub fn estimates_vs_truth(
     } else {
         ("road", "m", 1e3, "road height [mm]")
     };
-    with_png(path, (1400, 900), |root| {
-        let areas = root.split_evenly((2, 2));
+    let strip = 34 + 24 * estimates.len().div_ceil(2) as u32;
+    with_png(path, (1400, 900 + strip), |root| {
+        let (top, body) = root.split_vertically(strip);
+        top.draw(&Text::new(
+            format!("{case}: {title}"),
+            (20, 4),
+            ("sans-serif", 20),
+        ))
+        .map_err(err(path))?;
+        let mut entries = vec![("truth (plant)".to_string(), COLORS[0])];
+        entries.extend(
+            estimates
+                .iter()
+                .enumerate()
+                .map(|(k, (l, _))| (l.clone(), estimator_color(k))),
+        );
+        legend_strip(&top.margin(26, 0, 0, 0), &entries, path)?;
+        let areas = body.split_evenly((2, 2));
         for (i, (area, w)) in areas.iter().zip(["lf", "lr", "rf", "rr"]).enumerate() {
             let truth = run.column(&format!("{prefix}_{w}_{unit}"), "run")?;
-            let series: Vec<&Vec<f64>> = estimates
-                .iter()
-                .map(|(_, e)| if force { &e.fz_n[i] } else { &e.road_m[i] })
-                .collect();
             // A 3 s window after the settling time, scaled to the truth (±25 % of its span).
             let (t0, t1) = (t[0] + 1.0, (t[0] + 4.0).min(t[t.len() - 1]));
             let shown = |k: usize| t[k] >= t0 && t[k] <= t1;
@@ -202,52 +245,52 @@ pub fn estimates_vs_truth(
                 (0..t.len())
                     .filter(|k| shown(*k))
                     .map(|k| (t[k], truth[k] * scale)),
-                COLORS[0].stroke_width(2),
+                COLORS[0].stroke_width(3),
             ))
-            .map_err(err(path))?
-            .label("truth (plant)")
-            .legend(|(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], COLORS[0]));
-            for (k, ((label, _), s)) in estimates.iter().zip(&series).enumerate() {
-                let color = COLORS[1 + k % 7];
+            .map_err(err(path))?;
+            for (k, (_, e)) in estimates.iter().enumerate() {
+                let s = if force { &e.fz_n[i] } else { &e.road_m[i] };
                 c.draw_series(LineSeries::new(
                     (0..t.len())
                         .filter(|k| shown(*k))
                         .map(|k| (t[k], clip(s[k] * scale))),
-                    color,
+                    estimator_color(k).stroke_width(2),
                 ))
-                .map_err(err(path))?
-                .label(label.clone())
-                .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], color));
-            }
-            if i == 0 {
-                c.configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .draw()
-                    .map_err(err(path))?;
+                .map_err(err(path))?;
             }
         }
         Ok(())
     })
 }
 
-/// RMSE(k) (Eq. 34) of the normal force per wheel and estimator.
+/// RMSE(k) (Eq. 34) of the normal force per wheel and shown estimator, on a log axis.
 pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Result<()> {
     let t = run.column("t_s", "run")?.to_vec();
-    with_png(path, (1400, 900), |root| {
-        let areas = root.split_evenly((2, 2));
+    let strip = 10 + 24 * estimates.len().div_ceil(2) as u32;
+    with_png(path, (1400, 900 + strip), |root| {
+        let (top, body) = root.split_vertically(strip);
+        let entries: Vec<(String, RGBColor)> = estimates
+            .iter()
+            .enumerate()
+            .map(|(k, (l, _))| (l.clone(), estimator_color(k)))
+            .collect();
+        legend_strip(&top, &entries, path)?;
+        let areas = body.split_evenly((2, 2));
         for (i, (area, w)) in areas.iter().zip(["lf", "lr", "rf", "rr"]).enumerate() {
             let truth = run.column(&format!("fz_{w}_n"), "run")?;
             let curves: Vec<Vec<f64>> = estimates
                 .iter()
                 .map(|(_, e)| metrics::rmse_k(truth, &e.fz_n[i]))
                 .collect();
-            let hi = curves
-                .iter()
-                .flat_map(|c| c[c.len() / 10..].iter())
-                .cloned()
-                .fold(1.0, f64::max)
-                * 1.1;
+            // From the tenth of the run on: the first samples' RMSE(k) is of a few samples.
+            let tail = || {
+                curves
+                    .iter()
+                    .flat_map(|c| c[c.len() / 10..].iter())
+                    .cloned()
+            };
+            let hi = tail().fold(1.0, f64::max) * 1.5;
+            let lo = tail().filter(|v| *v > 0.0).fold(hi, f64::min) / 1.5;
             let mut c = ChartBuilder::on(area)
                 .caption(
                     format!("{} — RMSE(k) of the normal force", w.to_uppercase()),
@@ -256,87 +299,129 @@ pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Re
                 .margin(10)
                 .x_label_area_size(35)
                 .y_label_area_size(65)
-                .build_cartesian_2d(t[0]..t[t.len() - 1], 0.0..hi)
+                .build_cartesian_2d(t[0]..t[t.len() - 1], (lo..hi).log_scale())
                 .map_err(err(path))?;
             c.configure_mesh()
                 .x_desc("t [s]")
                 .y_desc("RMSE(k) [N]")
                 .draw()
                 .map_err(err(path))?;
-            for (k, ((label, _), curve)) in estimates.iter().zip(&curves).enumerate() {
-                let color = COLORS[1 + k % 7];
+            for (k, curve) in curves.iter().enumerate() {
                 c.draw_series(LineSeries::new(
-                    t.iter().zip(curve).map(|(a, b)| (*a, b.min(hi))),
-                    color,
+                    t.iter()
+                        .zip(curve)
+                        .skip(curve.len() / 10)
+                        .map(|(a, b)| (*a, b.clamp(lo, hi))),
+                    estimator_color(k).stroke_width(2),
                 ))
-                .map_err(err(path))?
-                .label(label.clone())
-                .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], color));
-            }
-            if i == 0 {
-                c.configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .draw()
-                    .map_err(err(path))?;
+                .map_err(err(path))?;
             }
         }
         Ok(())
     })
 }
 
-/// Grouped bars: `values[case][estimator]` (per cent), one panel per quantity.
-pub fn relative_error_bars(
-    cases: &[String],
+/// One panel of [`bars_with_errors`]: its y label, `values[estimator][group] = (mean, std)`
+/// and an optional reference line (label, value).
+pub type BarPanel = (String, Vec<Vec<(f64, f64)>>, Option<(&'static str, f64)>);
+
+/// Grouped bars with error bars (mean ± standard deviation over seeds) on a log axis, one
+/// panel per quantity; `groups` along x, one bar per estimator in each group.
+pub fn bars_with_errors(
+    groups: &[String],
     labels: &[String],
-    panels: &[(&str, Vec<Vec<f64>>)],
+    panels: &[BarPanel],
     path: &Path,
 ) -> Result<()> {
-    with_png(path, (1400, 500 * panels.len() as u32), |root| {
-        let areas = root.split_evenly((panels.len(), 1));
-        for (area, (title, values)) in areas.iter().zip(panels) {
-            let (lo, hi) = range(values.iter().flatten().cloned().chain([0.0]));
-            let n = cases.len() as f64;
+    let strip = 10 + 24 * labels.len().div_ceil(2) as u32;
+    with_png(path, (1400, strip + 480 * panels.len() as u32), |root| {
+        let (top, body) = root.split_vertically(strip);
+        let entries: Vec<(String, RGBColor)> = labels
+            .iter()
+            .enumerate()
+            .map(|(k, l)| (l.clone(), estimator_color(k)))
+            .collect();
+        legend_strip(&top, &entries, path)?;
+        let areas = body.split_evenly((panels.len(), 1));
+        for (area, (title, values, reference)) in areas.iter().zip(panels) {
+            let finite = || {
+                values
+                    .iter()
+                    .flatten()
+                    .filter(|(m, _)| m.is_finite() && *m > 0.0)
+            };
+            let mut hi = finite()
+                .map(|(m, s)| m + s)
+                .fold(f64::MIN_POSITIVE, f64::max);
+            let mut lo = finite()
+                .map(|(m, s)| (m - s).max(m / 3.0))
+                .fold(hi, f64::min);
+            if let Some((_, r)) = reference {
+                hi = hi.max(*r);
+                lo = lo.min(*r);
+            }
+            let (lo, hi) = (lo / 1.6, hi * 1.6);
+            let n = groups.len() as f64;
             let mut c = ChartBuilder::on(area)
-                .caption(*title, ("sans-serif", 20))
                 .margin(12)
                 .x_label_area_size(40)
-                .y_label_area_size(60)
-                .build_cartesian_2d(-0.5..n - 0.5, lo..hi)
+                .y_label_area_size(70)
+                .build_cartesian_2d(-0.5..n - 0.5, (lo..hi).log_scale())
                 .map_err(err(path))?;
             c.configure_mesh()
                 .disable_x_mesh()
-                .x_labels(cases.len())
+                .x_labels(groups.len())
                 .x_label_formatter(&|x| {
                     let i = x.round();
                     if (x - i).abs() < 0.01 && i >= 0.0 {
-                        cases.get(i as usize).cloned().unwrap_or_default()
+                        groups.get(i as usize).cloned().unwrap_or_default()
                     } else {
                         String::new()
                     }
                 })
-                .y_desc("relative error to nominal [%]")
+                .y_desc(title.as_str())
                 .draw()
                 .map_err(err(path))?;
-            let m = labels.len() as f64;
-            for (ci, row) in values.iter().enumerate() {
-                for (ei, v) in row.iter().enumerate() {
-                    let color = COLORS[1 + ei % 7];
-                    let x0 = ci as f64 - 0.4 + 0.8 * ei as f64 / m;
-                    let bar = Rectangle::new([(x0, 0.0), (x0 + 0.8 / m, *v)], color.filled());
-                    let s = c.draw_series(std::iter::once(bar)).map_err(err(path))?;
-                    if ci == 0 {
-                        s.label(labels[ei].clone()).legend(move |(a, b)| {
-                            Rectangle::new([(a, b - 5), (a + 15, b + 5)], color.filled())
-                        });
+            let m = labels.len().max(1) as f64;
+            for (ei, row) in values.iter().enumerate() {
+                let color = estimator_color(ei);
+                for (gi, (mean, sd)) in row.iter().enumerate() {
+                    if !(mean.is_finite() && *mean > 0.0) {
+                        continue;
+                    }
+                    let x0 = gi as f64 - 0.4 + 0.8 * ei as f64 / m;
+                    let x1 = x0 + 0.8 / m;
+                    let xm = 0.5 * (x0 + x1);
+                    c.draw_series(std::iter::once(Rectangle::new(
+                        [(x0, lo), (x1, *mean)],
+                        color.mix(0.75).filled(),
+                    )))
+                    .map_err(err(path))?;
+                    let (a, b) = ((mean - sd).max(lo), (mean + sd).min(hi));
+                    let whisker = 0.25 * (x1 - x0);
+                    for seg in [
+                        vec![(xm, a), (xm, b)],
+                        vec![(xm - whisker, a), (xm + whisker, a)],
+                        vec![(xm - whisker, b), (xm + whisker, b)],
+                    ] {
+                        c.draw_series(std::iter::once(PathElement::new(seg, BLACK)))
+                            .map_err(err(path))?;
                     }
                 }
             }
-            c.configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
+            if let Some((name, r)) = reference {
+                c.draw_series(std::iter::once(PathElement::new(
+                    vec![(-0.5, *r), (n - 0.5, *r)],
+                    BLACK.mix(0.6).stroke_width(2),
+                )))
                 .map_err(err(path))?;
+                c.draw_series(std::iter::once(Text::new(
+                    format!("{name} {r:.0}"),
+                    (-0.45, *r * 1.08),
+                    ("sans-serif", 15),
+                )))
+                .map_err(err(path))?;
+            }
         }
         Ok(())
     })

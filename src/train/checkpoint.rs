@@ -82,6 +82,13 @@ pub fn exists(dir: &Path) -> bool {
     dir.join("state.json").exists() && dir.join("checkpoint.json").exists()
 }
 
+/// Whether `dir` holds some of a checkpoint's files but not all that resuming or loading
+/// needs (checkpoint.json, state.json, best.bpk): training there would overwrite what is left.
+pub fn partial(dir: &Path) -> bool {
+    let have = ["checkpoint.json", "state.json", "best.bpk"].map(|f| dir.join(f).exists());
+    have.iter().any(|h| *h) && !have.iter().all(|h| *h)
+}
+
 fn save_record(
     path: &Path,
     save: impl FnOnce(&Path) -> std::result::Result<(), burn::store::RecordError>,

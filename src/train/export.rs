@@ -5,9 +5,29 @@ use crate::error::{Error, Result};
 use serde::Serialize;
 use std::path::Path;
 
-/// What goes beside the weights: how to feed the model and read its outputs.
+/// The version of the export format (EXPORT.md); raised when a field or layout changes.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// The FIR read-out as inference needs it (EXPORT.md, "FIR read-out"): the tap spans, the
+/// blocks and the start-up band edges; the fit's settings stay in the checkpoint.
+#[derive(Debug, Clone, Serialize)]
+pub struct FirSpec {
+    pub taps: Vec<crate::model::fir::TapSpan>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<crate::model::fir::Blocks>,
+    /// Start-up band edges, samples since the start of the run (empty: one band).
+    pub startup_edges_samples: Vec<usize>,
+}
+
+/// What goes beside the weights: how to feed the model and read its outputs. Every field
+/// is specified in EXPORT.md.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExportMeta {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The roadsense version and git revision that wrote the file.
+    pub roadsense_version: String,
+    pub source_revision: String,
     pub layers: usize,
     pub hidden: usize,
     pub input_names: Vec<String>,
@@ -30,14 +50,18 @@ pub struct ExportMeta {
     pub memory_mean: Vec<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub memory_std: Vec<f64>,
-    /// The FIR read-out, when the model has one (weights `fir.weight` [8, features],
-    /// `fir.bias`): its features at the last step are the LSTM's input channels there, then
-    /// for each tap lag L (samples: `every`, `2·every`, … past the previous span, up to
-    /// `until`) the normalised inputs L samples earlier, then for each block j of B samples
-    /// the inputs' means over samples i − (j+1)·B + 1 ..= i − j·B; samples before the start
-    /// are 0. Its output is added to the head's.
+    /// Whether the model has the linear skip path (`skip.weight` [8, channels], `skip.bias`
+    /// [8]: the last step's LSTM input channels straight to the outputs).
+    pub linear_skip: bool,
+    /// The FIR read-out, when the model has one (weights `fir.weight` [8·bands, features],
+    /// band-major, `fir.bias` [8·bands]): its features at the last step are the LSTM's input
+    /// channels there, then for each tap lag L (samples: `every`, `2·every`, … past the
+    /// previous span, up to `until`) the normalised inputs L samples earlier, then for each
+    /// block j of B samples the inputs' means over samples i − (j+1)·B + 1 ..= i − j·B;
+    /// samples before the start are 0. The rows of the band of the sample's age are used;
+    /// its output is added to the head's.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub fir: Option<crate::model::fir::FirConfig>,
+    pub fir: Option<FirSpec>,
     /// `normalised = (x − mean)/std`; the model maps normalised inputs (batch, time, inputs)
     /// to normalised outputs at the last step; `y = normalised·std + mean`.
     pub usage: String,
@@ -70,6 +94,9 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
     let m = &ck.meta;
     let n = &m.normalization;
     let meta = ExportMeta {
+        format_version: FORMAT_VERSION,
+        roadsense_version: crate::VERSION.to_string(),
+        source_revision: crate::GIT_REVISION.to_string(),
         layers: m.model.layers,
         hidden: m.model.hidden,
         input_names: m.input_names.clone(),
@@ -84,7 +111,16 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
         memory: m.model.memory.clone(),
         memory_mean: n.memory_mean.clone(),
         memory_std: n.memory_std.clone(),
-        fir: m.model.fir.clone(),
+        linear_skip: m.model.linear_skip,
+        fir: m.model.fir.as_ref().map(|f| FirSpec {
+            taps: f.taps.clone(),
+            blocks: f.blocks.clone(),
+            startup_edges_samples: f
+                .startup
+                .as_ref()
+                .map(|s| s.edges_samples.clone())
+                .unwrap_or_default(),
+        }),
         usage: if m.model.memory.is_empty() {
             "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".to_string()
         } else {
@@ -93,7 +129,11 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
             "; plus fir.weight·features + fir.bias (field fir)"
         } else {
             ""
-        },
+        } + if m.model.linear_skip {
+            "; plus skip.weight·channels + skip.bias at the last step"
+        } else {
+            ""
+        } + "; specified in EXPORT.md",
     };
     let mut info = std::collections::HashMap::new();
     info.insert(

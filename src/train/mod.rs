@@ -730,7 +730,19 @@ pub fn train(
             config.dataset
         )));
     }
+    if ds.windows(Split::Validation).is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no validation windows (validation_fraction 0, or runs shorter than a window); training needs them to choose the best epoch",
+            config.dataset
+        )));
+    }
     let dir = PathBuf::from(&config.checkpoint);
+    if checkpoint::partial(&dir) {
+        return Err(Error::Invalid(format!(
+            "{}: an incomplete checkpoint is there (checkpoint.json, state.json or best.bpk missing); move it away or train into another folder (nothing was changed)",
+            dir.display()
+        )));
+    }
     let plain = config.backend.device();
     let device = plain.clone().autodiff();
     device.seed(config.seed);
@@ -918,7 +930,16 @@ pub fn train(
             validation_loss,
             seconds: start.elapsed().as_secs_f64(),
         };
-        let improved = !(validation_loss >= state.best_validation_loss);
+        if !validation_loss.is_finite() {
+            // Diverged: this epoch is not saved, so the last good checkpoint stays.
+            return Err(Error::Invalid(format!(
+                "{}: validation loss {validation_loss} at epoch {} (diverged); the checkpoint of epoch {} is kept; lower initial_learning_rate or set gradient_clip_norm",
+                config.checkpoint,
+                epoch + 1,
+                epoch
+            )));
+        }
+        let improved = validation_loss < state.best_validation_loss;
         if improved {
             state.best_validation_loss = validation_loss;
             state.best_epoch = epoch + 1;

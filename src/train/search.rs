@@ -351,6 +351,11 @@ pub fn record_failure(
     Ok(r)
 }
 
+/// Whether trial k still has to run: no result yet, or a failed one (retried).
+pub fn needs_run(out: &Path, k: usize) -> bool {
+    read_result(out, k).is_none_or(|r| r.status == TrialStatus::Failed)
+}
+
 /// Read a trial's result if it has one.
 pub fn read_result(out: &Path, k: usize) -> Option<TrialResult> {
     let path = trial_dir(out, k).join("result.json");
@@ -545,7 +550,10 @@ pub fn run_trial(
             search.trials - 1
         )));
     }
-    if let Some(r) = read_result(out, k) {
+    // A finished trial is kept; a failed one is tried again (its checkpoint, if any, resumes).
+    if let Some(r) = read_result(out, k)
+        && r.status != TrialStatus::Failed
+    {
         return Ok(r);
     }
     let start = std::time::Instant::now();

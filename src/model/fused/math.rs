@@ -40,6 +40,16 @@ pub fn tanh(x: f32) -> f32 {
     ((1.0 - e) / (1.0 + e)).copysign(x)
 }
 
+/// Whether the CPU has every feature the AVX-512 paths are compiled for (`avx512f`, and the
+/// `avx2` and `fma` their `target_feature` also enables).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+}
+
 /// Runs `$body` (a call of an `#[inline(always)]` function) compiled for AVX-512, or AVX2 +
 /// FMA, when the CPU has them, else for the baseline target. The vector width changes how
 /// many elements one instruction handles, not any element's arithmetic: the same bits.
@@ -52,7 +62,7 @@ macro_rules! multiversion {
                 unsafe fn avx512($($arg: $ty),*) {
                     $generic($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
+                if has_avx512() {
                     // SAFETY: the CPU supports the features the function was compiled for.
                     unsafe { avx512($($arg),*) };
                     return;
@@ -261,7 +271,7 @@ pub fn matvec(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
         unsafe fn avx2(terms: &[(&[f32], &[f32])], out: &mut [f32]) {
             matvec_generic::<64>(terms, out)
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             // SAFETY: the CPU has the features the function was compiled for.
             unsafe { avx512(terms, out) };
             return;
@@ -372,7 +382,7 @@ fn shifted_dot8_generic<const T: usize>(
 /// accumulators), else 8.
 pub fn shifted_block() -> usize {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if has_avx512() {
         return 16;
     }
     8
@@ -436,9 +446,9 @@ pub fn shifted_dot8(sig: &[f32], bases: &[usize], w: &[f32], out: &mut [[f32; 8]
                 }
             }
         }
-        if is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             assert!(
-                reach + 16 <= sig.len() && out.len() >= 16,
+                reach.checked_add(16).is_some_and(|r| r <= sig.len()) && out.len() >= 16,
                 "shifted_dot8: bounds"
             );
             // SAFETY: the CPU has the features; the bounds are checked just above.
@@ -447,7 +457,7 @@ pub fn shifted_dot8(sig: &[f32], bases: &[usize], w: &[f32], out: &mut [[f32; 8]
         }
         if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
             assert!(
-                reach + 8 <= sig.len() && out.len() >= 8,
+                reach.checked_add(8).is_some_and(|r| r <= sig.len()) && out.len() >= 8,
                 "shifted_dot8: bounds"
             );
             // SAFETY: as above.
@@ -584,7 +594,7 @@ pub fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: boo
         unsafe fn avx2(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: bool) {
             matmul_packed_generic::<6>(a, b, c, accumulate)
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if has_avx512() {
             // SAFETY: the CPU has the features the function was compiled for.
             unsafe { avx512(a, b, c, accumulate) };
             return;
@@ -602,6 +612,16 @@ pub fn matmul_packed(a: &[f32], b: &PackedMatrix, c: &mut [f32], accumulate: boo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A base near usize::MAX must not wrap the bounds check into an out-of-bounds read:
+    /// the call panics instead (issue 18).
+    #[test]
+    #[should_panic]
+    fn shifted_dot8_refuses_a_base_that_would_wrap() {
+        let sig = vec![1.0f32; 64];
+        let mut out = [[0.0f32; 8]; 16];
+        shifted_dot8(&sig, &[usize::MAX - 4], &[0.5; 8], &mut out);
+    }
 
     /// The run-at-once read-out product on this CPU's path (intrinsics) equals the generic
     /// loop bit for bit, and both equal the definition `Σ_e sig[base_e + t]·w[e][o]` to

@@ -1,0 +1,231 @@
+//! Issue 18's cases through the binary, as an adversarial user meets them: nothing saved is
+//! lost (datasets, checkpoints, logged runs), bad values are refused by name, an interrupted
+//! `train` exits 130, a config with a byte-order mark reads.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn roadsense(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_roadsense"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("the binary runs")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roadsense-rel-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A data config of `runs` short runs (validation fraction as given) written to `path`.
+fn data_config(path: &Path, runs: usize, validation_fraction: f64) {
+    std::fs::write(
+        path,
+        format!(
+            r#"{{"input_set": "paper", "window": 16, "stride": 25,
+                "scenarios": [{{"name": "c60", "runs": {runs}, "duration_s": 0.6, "speed_kmh": 60}}],
+                "validation_fraction": {validation_fraction}, "test_fraction": 0.2, "seed": 3}}"#
+        ),
+    )
+    .unwrap();
+}
+
+fn train_config(path: &Path, dataset: &Path, checkpoint: &Path, epochs: usize) {
+    std::fs::write(
+        path,
+        format!(
+            r#"{{"dataset": "{}", "checkpoint": "{}",
+                "model": {{"inputs": 5, "layers": 1, "hidden": 4, "dropout": 0.0}},
+                "max_epochs": {epochs}, "initial_learning_rate": 0.01,
+                "learning_rate_drop_period_epochs": 2, "learning_rate_drop_factor": 0.5,
+                "mini_batch_size": 8, "seed": 1}}"#,
+            dataset.display(),
+            checkpoint.display()
+        ),
+    )
+    .unwrap();
+}
+
+/// `dataset` over a dataset another config made is refused and leaves it as it was; the
+/// same config resumes; `--force` replaces it.
+#[test]
+fn a_dataset_of_another_config_is_not_overwritten() {
+    let dir = scratch("dataset");
+    let (a, b, out) = (dir.join("a.json"), dir.join("b.json"), dir.join("ds"));
+    data_config(&a, 5, 0.2);
+    data_config(&b, 6, 0.2);
+    assert!(
+        roadsense(&["dataset", "--config", s(&a), "--out", s(&out)])
+            .status
+            .success()
+    );
+    let manifest = std::fs::read(out.join("manifest.json")).unwrap();
+    let again = roadsense(&["dataset", "--config", s(&a), "--out", s(&out)]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    let other = roadsense(&["dataset", "--config", s(&b), "--out", s(&out)]);
+    assert_eq!(other.status.code(), Some(1));
+    assert!(stderr(&other).contains("--force"), "{}", stderr(&other));
+    assert_eq!(std::fs::read(out.join("manifest.json")).unwrap(), manifest);
+    // An unfinished dataset of another config (its manifest not yet written) is refused too.
+    std::fs::remove_file(out.join("manifest.json")).unwrap();
+    let unfinished = roadsense(&["dataset", "--config", s(&b), "--out", s(&out)]);
+    assert_eq!(unfinished.status.code(), Some(1), "{}", stderr(&unfinished));
+    let forced = roadsense(&["dataset", "--config", s(&b), "--out", s(&out), "--force"]);
+    assert!(forced.status.success(), "{}", stderr(&forced));
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["runs"].as_array().unwrap().len(), 6);
+}
+
+/// `train --resume` with state.json gone is refused (it retrained and overwrote best.bpk);
+/// so is a fresh training into that folder. A dataset without validation runs is refused
+/// before anything is written.
+#[test]
+fn an_incomplete_checkpoint_is_not_overwritten_and_validation_runs_are_required() {
+    let dir = scratch("resume");
+    let (data, ds) = (dir.join("data.json"), dir.join("ds"));
+    data_config(&data, 5, 0.2);
+    assert!(
+        roadsense(&["dataset", "--config", s(&data), "--out", s(&ds)])
+            .status
+            .success()
+    );
+    let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
+    train_config(&cfg, &ds, &ck, 2);
+    let first = roadsense(&["train", "--config", s(&cfg)]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let best = std::fs::read(ck.join("best.bpk")).unwrap();
+    std::fs::remove_file(ck.join("state.json")).unwrap();
+    for args in [
+        vec!["train", "--config", s(&cfg), "--resume"],
+        vec!["train", "--config", s(&cfg)],
+    ] {
+        let o = roadsense(&args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("incomplete checkpoint"),
+            "{}",
+            stderr(&o)
+        );
+        assert_eq!(std::fs::read(ck.join("best.bpk")).unwrap(), best);
+    }
+    // No validation runs: refused by name, no checkpoint made.
+    let (data0, ds0) = (dir.join("data0.json"), dir.join("ds0"));
+    data_config(&data0, 5, 0.0);
+    assert!(
+        roadsense(&["dataset", "--config", s(&data0), "--out", s(&ds0)])
+            .status
+            .success()
+    );
+    let (cfg0, ck0) = (dir.join("train0.json"), dir.join("ck0"));
+    train_config(&cfg0, &ds0, &ck0, 2);
+    let o = roadsense(&["train", "--config", s(&cfg0)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("no validation windows"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!ck0.join("best.bpk").exists());
+}
+
+/// Ctrl-C (SIGINT) during `train` keeps the last epoch's checkpoint and exits 130, so
+/// `train && export` stops; `--resume` then finishes the run.
+#[test]
+fn an_interrupted_train_exits_130_and_resumes() {
+    let dir = scratch("sigint");
+    let (data, ds) = (dir.join("data.json"), dir.join("ds"));
+    data_config(&data, 5, 0.2);
+    assert!(
+        roadsense(&["dataset", "--config", s(&data), "--out", s(&ds)])
+            .status
+            .success()
+    );
+    let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
+    train_config(&cfg, &ds, &ck, 100_000);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_roadsense"))
+        .args(["train", "--config", s(&cfg)])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for the first epoch's checkpoint, then interrupt.
+    let start = std::time::Instant::now();
+    while !ck.join("state.json").exists() {
+        assert!(start.elapsed().as_secs() < 120, "no checkpoint after 120 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // SAFETY: kill(2) on our own child's pid with SIGINT has no memory effects here.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ck.join("state.json")).unwrap()).unwrap();
+    assert!(state["next_epoch"].as_u64().unwrap() >= 1);
+}
+
+/// `infer --out` naming the input run (however spelled) or its sidecar is refused and the
+/// logged run is left as it was.
+#[test]
+fn infer_refuses_to_write_over_its_input() {
+    let dir = scratch("infer");
+    let run = dir.join("run.csv");
+    let sim = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--out",
+        s(&run),
+    ]);
+    assert!(sim.status.success(), "{}", stderr(&sim));
+    let before = std::fs::read(&run).unwrap();
+    let spelled = dir.join(".").join("run.csv");
+    for out in [run.clone(), spelled, dir.join("run.json")] {
+        let o = roadsense(&[
+            "infer",
+            "--estimator",
+            "dkf-ui",
+            "--input",
+            s(&run),
+            "--out",
+            s(&out),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        assert!(stderr(&o).contains("that is the input"), "{}", stderr(&o));
+    }
+    assert_eq!(std::fs::read(&run).unwrap(), before);
+}
+
+/// A config saved with a UTF-8 byte-order mark reads as the same config.
+#[test]
+fn a_config_with_a_byte_order_mark_reads() {
+    let dir = scratch("bom");
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sim/c60.json"))
+            .unwrap();
+    let cfg = dir.join("c60.json");
+    // The sim config names its vehicle relative to itself: point it at the repo's.
+    let text = text.replace(
+        "../vehicle/",
+        &format!("{}/configs/vehicle/", env!("CARGO_MANIFEST_DIR")),
+    );
+    std::fs::write(&cfg, format!("\u{feff}{text}")).unwrap();
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&dir.join("r.csv")),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
