@@ -49,16 +49,17 @@ pub struct EvalResult {
     pub samples: Vec<super::run::Sample>,
 }
 
-/// A case name as a file-name part: lower case, anything but letters and digits as `_`.
+/// A case name as a file-name part: lower case; `+`, `−` and `→` as words (so `m_s +15 %`
+/// and `m_s −15 %` stay apart), anything else but letters and digits as `_`.
 pub fn slug(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                '_'
-            }
+        .map(|c| match c {
+            '+' => "_plus_".to_string(),
+            '−' | '-' => "_minus_".to_string(),
+            '→' => "_to_".to_string(),
+            c if c.is_ascii_alphanumeric() => c.to_ascii_lowercase().to_string(),
+            _ => "_".to_string(),
         })
         .collect();
     s.split('_')
@@ -502,4 +503,25 @@ pub fn terminal(result: &EvalResult) -> String {
         "warp reference (floor for body-only force estimates): {wr:.0} N\n"
     ));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn case_names_give_distinct_file_names() {
+        assert_eq!(slug("m_s +15 %"), "m_s_plus_15");
+        assert_eq!(slug("m_s −15 %"), "m_s_minus_15");
+        assert_eq!(slug("C→D→C (5 s of D)"), "c_to_d_to_c_5_s_of_d");
+    }
+
+    #[test]
+    fn inlined_reports_link_their_images_in_their_folder() {
+        let md = "# T\n\n![a caption](x.png)\n\n[a link](y.md) ![b](z.png)\n";
+        assert_eq!(
+            relink_images(md, "noise"),
+            "# T\n\n![a caption](noise/x.png)\n\n[a link](y.md) ![b](noise/z.png)\n"
+        );
+    }
 }

@@ -170,7 +170,7 @@ fn legend_strip(
     let col = w as i32 / per_row as i32;
     for (k, (label, color)) in entries.iter().enumerate() {
         let x = 20 + (k % per_row) as i32 * col;
-        let y = 14 + (k / per_row) as i32 * 24;
+        let y = 14 + (k / per_row) as i32 * 26;
         area.draw(&PathElement::new(
             vec![(x, y + 8), (x + 30, y + 8)],
             color.stroke_width(3),
@@ -182,12 +182,42 @@ fn legend_strip(
     Ok(())
 }
 
+/// The values 1, 2 and 5 × 10^k within (lo, hi).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut decade = 10f64.powf(lo.log10().floor());
+    while decade < hi {
+        for m in [1.0, 2.0, 5.0] {
+            let v = m * decade;
+            if v > lo && v < hi {
+                out.push(v);
+            }
+        }
+        decade *= 10.0;
+    }
+    out
+}
+
+/// A log axis's label: three significant digits at most, no trailing zeros.
+fn significant(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// The colour of the k-th estimator (truth is black).
 fn estimator_color(k: usize) -> RGBColor {
     COLORS[1 + k % 7]
 }
 
-/// Truth against the shown estimators per wheel (Figs. 8–9), 1–4 s of one run of `case`:
+/// Truth against the shown estimators per wheel (Figs. 8–9), 1–2.5 s of one run of `case`:
 /// `force` true for normal forces. The legend sits in a strip above the panels.
 pub fn estimates_vs_truth(
     run: &Table,
@@ -202,7 +232,7 @@ pub fn estimates_vs_truth(
     } else {
         ("road", "m", 1e3, "road height [mm]")
     };
-    let strip = 34 + 24 * estimates.len().div_ceil(2) as u32;
+    let strip = 40 + 26 * (estimates.len() + 1).div_ceil(2) as u32;
     with_png(path, (1400, 900 + strip), |root| {
         let (top, body) = root.split_vertically(strip);
         top.draw(&Text::new(
@@ -222,8 +252,9 @@ pub fn estimates_vs_truth(
         let areas = body.split_evenly((2, 2));
         for (i, (area, w)) in areas.iter().zip(["lf", "lr", "rf", "rr"]).enumerate() {
             let truth = run.column(&format!("{prefix}_{w}_{unit}"), "run")?;
-            // A 3 s window after the settling time, scaled to the truth (±25 % of its span).
-            let (t0, t1) = (t[0] + 1.0, (t[0] + 4.0).min(t[t.len() - 1]));
+            // 1.5 s after the settling time (longer is a smear at 1 kHz), scaled to the
+            // truth (±25 % of its span).
+            let (t0, t1) = (t[0] + 1.0, (t[0] + 2.5).min(t[t.len() - 1]));
             let shown = |k: usize| t[k] >= t0 && t[k] <= t1;
             let (lo, hi) = range((0..t.len()).filter(|k| shown(*k)).map(|k| truth[k] * scale));
             let pad = 0.25 * (hi - lo);
@@ -241,23 +272,24 @@ pub fn estimates_vs_truth(
                 .draw()
                 .map_err(err(path))?;
             let clip = |v: f64| v.clamp(lo, hi);
-            c.draw_series(LineSeries::new(
-                (0..t.len())
-                    .filter(|k| shown(*k))
-                    .map(|k| (t[k], truth[k] * scale)),
-                COLORS[0].stroke_width(3),
-            ))
-            .map_err(err(path))?;
             for (k, (_, e)) in estimates.iter().enumerate() {
                 let s = if force { &e.fz_n[i] } else { &e.road_m[i] };
                 c.draw_series(LineSeries::new(
                     (0..t.len())
                         .filter(|k| shown(*k))
                         .map(|k| (t[k], clip(s[k] * scale))),
-                    estimator_color(k).stroke_width(2),
+                    estimator_color(k),
                 ))
                 .map_err(err(path))?;
             }
+            // The truth on top: where an estimate leaves it, the estimate shows.
+            c.draw_series(LineSeries::new(
+                (0..t.len())
+                    .filter(|k| shown(*k))
+                    .map(|k| (t[k], truth[k] * scale)),
+                COLORS[0].stroke_width(2),
+            ))
+            .map_err(err(path))?;
         }
         Ok(())
     })
@@ -266,7 +298,7 @@ pub fn estimates_vs_truth(
 /// RMSE(k) (Eq. 34) of the normal force per wheel and shown estimator, on a log axis.
 pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Result<()> {
     let t = run.column("t_s", "run")?.to_vec();
-    let strip = 10 + 24 * estimates.len().div_ceil(2) as u32;
+    let strip = 14 + 26 * estimates.len().div_ceil(2) as u32;
     with_png(path, (1400, 900 + strip), |root| {
         let (top, body) = root.split_vertically(strip);
         let entries: Vec<(String, RGBColor)> = estimates
@@ -304,6 +336,8 @@ pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Re
             c.configure_mesh()
                 .x_desc("t [s]")
                 .y_desc("RMSE(k) [N]")
+                .y_labels(15)
+                .y_label_formatter(&|v| significant(*v))
                 .draw()
                 .map_err(err(path))?;
             for (k, curve) in curves.iter().enumerate() {
@@ -333,7 +367,7 @@ pub fn bars_with_errors(
     panels: &[BarPanel],
     path: &Path,
 ) -> Result<()> {
-    let strip = 10 + 24 * labels.len().div_ceil(2) as u32;
+    let strip = 14 + 26 * labels.len().div_ceil(2) as u32;
     with_png(path, (1400, strip + 480 * panels.len() as u32), |root| {
         let (top, body) = root.split_vertically(strip);
         let entries: Vec<(String, RGBColor)> = labels
@@ -380,8 +414,23 @@ pub fn bars_with_errors(
                     }
                 })
                 .y_desc(title.as_str())
+                .y_labels(0)
                 .draw()
                 .map_err(err(path))?;
+            // plotters labels a log axis at its decades only: 1, 2 and 5 × 10^k here.
+            for v in log_ticks(lo, hi) {
+                c.draw_series(std::iter::once(PathElement::new(
+                    vec![(-0.5, v), (n - 0.5, v)],
+                    BLACK.mix(0.15),
+                )))
+                .map_err(err(path))?;
+                c.draw_series(std::iter::once(Text::new(
+                    significant(v),
+                    (-0.49, v),
+                    ("sans-serif", 13),
+                )))
+                .map_err(err(path))?;
+            }
             let m = labels.len().max(1) as f64;
             for (ei, row) in values.iter().enumerate() {
                 let color = estimator_color(ei);
