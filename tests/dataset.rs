@@ -264,6 +264,23 @@ fn a_log_with_other_names_and_units_imports_to_the_same_data() {
         .to_string();
     assert!(err.contains("gaps") && err.contains("line 301"), "{err}");
     assert!(!dir.join("y/manifest.json").exists() && !dir.join("z/manifest.json").exists());
+    // stride 0 (it looped until memory ran out) is refused by field; so is a one-row log
+    // with window 1 (it panicked on the missing second time sample).
+    let mut zero = mapping.clone();
+    zero["stride"] = serde_json::json!(0);
+    std::fs::write(&map_path, zero.to_string()).unwrap();
+    let err = import::import(&csv, &map_path, &dir.join("s"), Split::Train)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("field stride"), "{err}");
+    let mut one = mapping.clone();
+    one["window"] = serde_json::json!(1);
+    std::fs::write(&map_path, one.to_string()).unwrap();
+    std::fs::write(&csv, lines[..2].join("\n")).unwrap();
+    let err = import::import(&csv, &map_path, &dir.join("w"), Split::Train)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("fewer than one window"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -409,3 +409,14 @@ fn plant_kind_is_linear_in_these_tests() {
     assert_eq!(linear_run("none").rows(), 9001);
     let _ = PlantKind::Linear;
 }
+
+/// An r_si near the float range is refused by field (it panicked in the filter's set-up).
+#[test]
+fn an_extreme_measurement_noise_is_refused_by_field() {
+    let config = DkfUiConfig {
+        r_si: NoiseSpec::Scalar(1e300),
+        ..DkfUiConfig::default()
+    };
+    let err = config.validate("x.json").unwrap_err().to_string();
+    assert!(err.contains("x.json") && err.contains("r_si"), "{err}");
+}

@@ -80,6 +80,24 @@ fn eval_writes_table6_with_every_estimator_wheel_and_quantity() {
     ] {
         assert!(md.contains(needle), "report lacks {needle}");
     }
+    // Every image the report links is there, one pair of time plots per case, and the
+    // plots show at most the three default estimators (no `plot` marks in this config).
+    let links: Vec<&str> = md
+        .split("](")
+        .skip(1)
+        .filter_map(|rest| rest.split(')').next())
+        .filter(|f| f.ends_with(".png"))
+        .collect();
+    assert!(links.len() >= 3 * 2 + 4, "{links:?}");
+    for f in &links {
+        assert!(out.join(f).exists(), "report links {f}, which is missing");
+    }
+    for case in ["nominal", "heavy", "noisy"] {
+        assert!(
+            links.contains(&format!("estimates_force_{case}.png").as_str()),
+            "{links:?}"
+        );
+    }
     let cases = std::fs::read_to_string(out.join("cases.csv")).unwrap();
     let records: Vec<csv::StringRecord> = csv::Reader::from_reader(cases.as_bytes())
         .records()

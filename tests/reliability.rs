@@ -229,3 +229,17 @@ fn a_config_with_a_byte_order_mark_reads() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+/// A negative load is read as a number (not as a flag) and refused by name.
+#[test]
+fn tire_refuses_a_negative_load_by_name() {
+    let o = roadsense(&[
+        "tire",
+        "--tir",
+        "configs/tires/sedan_245_40R18_pac2002.tir",
+        "--fz-n",
+        "-5",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("--fz-n"), "{}", stderr(&o));
+}

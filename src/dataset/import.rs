@@ -77,6 +77,18 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
             ));
         }
     }
+    for (field, value) in [
+        ("window", mapping.window),
+        ("stride", mapping.stride),
+        ("decimation", mapping.decimation),
+    ] {
+        if value == 0 {
+            return Err(Error::field(
+                format!("{place}: field {field}"),
+                "must be at least 1",
+            ));
+        }
+    }
     let log = Table::read_csv(csv)?;
     let source = csv.display().to_string();
     let fetch = |m: &ColumnMap, target: &str| -> Result<Vec<f64>> {
@@ -90,9 +102,10 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
         Ok(col.iter().map(|v| v * m.scale + m.offset).collect())
     };
     let t = fetch(&mapping.time, "time")?;
-    if t.len() < mapping.window * mapping.decimation {
+    // Two rows at least: the time step comes from the first two.
+    if t.len() < mapping.window.saturating_mul(mapping.decimation).max(2) {
         return Err(Error::Invalid(format!(
-            "{source}: {} rows, fewer than one window",
+            "{source}: {} rows, fewer than one window (and the two a time step needs)",
             t.len()
         )));
     }

@@ -193,10 +193,10 @@ impl DkfUiConfig {
             }
         }
         match &self.r_si {
-            NoiseSpec::Scalar(r) if !(r.is_finite() && *r > 0.0) => {
+            NoiseSpec::Scalar(r) if !(r.is_finite() && (1e-60..=1e30).contains(r)) => {
                 return Err(Error::field(
                     format!("{place}: field r_si"),
-                    format!("must be positive, got {r}"),
+                    format!("must be within 1e-60 .. 1e30 (a variance in SI units), got {r}"),
                 ));
             }
             NoiseSpec::Named(n) if n != "from-noise" => {
@@ -344,7 +344,14 @@ impl SquareRootGdm {
         let u = qr.q();
         let r = qr.r();
         let t = SMatrix::<f64, 4, 4>::from_fn(|i, j| r[(i, j)]);
-        let t_inv = t.try_inverse().expect("H̄ has full column rank");
+        // H̄'s rank was checked above, but a whitening of extreme scale (r_si near the
+        // float range) can still leave T singular in floating point: an error, not a panic.
+        let t_inv = t.try_inverse().ok_or_else(|| {
+            Error::Invalid(
+                "DKF-UI: the whitened feedthrough matrix is singular in floating point;                  the measurement noise r_si is too extreme (use values within 1e-30 .. 1e30)"
+                    .into(),
+            )
+        })?;
         let w1 = u.columns(0, 4).transpose() * &l_inv;
         let w2 = u.columns(4, p - 4).transpose() * &l_inv;
         let c1 = &w1 * &sys.c;
