@@ -243,3 +243,51 @@ fn tire_refuses_a_negative_load_by_name() {
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     assert!(stderr(&o).contains("--fz-n"), "{}", stderr(&o));
 }
+
+/// One absurd sample (1e300) in a logged run stops DKF-UI and the LSTM with its column and
+/// line (it turned every later DKF-UI row into NaN, exit 0), and nothing is written.
+#[test]
+fn an_absurd_measurement_stops_the_estimators_with_its_line() {
+    let dir = scratch("outlier");
+    let run = dir.join("run.csv");
+    let sim = roadsense(&[
+        "simulate",
+        "--config",
+        "configs/sim/c60.json",
+        "--out",
+        s(&run),
+    ]);
+    assert!(sim.status.success(), "{}", stderr(&sim));
+    let original = roadsense::io::Table::read_csv(&run).unwrap();
+    let mut table = roadsense::io::Table::new();
+    for name in original.names() {
+        let mut col = original.get(name).unwrap().to_vec();
+        if name == "meas_zs_ddot_mps2" {
+            col[500] = 1e300; // row 500: line 502 of the CSV
+        }
+        table.push(name.clone(), col);
+    }
+    std::fs::write(&run, table.to_csv_bytes()).unwrap();
+    for args in [
+        vec!["infer", "--estimator", "dkf-ui"],
+        vec![
+            "infer",
+            "--estimator",
+            "lstm",
+            "--checkpoint",
+            "checkpoints/paper",
+        ],
+    ] {
+        let out = dir.join("est.csv");
+        let mut all = args.clone();
+        all.extend(["--input", s(&run), "--out", s(&out)]);
+        let o = roadsense(&all);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {}", stderr(&o));
+        let err = stderr(&o);
+        assert!(
+            err.contains("meas_zs_ddot_mps2") && err.contains("502"),
+            "{args:?}: {err}"
+        );
+        assert!(!out.exists());
+    }
+}

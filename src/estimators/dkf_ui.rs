@@ -527,10 +527,9 @@ impl Estimator for DkfUi {
             .measurements
             .iter()
             .map(|name| {
-                Ok((
-                    run.column(name, source)?,
-                    measurement_row(name).expect("validated").1,
-                ))
+                let column = run.column(name, source)?;
+                super::check_measurement(name, column, source)?;
+                Ok((column, measurement_row(name).expect("validated").1))
             })
             .collect::<Result<_>>()?;
         let (sys, gamma1) = self.system(dt);

@@ -86,6 +86,7 @@ impl LstmRunner {
                         m.input_names.join(", ")
                     ))
                 })?;
+                super::check_measurement(name, col, source)?;
                 let col = if m.decimation > 1 {
                     crate::dataset::generate::lowpass_causal(
                         col,

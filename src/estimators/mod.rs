@@ -65,3 +65,28 @@ pub fn sample_time_s(run: &Table, source: &str) -> Result<f64> {
     }
     Ok(dt)
 }
+
+/// Largest magnitude a measurement sample may have, in its own unit (CONVENTIONS.md units:
+/// m, m/s, m/s², deg/s, deg/s²). Real sensors stay orders of magnitude below it; a sample
+/// beyond it is a logging fault, not a measurement.
+pub const ABSURD_MEASUREMENT: f64 = 1e9;
+
+/// The outlier policy of every estimator: a measurement sample that is not finite or beyond
+/// [`ABSURD_MEASUREMENT`] stops the run with its column and CSV line (header = line 1),
+/// instead of poisoning every later estimate.
+pub fn check_measurement(column: &str, values: &[f64], source: &str) -> Result<()> {
+    if let Some(k) = values
+        .iter()
+        .position(|v| !(v.is_finite() && v.abs() <= ABSURD_MEASUREMENT))
+    {
+        return Err(Error::line(
+            std::path::Path::new(source),
+            k + 2,
+            format!(
+                "column `{column}`: {} is not a measurement (|value| must be at most {ABSURD_MEASUREMENT:e}); fix or cut the log there",
+                values[k]
+            ),
+        ));
+    }
+    Ok(())
+}
