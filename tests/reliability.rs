@@ -41,6 +41,15 @@ fn data_config(path: &Path, runs: usize, validation_fraction: f64) {
     .unwrap();
 }
 
+/// A dataset of `runs` short runs made by the binary in `dir/name` (its config beside it).
+fn dataset(dir: &Path, name: &str, runs: usize, validation_fraction: f64) -> PathBuf {
+    let (config, out) = (dir.join(format!("{name}.json")), dir.join(name));
+    data_config(&config, runs, validation_fraction);
+    let o = roadsense(&["dataset", "--config", s(&config), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    out
+}
+
 fn train_config(path: &Path, dataset: &Path, checkpoint: &Path, epochs: usize) {
     std::fs::write(
         path,
@@ -94,13 +103,7 @@ fn a_dataset_of_another_config_is_not_overwritten() {
 #[test]
 fn an_incomplete_checkpoint_is_not_overwritten_and_validation_runs_are_required() {
     let dir = scratch("resume");
-    let (data, ds) = (dir.join("data.json"), dir.join("ds"));
-    data_config(&data, 5, 0.2);
-    assert!(
-        roadsense(&["dataset", "--config", s(&data), "--out", s(&ds)])
-            .status
-            .success()
-    );
+    let ds = dataset(&dir, "ds", 5, 0.2);
     let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
     train_config(&cfg, &ds, &ck, 2);
     let first = roadsense(&["train", "--config", s(&cfg)]);
@@ -121,13 +124,7 @@ fn an_incomplete_checkpoint_is_not_overwritten_and_validation_runs_are_required(
         assert_eq!(std::fs::read(ck.join("best.bpk")).unwrap(), best);
     }
     // No validation runs: refused by name, no checkpoint made.
-    let (data0, ds0) = (dir.join("data0.json"), dir.join("ds0"));
-    data_config(&data0, 5, 0.0);
-    assert!(
-        roadsense(&["dataset", "--config", s(&data0), "--out", s(&ds0)])
-            .status
-            .success()
-    );
+    let ds0 = dataset(&dir, "ds0", 5, 0.0);
     let (cfg0, ck0) = (dir.join("train0.json"), dir.join("ck0"));
     train_config(&cfg0, &ds0, &ck0, 2);
     let o = roadsense(&["train", "--config", s(&cfg0)]);
@@ -141,17 +138,11 @@ fn an_incomplete_checkpoint_is_not_overwritten_and_validation_runs_are_required(
 }
 
 /// Ctrl-C (SIGINT) during `train` keeps the last epoch's checkpoint and exits 130, so
-/// `train && export` stops; `--resume` then finishes the run.
+/// `train && export` stops there.
 #[test]
 fn an_interrupted_train_exits_130_and_resumes() {
     let dir = scratch("sigint");
-    let (data, ds) = (dir.join("data.json"), dir.join("ds"));
-    data_config(&data, 5, 0.2);
-    assert!(
-        roadsense(&["dataset", "--config", s(&data), "--out", s(&ds)])
-            .status
-            .success()
-    );
+    let ds = dataset(&dir, "ds", 5, 0.2);
     let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
     train_config(&cfg, &ds, &ck, 100_000);
     let mut child = Command::new(env!("CARGO_BIN_EXE_roadsense"))

@@ -933,10 +933,14 @@ pub fn train(
         if !validation_loss.is_finite() {
             // Diverged: this epoch is not saved, so the last good checkpoint stays.
             return Err(Error::Invalid(format!(
-                "{}: validation loss {validation_loss} at epoch {} (diverged); the checkpoint of epoch {} is kept; lower initial_learning_rate or set gradient_clip_norm",
+                "{}: validation loss {validation_loss} at epoch {} (diverged); {}; lower initial_learning_rate or set gradient_clip_norm",
                 config.checkpoint,
                 epoch + 1,
-                epoch
+                if epoch == 0 {
+                    "nothing was saved".to_string()
+                } else {
+                    format!("the checkpoint of epoch {epoch} is kept")
+                }
             )));
         }
         let improved = validation_loss < state.best_validation_loss;
