@@ -52,3 +52,40 @@ impl Error {
         }
     }
 }
+
+/// Check a real field: finite and within `lo ..= hi` (its documented range). `place` names
+/// the file; the error names the field and the range.
+pub fn check_real(place: &str, field: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::field(
+            format!("{place}: field {field}"),
+            format!("must lie in [{lo:e}, {hi:e}], got {value}"),
+        ))
+    }
+}
+
+/// Check a positive real field: finite and within `(0, hi]`.
+pub fn check_positive(place: &str, field: &str, value: f64, hi: f64) -> Result<()> {
+    if value.is_finite() && value > 0.0 && value <= hi {
+        Ok(())
+    } else {
+        Err(Error::field(
+            format!("{place}: field {field}"),
+            format!("must lie in (0, {hi:e}], got {value}"),
+        ))
+    }
+}
+
+/// Check a count field: within `lo ..= hi` (bounds that keep allocations sane).
+pub fn check_count(place: &str, field: &str, value: usize, lo: usize, hi: usize) -> Result<()> {
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::field(
+            format!("{place}: field {field}"),
+            format!("must lie in {lo} ..= {hi}, got {value}"),
+        ))
+    }
+}

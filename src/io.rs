@@ -181,6 +181,65 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Hex SHA-256 of bytes.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Check that `bytes` (the contents of `path`) have the SHA-256 `want`; the error names the file.
+pub fn check_sha256(path: &Path, bytes: &[u8], want: &str) -> Result<()> {
+    let sum = sha256_hex(bytes);
+    if sum == want {
+        Ok(())
+    } else {
+        Err(Error::Invalid(format!(
+            "{}: checksum mismatch (recorded {want}, file {sum}): the file is corrupted or was changed",
+            path.display()
+        )))
+    }
+}
+
+/// Remove the temporary files that writers killed mid-write (kill -9, a power cut) left in
+/// `dir`: names holding `.tmp-PID` (the atomic writers' pattern) whose process is gone.
+/// Files of a live process (another job writing there) are kept. Returns how many went.
+pub fn remove_stale_temporaries(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Some(at) = name.find(".tmp-") else {
+            continue;
+        };
+        let digits: String = name[at + 5..]
+            .chars()
+            .take_while(char::is_ascii_digit)
+            .collect();
+        let Ok(pid) = digits.parse::<i32>() else {
+            continue;
+        };
+        if pid as u32 != std::process::id() && !process_alive(pid) && e.path().is_file() {
+            removed += usize::from(std::fs::remove_file(e.path()).is_ok());
+        }
+    }
+    removed
+}
+
+/// Whether a process with this id exists (signal 0 probes without sending anything).
+pub fn process_alive(pid: i32) -> bool {
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: kill(2) with signal 0 only checks for the process; no memory is involved.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
 /// Lexically normalise a path: drop `.` and fold `dir/..` (no file-system access).
 pub fn normalize(path: &Path) -> PathBuf {
     use std::path::Component;
@@ -287,6 +346,24 @@ mod tests {
         write_atomic(&path, &t.to_csv_bytes()).unwrap();
         let back = Table::read_csv(&path).unwrap();
         assert_eq!(back, t);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A temporary file of a dead process goes; one of this (live) process and other files stay.
+    #[test]
+    fn stale_temporaries_of_dead_processes_are_removed() {
+        let dir = std::env::temp_dir().join(format!("rs-io-stale-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // PIDs above the kernel's pid_max (at most 2^22) cannot be alive.
+        let dead = dir.join(".best.bpk.tmp-99999999");
+        let mine = dir.join(format!(".x.csv.tmp-{}", std::process::id()));
+        let plot = dir.join("rmse_k.tmp-99999998.png");
+        let kept = dir.join("state.json");
+        for f in [&dead, &mine, &plot, &kept] {
+            std::fs::write(f, b"x").unwrap();
+        }
+        assert_eq!(remove_stale_temporaries(&dir), 2);
+        assert!(!dead.exists() && !plot.exists() && mine.exists() && kept.exists());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -166,16 +166,16 @@ impl SimConfig {
     /// Check every field; `place` is the file name for messages.
     pub fn validate(&self, place: &str) -> Result<()> {
         let field = |name: &str, msg: String| Error::field(format!("{place}: field {name}"), msg);
-        if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
+        // One run is held in memory (≈ 60 columns of f64): at most 10⁸ samples.
+        crate::error::check_positive(place, "duration_s", self.duration_s, 3600.0)?;
+        crate::error::check_positive(place, "sample_rate_hz", self.sample_rate_hz, 100_000.0)?;
+        if self.duration_s * self.sample_rate_hz > 1e8 {
             return Err(field(
                 "duration_s",
-                format!("must be a positive time, got {}", self.duration_s),
-            ));
-        }
-        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
-            return Err(field(
-                "sample_rate_hz",
-                format!("must be positive, got {}", self.sample_rate_hz),
+                format!(
+                    "duration_s × sample_rate_hz is {:.3e} samples; at most 1e8 in one run",
+                    self.duration_s * self.sample_rate_hz
+                ),
             ));
         }
         match (&self.speed_kmh, &self.speed_profile) {

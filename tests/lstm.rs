@@ -96,7 +96,15 @@ fn training_is_deterministic_and_resume_ends_with_the_same_weights() {
         logs_a[2].learning_rate, 0.005,
         "step decay: 0.01 × 0.5 after 2 epochs"
     );
-    // Compare weight values (burnpack files also carry burn's random parameter ids).
+    // The weight files themselves are the same bytes (parameter ids are numbered in module
+    // order, not drawn from burn's process-wide generator).
+    for f in ["best.bpk", "last-00003.bpk"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f}: same config and seed, same bytes"
+        );
+    }
     let weights = |d: &Path, f: &str| {
         let ck = roadsense::train::checkpoint::Checkpoint::read(d).unwrap();
         let device = burn::prelude::Device::flex();
@@ -562,6 +570,13 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
         );
     }
     assert!(w.fz_n.iter().flatten().all(|v| v.is_finite()));
+    // An edit is caught by the checksum of checkpoint.json first; without sums (a
+    // checkpoint written before them) the statistics' length is checked by field.
+    let state_path = ck.join("state.json");
+    let mut state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
+    state.as_object_mut().unwrap().remove("checksums");
+    std::fs::write(&state_path, serde_json::to_vec(&state).unwrap()).unwrap();
     let mut bad = meta.clone();
     bad["normalization"]["memory_std"] = serde_json::json!([1.0, 2.0]);
     std::fs::write(

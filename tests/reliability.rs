@@ -282,3 +282,208 @@ fn an_absurd_measurement_stops_the_estimators_with_its_line() {
         assert!(!out.exists());
     }
 }
+
+/// A flipped byte in a checkpoint's weights, or an edited checkpoint.json, is caught on load
+/// by the SHA-256 sums state.json records, naming the file; a checkpoint without sums (written
+/// before them) with a std of 0 in its normalisation is refused by field; a dataset whose
+/// manifest was edited is refused naming manifest.json. Stale temporaries of killed writers
+/// go when training resumes there.
+#[test]
+fn corrupted_or_edited_artefacts_are_refused_naming_the_file() {
+    let dir = scratch("integrity");
+    let ds = dataset(&dir, "ds", 5, 0.2);
+    let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
+    train_config(&cfg, &ds, &ck, 2);
+    assert!(roadsense(&["train", "--config", s(&cfg)]).status.success());
+    let run = dir.join("run.csv");
+    assert!(
+        roadsense(&[
+            "simulate",
+            "--config",
+            "configs/sim/c60.json",
+            "--out",
+            s(&run)
+        ])
+        .status
+        .success()
+    );
+    let infer = |ck: &Path| {
+        roadsense(&[
+            "infer",
+            "--estimator",
+            "lstm",
+            "--checkpoint",
+            s(ck),
+            "--input",
+            s(&run),
+            "--out",
+            s(&dir.join("est.csv")),
+        ])
+    };
+    assert!(infer(&ck).status.success());
+    let flip = |path: &Path| {
+        let mut b = std::fs::read(path).unwrap();
+        let k = b.len() - 10;
+        b[k] ^= 1;
+        std::fs::write(path, b).unwrap();
+    };
+    // A flipped byte in best.bpk.
+    let bad = dir.join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    for e in std::fs::read_dir(&ck).unwrap().flatten() {
+        std::fs::copy(e.path(), bad.join(e.file_name())).unwrap();
+    }
+    let good_best = std::fs::read(bad.join("best.bpk")).unwrap();
+    flip(&bad.join("best.bpk"));
+    let o = infer(&bad);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("best.bpk") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::write(bad.join("best.bpk"), good_best).unwrap();
+    // An edited normalisation (std 0): the sum of checkpoint.json catches it ...
+    let meta_path = bad.join("checkpoint.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();
+    meta["normalization"]["input_std"][0] = serde_json::json!(0.0);
+    std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
+    let o = infer(&bad);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("checkpoint.json") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    // ... and without sums (an old checkpoint) the std itself is refused by field.
+    let state_path = bad.join("state.json");
+    let mut state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
+    state.as_object_mut().unwrap().remove("checksums");
+    std::fs::write(&state_path, serde_json::to_vec_pretty(&state).unwrap()).unwrap();
+    let o = infer(&bad);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("normalization.input_std"),
+        "{}",
+        stderr(&o)
+    );
+    // An edited dataset manifest.
+    let mut manifest = std::fs::read_to_string(ds.join("manifest.json")).unwrap();
+    manifest = manifest.replacen("\"train_windows\": ", "\"train_windows\": 1", 1);
+    std::fs::write(ds.join("manifest.json"), manifest).unwrap();
+    let stale = ck.join(".best.bpk.tmp-99999999");
+    std::fs::write(&stale, b"half").unwrap();
+    train_config(&cfg, &ds, &ck, 3);
+    let o = roadsense(&["train", "--config", s(&cfg), "--resume"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("manifest.json") && stderr(&o).contains("checksum"),
+        "{}",
+        stderr(&o)
+    );
+    // The stale temporary goes on the next training there (the dataset is fixed first).
+    assert!(
+        roadsense(&[
+            "dataset",
+            "--config",
+            s(&dir.join("ds.json")),
+            "--out",
+            s(&ds),
+            "--force"
+        ])
+        .status
+        .success()
+    );
+    let o = roadsense(&["train", "--config", s(&cfg), "--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stale.exists());
+}
+
+/// Numeric fields outside their documented ranges are refused by name before anything is
+/// computed (they were accepted, or aborted on allocation).
+#[test]
+fn out_of_range_fields_are_refused_by_name() {
+    let dir = scratch("ranges");
+    let ds = dataset(&dir, "ds", 5, 0.2);
+    let (cfg, ck) = (dir.join("train.json"), dir.join("ck"));
+    train_config(&cfg, &ds, &ck, 2);
+    let base: serde_json::Value = serde_json::from_slice(&std::fs::read(&cfg).unwrap()).unwrap();
+    for (field, value) in [
+        ("gradient_clip_norm", serde_json::json!(-1.0)),
+        ("weight_decay", serde_json::json!(-0.1)),
+        ("adam_epsilon", serde_json::json!(0.0)),
+        ("force_loss_weight", serde_json::json!(-1.0)),
+        ("max_epochs", serde_json::json!(0)),
+    ] {
+        let mut c = base.clone();
+        c[field] = value;
+        std::fs::write(&cfg, c.to_string()).unwrap();
+        let o = roadsense(&["train", "--config", s(&cfg)]);
+        assert_eq!(o.status.code(), Some(1), "{field}");
+        assert!(stderr(&o).contains(field), "{field}: {}", stderr(&o));
+    }
+    let mut c = base.clone();
+    c["model"]["hidden"] = serde_json::json!(100_000_000usize);
+    std::fs::write(&cfg, c.to_string()).unwrap();
+    let o = roadsense(&["train", "--config", s(&cfg)]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("model.hidden") || stderr(&o).contains("hidden"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!ck.exists(), "nothing written");
+    // Data and simulation sizes that would not fit in memory.
+    let data = dir.join("huge.json");
+    std::fs::write(
+        &data,
+        r#"{"input_set": "paper", "seed": 1, "scenarios": [{"name": "x", "runs": 100000, "duration_s": 3600, "speed_kmh": 60}]}"#,
+    )
+    .unwrap();
+    let o = roadsense(&[
+        "dataset",
+        "--config",
+        s(&data),
+        "--out",
+        s(&dir.join("huge")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("scenarios"), "{}", stderr(&o));
+    let sim = dir.join("long.json");
+    std::fs::write(&sim, r#"{"duration_s": 1e12, "speed_kmh": 60}"#).unwrap();
+    let o = roadsense(&[
+        "simulate",
+        "--config",
+        s(&sim),
+        "--out",
+        s(&dir.join("r.csv")),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("duration_s"), "{}", stderr(&o));
+    // An eval whose settling time outlasts its runs, or whose band limit is above Nyquist.
+    let root = env!("CARGO_MANIFEST_DIR");
+    std::fs::write(
+        dir.join("s.json"),
+        format!(r#"{{"duration_s": 2.0, "speed_kmh": 60, "vehicle": "{root}/configs/vehicle/paper_sedan.json"}}"#),
+    )
+    .unwrap();
+    for (extra, field) in [
+        (r#""settle_s": 5.0"#, "settle_s"),
+        (r#""road_cutoff_hz": 600.0"#, "road_cutoff_hz"),
+    ] {
+        let eval = dir.join("eval.json");
+        std::fs::write(
+            &eval,
+            format!(
+                r#"{{"scenario": "s.json", "seeds": [1, 2, 3, 4, 5], {extra},
+                   "estimators": [{{"label": "d", "kind": "dkf-ui"}}]}}"#
+            ),
+        )
+        .unwrap();
+        let o = roadsense(&["eval", "--config", s(&eval), "--out", s(&dir.join("ev"))]);
+        assert_eq!(o.status.code(), Some(1), "{field}");
+        assert!(stderr(&o).contains(field), "{field}: {}", stderr(&o));
+    }
+}

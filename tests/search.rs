@@ -192,6 +192,7 @@ fn bad_search_configs_are_refused_naming_the_field() {
             "space.window",
         ),
         (text.replace(r#""hidden""#, r#""hiden""#), "space.hiden"),
+        (text.replace("base.json", "no-such-base.json"), "field base"),
         (
             text.replace(
                 r#""min": 0.001, "max": 0.02"#,
@@ -211,5 +212,69 @@ fn bad_search_configs_are_refused_naming_the_field() {
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(field), "{field}: {err}");
+        assert!(!dir.join("o").exists(), "{field}: nothing written");
     }
+}
+
+/// A trial claimed by a live process (here: this test's own PID, as another pool on the same
+/// folder would hold it) is not trained twice: `--trial-index` refuses it by name and a pool
+/// skips it; a claim left by a dead process is stale and taken over; an interrupted trial
+/// (stopped after its first epoch) resumes from its checkpoint and ends done.
+#[test]
+fn claimed_trials_are_not_run_twice_and_interrupted_ones_resume() {
+    let dir = scratch("claim");
+    let search = setup(&dir);
+    let out = dir.join("out");
+    let (s, o) = (search.to_str().unwrap(), out.to_str().unwrap());
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
+    let claim = out.join("trials/trial-0001/claim");
+    std::fs::create_dir_all(claim.parent().unwrap()).unwrap();
+    std::fs::write(&claim, format!("{} {}\n", host.trim(), std::process::id())).unwrap();
+    let one = roadsense(&["search", "--config", s, "--out", o, "--trial-index", "1"]);
+    assert_eq!(one.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&one.stderr).contains("being run by"));
+    let pool = roadsense(&["search", "--config", s, "--out", o, "--jobs", "2"]);
+    assert!(
+        pool.status.success(),
+        "{}",
+        String::from_utf8_lossy(&pool.stderr)
+    );
+    assert!(roadsense::train::search::read_result(&out, 1).is_none());
+    for k in [0, 2, 3] {
+        assert!(
+            roadsense::train::search::read_result(&out, k).is_some(),
+            "trial {k}"
+        );
+        assert!(!out.join(format!("trials/trial-{k:04}/claim")).exists());
+    }
+    // A dead process's claim (PIDs above pid_max cannot be alive) is taken over.
+    std::fs::write(&claim, format!("{} 99999999\n", host.trim())).unwrap();
+    // Interrupted after one epoch (as Ctrl-C does): no result, a checkpoint to resume.
+    struct StopAfterOne(std::sync::atomic::AtomicBool);
+    impl roadsense::train::TrainObserver for StopAfterOne {
+        fn epoch(&self, _: &roadsense::train::EpochLog) {
+            self.0.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+        fn should_stop(&self) -> bool {
+            self.0.load(std::sync::atomic::Ordering::SeqCst)
+        }
+    }
+    let config = SearchConfig::load(&search).unwrap();
+    let stop = StopAfterOne(std::sync::atomic::AtomicBool::new(false));
+    assert!(roadsense::train::search::run_trial(&config, &out, 1, &stop).is_err());
+    assert!(roadsense::train::search::read_result(&out, 1).is_none());
+    assert!(!claim.exists(), "the claim goes with the interrupted run");
+    let again = roadsense(&["search", "--config", s, "--out", o, "--trial-index", "1"]);
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let r = roadsense::train::search::read_result(&out, 1).unwrap();
+    assert_ne!(
+        r.status,
+        roadsense::train::search::TrialStatus::Failed,
+        "{r:?}"
+    );
+    assert!(r.epochs >= 2, "resumed past the interrupted epoch: {r:?}");
 }

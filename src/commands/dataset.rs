@@ -34,7 +34,16 @@ pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
             .progress_chars("=> "),
         );
         let manifest =
-            generate::generate(&config, &args.out, &|done, _| bar.set_position(done as u64))?;
+            generate::generate(&config, &args.out, &|done, _| bar.set_position(done as u64))
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "{}: {e}",
+                        args.config
+                            .as_ref()
+                            .expect("clap requires --config")
+                            .display()
+                    )
+                })?;
         bar.finish_and_clear();
         manifest
     };

@@ -29,6 +29,7 @@ fn evaluate_into(
     command: &str,
 ) -> anyhow::Result<EvalResult> {
     let config = EvalConfig::load(config_path)?;
+    roadsense::io::remove_stale_temporaries(out);
     let pb = bar(
         config.cases.len() * config.seeds.len() * config.estimators.len(),
         title,

@@ -108,9 +108,17 @@ fn pool(
     let stop = ctrl_c();
     let mut queue = todo.into_iter();
     let mut running: Vec<(usize, Child)> = Vec::new();
+    let mut elsewhere = 0;
     loop {
         while running.len() < jobs && !stop.load(Ordering::SeqCst) {
             let Some(k) = queue.next() else { break };
+            if let Some(holder) = search::claimed_by_other(out, k) {
+                // Another pool or array task on this folder runs it.
+                bar.println(format!("trial {k}: being run by {holder}; skipped"));
+                bar.inc(1);
+                elsewhere += 1;
+                continue;
+            }
             let dir = search::trial_dir(out, k);
             std::fs::create_dir_all(&dir)?;
             let log = std::fs::OpenOptions::new()
@@ -153,6 +161,12 @@ fn pool(
                             ));
                         }
                         None if stop.load(Ordering::SeqCst) => {}
+                        None if search::claimed_by_other(out, k).is_some() => {
+                            // Lost the race for the claim to another pool: not a failure.
+                            bar.inc(1);
+                            elsewhere += 1;
+                            bar.println(format!("trial {k}: claimed by another process; skipped"));
+                        }
                         None => {
                             // The process died without a result (crash, killed): record it.
                             search::record_failure(
@@ -178,6 +192,14 @@ fn pool(
     if stop.load(Ordering::SeqCst) {
         eprintln!("roadsense: search stopped; finished trials are kept, run it again to resume");
         return Ok(ExitCode::from(130));
+    }
+    if elsewhere > 0 {
+        eprintln!(
+            "roadsense: {elsewhere} trials are run by other processes on {}; `roadsense search --summarize {}` once they finish",
+            out.display(),
+            out.display()
+        );
+        return Ok(ExitCode::SUCCESS);
     }
     summarize(&[out.to_path_buf()])
 }

@@ -27,7 +27,14 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
         config.seed = seed;
     }
     let road = sim::road_for(&config, road_file.as_deref())?;
-    let table = sim::simulate(&config, &road)?;
+    let table = sim::simulate(&config, &road).with_context(|| {
+        format!(
+            "{}: simulating (seed {}, plant {:?}) failed",
+            args.config.display(),
+            config.seed,
+            config.plant
+        )
+    })?;
     let sidecar = RunSidecar {
         roadsense_version: roadsense::VERSION.into(),
         git_revision: roadsense::GIT_REVISION.into(),

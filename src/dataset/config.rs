@@ -160,21 +160,13 @@ impl DataConfig {
     /// Check every field.
     pub fn validate(&self, place: &str) -> Result<()> {
         let field = |name: &str, msg: String| Error::field(format!("{place}: field {name}"), msg);
-        if self.window == 0 {
-            return Err(field("window", "must be at least 1".into()));
-        }
         if self.stride == 0 {
             return Err(field("stride", "must be at least 1".into()));
         }
-        if self.decimation == 0 {
-            return Err(field("decimation", "must be at least 1".into()));
-        }
-        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
-            return Err(field(
-                "sample_rate_hz",
-                format!("must be positive, got {}", self.sample_rate_hz),
-            ));
-        }
+        use crate::error::{check_count, check_positive};
+        check_positive(place, "sample_rate_hz", self.sample_rate_hz, 100_000.0)?;
+        check_count(place, "window", self.window, 1, 100_000)?;
+        check_count(place, "decimation", self.decimation, 1, 1000)?;
         for (name, v) in [
             ("validation_fraction", self.validation_fraction),
             ("test_fraction", self.test_fraction),
@@ -192,17 +184,25 @@ impl DataConfig {
         if self.scenarios.is_empty() {
             return Err(field("scenarios", "needs at least one scenario".into()));
         }
+        // The whole dataset is held in memory: at most 2·10⁹ samples (≈ 100 GB of f32 rows).
+        let samples: f64 = self
+            .scenarios
+            .iter()
+            .map(|s| s.runs as f64 * s.duration_s * self.sample_rate_hz)
+            .sum();
+        if !(samples <= 2e9) {
+            return Err(field(
+                "scenarios",
+                format!(
+                    "runs × duration_s × sample_rate_hz is {samples:.3e} samples; at most 2e9 fit in memory"
+                ),
+            ));
+        }
         for (i, s) in self.scenarios.iter().enumerate() {
             let f = |n: &str, m: String| field(&format!("scenarios[{i}].{n}"), m);
-            if s.runs == 0 {
-                return Err(f("runs", "must be at least 1".into()));
-            }
-            if !(s.duration_s.is_finite() && s.duration_s > 0.0) {
-                return Err(f(
-                    "duration_s",
-                    format!("must be positive, got {}", s.duration_s),
-                ));
-            }
+            let at = format!("{place}: scenarios[{i}]");
+            check_count(&at, "runs", s.runs, 1, 100_000)?;
+            check_positive(&at, "duration_s", s.duration_s, 3600.0)?;
             let given = [
                 s.speed_kmh.is_some(),
                 s.speed_range_kmh.is_some(),

@@ -278,6 +278,8 @@ pub fn generate(
     let names_in = input_names(config.input_set);
     let runs_dir = dir.join("runs");
     std::fs::create_dir_all(&runs_dir).map_err(|e| Error::io(&runs_dir, e))?;
+    crate::io::remove_stale_temporaries(dir);
+    crate::io::remove_stale_temporaries(&runs_dir);
     let total = runs.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<(RunEntry, RunData)>> = runs

@@ -99,7 +99,19 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
                 log.names().join(", ")
             ))
         })?;
-        Ok(col.iter().map(|v| v * m.scale + m.offset).collect())
+        let values: Vec<f64> = col.iter().map(|v| v * m.scale + m.offset).collect();
+        // A value that overflows the scaling (1e300 × 1000) would be stored as inf.
+        if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::line(
+                csv,
+                k + 2,
+                format!(
+                    "column `{}` ({target}): {} × scale {} + offset {} is not a finite number",
+                    m.column, col[k], m.scale, m.offset
+                ),
+            ));
+        }
+        Ok(values)
     };
     let t = fetch(&mapping.time, "time")?;
     // Two rows at least: the time step comes from the first two.

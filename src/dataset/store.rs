@@ -7,7 +7,6 @@ use super::config::{DataConfig, SplitMode};
 use crate::error::{Error, Result};
 use crate::io::{to_json_bytes, write_atomic};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"RSRUN01\0";
@@ -105,6 +104,39 @@ pub struct Normalization {
 }
 
 impl Normalization {
+    /// Check the statistics (a hand-edited file could hold anything): every mean finite,
+    /// every std finite and positive, means and stds of equal length. `place` names the file.
+    pub fn validate(&self, place: &str) -> Result<()> {
+        for (name, mean, std) in [
+            ("input", &self.input_mean, &self.input_std),
+            ("output", &self.output_mean, &self.output_std),
+            ("memory", &self.memory_mean, &self.memory_std),
+        ] {
+            let field =
+                |m: String| Error::field(format!("{place}: field normalization.{name}_std"), m);
+            if mean.len() != std.len() {
+                return Err(field(format!(
+                    "has {} values, {name}_mean {}",
+                    std.len(),
+                    mean.len()
+                )));
+            }
+            if let Some(i) = mean.iter().position(|v| !v.is_finite()) {
+                return Err(Error::field(
+                    format!("{place}: field normalization.{name}_mean"),
+                    format!("value {i} is {}", mean[i]),
+                ));
+            }
+            if let Some(i) = std.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(field(format!(
+                    "value {i} is {}; a std must be positive",
+                    std[i]
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Statistics of the given runs (std floored at 1e-12 so a constant channel maps to 0).
     pub fn of(runs: &[&RunData]) -> Normalization {
         let stats = |n: usize, rows: &dyn Fn(&RunData, usize) -> &[f32]| {
@@ -209,31 +241,26 @@ pub struct Dataset {
     pub runs: Vec<RunData>,
 }
 
-/// Hex SHA-256 of bytes.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
+pub use crate::io::sha256_hex;
 
 impl Dataset {
     /// Load a dataset folder, verifying every run file's checksum.
     pub fn load(dir: &Path) -> Result<Dataset> {
         let manifest_path = dir.join("manifest.json");
+        // Datasets written before the manifest had a checksum file are read as they are.
+        if let Ok(want) = std::fs::read_to_string(dir.join("manifest.sha256")) {
+            let bytes = std::fs::read(&manifest_path).map_err(|e| Error::io(&manifest_path, e))?;
+            crate::io::check_sha256(&manifest_path, &bytes, want.trim())?;
+        }
         let manifest: Manifest = crate::io::read_json(&manifest_path)?;
+        manifest
+            .normalization
+            .validate(&manifest_path.display().to_string())?;
         let mut runs = Vec::with_capacity(manifest.runs.len());
         for entry in &manifest.runs {
             let path = dir.join(&entry.file);
             let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-            let sum = sha256_hex(&bytes);
-            if sum != entry.sha256 {
-                return Err(Error::Invalid(format!(
-                    "{}: checksum mismatch (manifest {}, file {sum}): the file is corrupted or was changed",
-                    path.display(),
-                    entry.sha256
-                )));
-            }
+            crate::io::check_sha256(&path, &bytes, &entry.sha256)?;
             let run = RunData::from_bytes(&bytes, &path)?;
             if run.n_inputs != manifest.input_names.len()
                 || run.n_outputs != manifest.output_names.len()
@@ -339,5 +366,12 @@ fn shuffled_split(c: &DataConfig, run: usize, end: usize) -> Split {
 /// Write the manifest atomically (last, after every run file: a dataset without a manifest
 /// is incomplete and a re-run resumes it).
 pub fn write_manifest(dir: &Path, manifest: &Manifest) -> Result<()> {
-    write_atomic(&dir.join("manifest.json"), &to_json_bytes(manifest))
+    let bytes = to_json_bytes(manifest);
+    // The old sum goes first: a job killed between the two writes leaves a manifest without
+    // a sum (read as written before sums), never a new manifest beside an old sum.
+    let _ = std::fs::remove_file(dir.join("manifest.sha256"));
+    write_atomic(&dir.join("manifest.json"), &bytes)?;
+    // The manifest's own checksum (the runs' are inside it): an edited normalisation or a
+    // flipped byte is caught on load.
+    write_atomic(&dir.join("manifest.sha256"), sha256_hex(&bytes).as_bytes())
 }

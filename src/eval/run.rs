@@ -189,6 +189,8 @@ impl EvalConfig {
                 ),
             ));
         }
+        crate::error::check_real(&place, "settle_s", c.settle_s, 0.0, 3600.0)?;
+        crate::error::check_positive(&place, "road_cutoff_hz", c.road_cutoff_hz, 1e4)?;
         if c.estimators.is_empty() {
             return Err(Error::field(
                 format!("{place}: field estimators"),
@@ -293,6 +295,31 @@ pub fn case_config(config: &EvalConfig, path: &Path, case: &Case, seed: u64) -> 
     let file = beside(path, case.scenario.as_deref().unwrap_or(&config.scenario));
     let mut sim = SimConfig::load(&file)?;
     sim.seed = seed;
+    // Checked against the scenario: a score needs samples after settling, and the band
+    // limit must lie below the Nyquist frequency.
+    let place = path.display().to_string();
+    if config.settle_s >= sim.duration_s {
+        return Err(Error::field(
+            format!("{place}: field settle_s"),
+            format!(
+                "is {} s, but the runs of {} last {} s: nothing would be scored",
+                config.settle_s,
+                file.display(),
+                sim.duration_s
+            ),
+        ));
+    }
+    if config.road_cutoff_hz >= 0.5 * sim.sample_rate_hz {
+        return Err(Error::field(
+            format!("{place}: field road_cutoff_hz"),
+            format!(
+                "is {} Hz, at or above the Nyquist frequency {} Hz of {}",
+                config.road_cutoff_hz,
+                0.5 * sim.sample_rate_hz,
+                file.display()
+            ),
+        ));
+    }
     if let Some(n) = case.noise {
         sim.noise = n;
     }
@@ -391,7 +418,13 @@ pub fn evaluate(
         .map(|&(c, seed)| {
             let mut estimators = load_estimators(config, path, checkpoint_override)?;
             let sim = case_config(config, path, &config.cases[c], seed)?;
-            let run = simulate_case(&sim)?;
+            let run = simulate_case(&sim).map_err(|e| {
+                Error::Invalid(format!(
+                    "{}: case `{}`, seed {seed}: {e}",
+                    path.display(),
+                    config.cases[c].name
+                ))
+            })?;
             let reference = reference(&run, config.settle_s)?;
             let mut scores = Vec::with_capacity(estimators.len());
             // The first seed of each case is kept for its plots.

@@ -103,6 +103,11 @@ impl ModelConfig {
                 "inputs, layers, hidden and outputs must be at least 1".into(),
             ));
         }
+        // Bounds that keep the weights' allocation sane (hidden 4096: 4·4096² floats a layer).
+        let place_model = format!("{place}: model");
+        crate::error::check_count(&place_model, "inputs", self.inputs, 1, 1024)?;
+        crate::error::check_count(&place_model, "layers", self.layers, 1, 16)?;
+        crate::error::check_count(&place_model, "hidden", self.hidden, 1, 4096)?;
         if !(0.0..1.0).contains(&self.dropout) {
             return Err(bad(
                 "dropout",
@@ -144,7 +149,7 @@ impl ModelConfig {
                 .init(device)
             })
             .collect();
-        LstmEstimator {
+        let model = LstmEstimator {
             layers,
             dropout: DropoutConfig::new(self.dropout).init(),
             head: LinearConfig::new(self.hidden, self.outputs).init(device),
@@ -158,7 +163,25 @@ impl ModelConfig {
             }),
             fir_layout: self.fir.as_ref().map(|f| f.layout(self.inputs)),
             kernel: self.kernel,
-        }
+        };
+        // burn draws parameter ids from a process-wide generator and writes them into every
+        // record: number them in module order instead, so equal weights give equal bytes
+        // (the optimizer's state is keyed by the same ids).
+        model.map(&mut NumberParams(0))
+    }
+}
+
+/// Gives a module's parameters the ids 0, 1, 2, … in traversal order.
+struct NumberParams(u64);
+
+impl burn::module::ModuleMapper for NumberParams {
+    fn map_float<const D: usize>(
+        &mut self,
+        mut param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        param.id = burn::module::ParamId::from(self.0);
+        self.0 += 1;
+        param
     }
 }
 

@@ -4,8 +4,10 @@
 //! `state.json` (epoch, best validation loss, epoch logs) and `log.csv`.
 //!
 //! Every file is written to a temporary name and renamed. `state.json` is written last and
-//! names the epoch whose files are complete, so a job killed at any moment resumes from a
-//! consistent set; older epoch files are removed only after it.
+//! names the epoch whose files are complete, with the SHA-256 of each (checked when a file
+//! is loaded: a flipped byte or an edited normalisation is an error naming the file), so a
+//! job killed at any moment resumes from a consistent set; older epoch files are removed
+//! only after it, and a new best.bpk takes its name only then.
 
 use super::{EpochLog, TrainConfig};
 use crate::dataset::{Dataset, Normalization};
@@ -47,6 +49,11 @@ pub struct TrainState {
     pub best_validation_loss: f64,
     pub best_epoch: usize,
     pub logs: Vec<EpochLog>,
+    /// SHA-256 of every file of this epoch's checkpoint (checkpoint.json, best.bpk,
+    /// last-EPOCH.bpk, optimizer-EPOCH.bpk), checked when each is loaded; empty in
+    /// checkpoints written before the sums (those are read as they are).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub checksums: std::collections::BTreeMap<String, String>,
 }
 
 impl TrainState {
@@ -57,6 +64,7 @@ impl TrainState {
             best_validation_loss: f64::INFINITY,
             best_epoch: 0,
             logs: vec![],
+            checksums: Default::default(),
         }
     }
 }
@@ -85,7 +93,10 @@ pub fn exists(dir: &Path) -> bool {
 /// Whether `dir` holds some of a checkpoint's files but not all that resuming or loading
 /// needs (checkpoint.json, state.json, best.bpk): training there would overwrite what is left.
 pub fn partial(dir: &Path) -> bool {
-    let have = ["checkpoint.json", "state.json", "best.bpk"].map(|f| dir.join(f).exists());
+    // best.bpk.next stands for best.bpk: a first epoch killed before the rename (read()
+    // completes it).
+    let have = ["checkpoint.json", "state.json", "best.bpk"]
+        .map(|f| dir.join(f).exists() || (f == "best.bpk" && dir.join(BEST_NEXT).exists()));
     have.iter().any(|h| *h) && !have.iter().all(|h| *h)
 }
 
@@ -97,6 +108,22 @@ fn save_record(
     save(&tmp).map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
+
+/// Check `bytes` (the file at `path`) against the sum `state` records for its name, when it
+/// records one (checkpoints written before the sums have none).
+fn verify(state: &TrainState, path: &Path, bytes: &[u8]) -> Result<()> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    match state.checksums.get(&name) {
+        Some(want) => crate::io::check_sha256(path, bytes, want),
+        None => Ok(()),
+    }
+}
+
+/// A new best's weights until state.json names them (then renamed to best.bpk).
+const BEST_NEXT: &str = "best.bpk.next";
 
 /// Write the state after an epoch.
 #[allow(clippy::too_many_arguments)]
@@ -128,19 +155,44 @@ pub fn write(
         dataset_fingerprint: fingerprint.into(),
         initialised_from: initialised_from.map(|m| Box::new(m.clone())),
     };
-    write_atomic(&dir.join("checkpoint.json"), &to_json_bytes(&meta))?;
+    let meta_bytes = to_json_bytes(&meta);
+    write_atomic(&dir.join("checkpoint.json"), &meta_bytes)?;
     let epoch = state.next_epoch;
-    save_record(&dir.join(format!("last-{epoch:05}.bpk")), |p| {
-        model.clone().into_record().save(p)
-    })?;
-    save_record(&dir.join(format!("optimizer-{epoch:05}.bpk")), |p| {
-        optim.save(p)
-    })?;
+    let (last, opt) = (
+        format!("last-{epoch:05}.bpk"),
+        format!("optimizer-{epoch:05}.bpk"),
+    );
+    save_record(&dir.join(&last), |p| model.clone().into_record().save(p))?;
+    save_record(&dir.join(&opt), |p| optim.save(p))?;
+    // A new best goes to best.bpk.next and takes best.bpk's name only after state.json (the
+    // commit) names its sum: a job killed in between leaves the old best and its old sum.
     if improved {
-        save_record(&dir.join("best.bpk"), |p| {
+        save_record(&dir.join(BEST_NEXT), |p| {
             model.clone().into_record().save(p)
         })?;
     }
+    let sum_of = |f: &str| -> Result<String> {
+        let path = dir.join(f);
+        Ok(crate::io::sha256_hex(
+            &std::fs::read(&path).map_err(|e| Error::io(&path, e))?,
+        ))
+    };
+    let mut state = state.clone();
+    state.checksums = [
+        (
+            "checkpoint.json".to_string(),
+            crate::io::sha256_hex(&meta_bytes),
+        ),
+        (last.clone(), sum_of(&last)?),
+        (opt.clone(), sum_of(&opt)?),
+        (
+            "best.bpk".to_string(),
+            sum_of(if improved { BEST_NEXT } else { "best.bpk" })?,
+        ),
+    ]
+    .into_iter()
+    .collect();
+    let state = &state;
     let mut csv = String::from("epoch,learning_rate,train_loss,validation_loss,seconds\n");
     for l in &state.logs {
         csv.push_str(&format!(
@@ -150,6 +202,10 @@ pub fn write(
     }
     write_atomic(&dir.join("log.csv"), csv.as_bytes())?;
     write_atomic(&dir.join("state.json"), &to_json_bytes(state))?;
+    if improved {
+        std::fs::rename(dir.join(BEST_NEXT), dir.join("best.bpk"))
+            .map_err(|e| Error::io(&dir.join("best.bpk"), e))?;
+    }
     // Older epochs' files are no longer needed once state.json names this one.
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {
@@ -168,8 +224,29 @@ pub fn write(
 impl Checkpoint {
     /// Read a checkpoint folder.
     pub fn read(dir: &Path) -> Result<Checkpoint> {
-        let meta: CheckpointMeta = read_json(&dir.join("checkpoint.json"))?;
         let state: TrainState = read_json(&dir.join("state.json"))?;
+        let next = dir.join(BEST_NEXT);
+        if next.exists() {
+            // Killed between the commit and the rename: finish it when state.json names
+            // this file's sum, else it was never committed.
+            let committed = std::fs::read(&next)
+                .ok()
+                .zip(state.checksums.get("best.bpk"))
+                .is_some_and(|(b, want)| crate::io::sha256_hex(&b) == *want);
+            if committed {
+                std::fs::rename(&next, dir.join("best.bpk"))
+                    .map_err(|e| Error::io(&dir.join("best.bpk"), e))?;
+            } else {
+                let _ = std::fs::remove_file(&next);
+            }
+        }
+        let meta_path = dir.join("checkpoint.json");
+        let meta_bytes = std::fs::read(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
+        verify(&state, &meta_path, &meta_bytes)?;
+        let meta: CheckpointMeta =
+            crate::io::parse_json(&String::from_utf8_lossy(&meta_bytes), &meta_path)?;
+        meta.normalization
+            .validate(&meta_path.display().to_string())?;
         if !dir.join("best.bpk").exists() {
             return Err(Error::Invalid(format!(
                 "{}: no best.bpk weights",
@@ -216,9 +293,16 @@ impl Checkpoint {
 
     fn load(&self, model: LstmEstimator, file: &str) -> Result<LstmEstimator> {
         let path = self.dir.join(file);
+        self.verify_file(&path)?;
         model
             .try_load_file(&path)
             .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))
+    }
+
+    /// Check a file of this checkpoint against the sum state.json records for it.
+    fn verify_file(&self, path: &Path) -> Result<()> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        verify(&self.state, path, &bytes)
     }
 
     /// The best weights (lowest validation loss).
@@ -236,6 +320,7 @@ impl Checkpoint {
         let path = self
             .dir
             .join(format!("optimizer-{:05}.bpk", self.state.next_epoch));
+        self.verify_file(&path)?;
         optim
             .load(&path)
             .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))

@@ -194,15 +194,6 @@ impl TrainConfig {
     pub fn validate(&self, place: &str) -> Result<()> {
         let bad = |f: &str, m: String| Error::field(format!("{place}: field {f}"), m);
         self.model.validate(place)?;
-        if self.max_epochs == 0 {
-            return Err(bad("max_epochs", "must be at least 1".into()));
-        }
-        if !(self.initial_learning_rate > 0.0 && self.initial_learning_rate.is_finite()) {
-            return Err(bad(
-                "initial_learning_rate",
-                format!("must be positive, got {}", self.initial_learning_rate),
-            ));
-        }
         if self.learning_rate_drop_period_epochs == 0 {
             return Err(bad(
                 "learning_rate_drop_period_epochs",
@@ -215,12 +206,46 @@ impl TrainConfig {
                 format!("must lie in [0, 1], got {}", self.learning_rate_drop_factor),
             ));
         }
-        if self.mini_batch_size == 0 {
-            return Err(bad("mini_batch_size", "must be at least 1".into()));
+        use crate::error::{check_count, check_positive, check_real};
+        check_count(place, "max_epochs", self.max_epochs, 1, 1_000_000)?;
+        check_positive(
+            place,
+            "initial_learning_rate",
+            self.initial_learning_rate,
+            10.0,
+        )?;
+        check_count(place, "mini_batch_size", self.mini_batch_size, 1, 1_000_000)?;
+        check_real(place, "force_loss_weight", self.force_loss_weight, 0.0, 1e6)?;
+        check_real(place, "road_loss_weight", self.road_loss_weight, 0.0, 1e6)?;
+        if self.force_loss_weight + self.road_loss_weight == 0.0 {
+            return Err(bad(
+                "road_loss_weight",
+                "force_loss_weight and road_loss_weight are both 0: nothing to learn".into(),
+            ));
         }
-        if self.sequence_segment_samples == 0 {
-            return Err(bad("sequence_segment_samples", "must be at least 1".into()));
+        if let Some(c) = self.gradient_clip_norm {
+            check_positive(place, "gradient_clip_norm", c, 1e9)?;
         }
+        if let Some(w) = self.weight_decay {
+            check_real(place, "weight_decay", w, 0.0, 1.0)?;
+        }
+        check_positive(place, "adam_epsilon", self.adam_epsilon, 1.0)?;
+        if let Some(p) = self.early_stopping_patience_epochs {
+            check_count(place, "early_stopping_patience_epochs", p, 1, 1_000_000)?;
+        }
+        if let Some(m) = self.max_windows_per_epoch {
+            check_count(place, "max_windows_per_epoch", m, 1, usize::MAX)?;
+        }
+        if let Some(w) = self.window {
+            check_count(place, "window", w, 1, 100_000)?;
+        }
+        check_count(
+            place,
+            "sequence_segment_samples",
+            self.sequence_segment_samples,
+            1,
+            10_000_000,
+        )?;
         if self.skip_init == SkipInit::LeastSquares && !self.model.linear_skip {
             return Err(bad(
                 "skip_init",
@@ -737,6 +762,7 @@ pub fn train(
         )));
     }
     let dir = PathBuf::from(&config.checkpoint);
+    crate::io::remove_stale_temporaries(&dir);
     if checkpoint::partial(&dir) {
         return Err(Error::Invalid(format!(
             "{}: an incomplete checkpoint is there (checkpoint.json, state.json or best.bpk missing); move it away or train into another folder (nothing was changed)",

@@ -112,6 +112,13 @@ impl SearchConfig {
             .display()
             .to_string();
         c.validate(&path.display().to_string())?;
+        // The base must be a valid train config before anything is written for the search.
+        TrainConfig::load(Path::new(&c.base)).map_err(|e| {
+            Error::field(
+                format!("{}: field base", path.display()),
+                format!("{} cannot be used: {e}", c.base),
+            )
+        })?;
         Ok(c)
     }
 
@@ -351,6 +358,77 @@ pub fn record_failure(
     Ok(r)
 }
 
+/// A claim on a trial: `trials/trial-K/claim` (host and PID), made with create-new so two
+/// pools or array tasks on one shared folder never train the same trial at once. Removed when
+/// dropped; one left by a killed process on this host is stale and taken over.
+pub struct Claim {
+    path: PathBuf,
+}
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "unknown-host".into())
+}
+
+fn claim_path(out: &Path, k: usize) -> PathBuf {
+    trial_dir(out, k).join("claim")
+}
+
+/// Who holds trial k's claim, when it is a live process other than this one (or one on
+/// another host, which cannot be checked from here).
+pub fn claimed_by_other(out: &Path, k: usize) -> Option<String> {
+    let text = std::fs::read_to_string(claim_path(out, k)).ok()?;
+    let (host, pid) = text.trim().rsplit_once(' ')?;
+    let pid: i32 = pid.parse().ok()?;
+    if host == host_name() && (pid as u32 == std::process::id() || !crate::io::process_alive(pid)) {
+        return None;
+    }
+    Some(format!("process {pid} on {host}"))
+}
+
+/// Claim trial k for this process; an error names the live holder.
+pub fn claim(out: &Path, k: usize) -> Result<Claim> {
+    let dir = trial_dir(out, k);
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let path = claim_path(out, k);
+    for _ in 0..2 {
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&path)
+        {
+            Ok(mut f) => {
+                use std::io::Write;
+                writeln!(f, "{} {}", host_name(), std::process::id())
+                    .map_err(|e| Error::io(&path, e))?;
+                return Ok(Claim { path });
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                if let Some(holder) = claimed_by_other(out, k) {
+                    return Err(Error::Invalid(format!(
+                        "trial {k} is being run by {holder} ({}); skipped",
+                        path.display()
+                    )));
+                }
+                // Stale (its process is gone): take it over.
+                let _ = std::fs::remove_file(&path);
+            }
+            Err(e) => return Err(Error::io(&path, e)),
+        }
+    }
+    Err(Error::Invalid(format!(
+        "{}: could not claim trial {k}",
+        path.display()
+    )))
+}
+
 /// Whether trial k still has to run: no result yet, or a failed one (retried).
 pub fn needs_run(out: &Path, k: usize) -> bool {
     read_result(out, k).is_none_or(|r| r.status == TrialStatus::Failed)
@@ -556,6 +634,13 @@ pub fn run_trial(
     {
         return Ok(r);
     }
+    let _claim = claim(out, k)?;
+    // Another process may have finished it between the check above and the claim.
+    if let Some(r) = read_result(out, k)
+        && r.status != TrialStatus::Failed
+    {
+        return Ok(r);
+    }
     let start = std::time::Instant::now();
     let (params, seed) = search.trial(k);
     let config = match trial_config(search, out, k, true) {
@@ -567,6 +652,7 @@ pub fn run_trial(
     };
     let dir = trial_dir(out, k);
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    crate::io::remove_stale_temporaries(&dir);
     write_atomic(&dir.join("train.json"), &to_json_bytes(&config))?;
     let trial_obs = TrialObserver {
         inner: observer,
