@@ -216,8 +216,8 @@ fn bad_search_configs_are_refused_naming_the_field() {
     }
 }
 
-/// A trial claimed by a live process (here: this test's own PID, as another pool on the same
-/// folder would hold it) is not trained twice: `--trial-index` refuses it by name and a pool
+/// A trial claimed by a live roadsense process (here a stand-in named so, as another pool on
+/// the same folder would hold it) is not trained twice: `--trial-index` refuses it by name and a pool
 /// skips it; a claim left by a dead process is stale and taken over; an interrupted trial
 /// (stopped after its first epoch) resumes from its checkpoint and ends done.
 #[test]
@@ -229,7 +229,11 @@ fn claimed_trials_are_not_run_twice_and_interrupted_ones_resume() {
     let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
     let claim = out.join("trials/trial-0001/claim");
     std::fs::create_dir_all(claim.parent().unwrap()).unwrap();
-    std::fs::write(&claim, format!("{} {}\n", host.trim(), std::process::id())).unwrap();
+    let mut holder = Command::new("bash")
+        .args(["-c", "exec -a roadsense-holder sleep 120"])
+        .spawn()
+        .unwrap();
+    std::fs::write(&claim, format!("{} {}\n", host.trim(), holder.id())).unwrap();
     let one = roadsense(&["search", "--config", s, "--out", o, "--trial-index", "1"]);
     assert_eq!(one.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&one.stderr).contains("being run by"));
@@ -247,6 +251,8 @@ fn claimed_trials_are_not_run_twice_and_interrupted_ones_resume() {
         );
         assert!(!out.join(format!("trials/trial-{k:04}/claim")).exists());
     }
+    holder.kill().unwrap();
+    holder.wait().unwrap();
     // A dead process's claim (PIDs above pid_max cannot be alive) is taken over.
     std::fs::write(&claim, format!("{} 99999999\n", host.trim())).unwrap();
     // Interrupted after one epoch (as Ctrl-C does): no result, a checkpoint to resume.

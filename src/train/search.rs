@@ -381,13 +381,25 @@ fn claim_path(out: &Path, k: usize) -> PathBuf {
     trial_dir(out, k).join("claim")
 }
 
+/// Whether the claim's process still runs roadsense: alive, and (where /proc shows it) its
+/// command line names roadsense — after a reboot the PID may belong to something else.
+fn holder_alive(pid: i32) -> bool {
+    if !crate::io::process_alive(pid) {
+        return false;
+    }
+    match std::fs::read(format!("/proc/{pid}/cmdline")) {
+        Ok(cmd) => String::from_utf8_lossy(&cmd).contains("roadsense"),
+        Err(_) => true,
+    }
+}
+
 /// Who holds trial k's claim, when it is a live process other than this one (or one on
 /// another host, which cannot be checked from here).
 pub fn claimed_by_other(out: &Path, k: usize) -> Option<String> {
     let text = std::fs::read_to_string(claim_path(out, k)).ok()?;
     let (host, pid) = text.trim().rsplit_once(' ')?;
     let pid: i32 = pid.parse().ok()?;
-    if host == host_name() && (pid as u32 == std::process::id() || !crate::io::process_alive(pid)) {
+    if host == host_name() && (pid as u32 == std::process::id() || !holder_alive(pid)) {
         return None;
     }
     Some(format!("process {pid} on {host}"))
