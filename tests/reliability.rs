@@ -451,6 +451,15 @@ fn out_of_range_fields_are_refused_by_name() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("scenarios"), "{}", stderr(&o));
+    let short = dir.join("short.json");
+    std::fs::write(
+        &short,
+        r#"{"input_set": "paper", "seed": 1, "window": 2000, "scenarios": [{"name": "x", "runs": 2, "duration_s": 1, "speed_kmh": 60}]}"#,
+    )
+    .unwrap();
+    let o = roadsense(&["dataset", "--config", s(&short), "--out", s(&dir.join("short"))]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("field window"), "{}", stderr(&o));
     let sim = dir.join("long.json");
     std::fs::write(&sim, r#"{"duration_s": 1e12, "speed_kmh": 60}"#).unwrap();
     let o = roadsense(&[

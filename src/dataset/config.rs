@@ -203,6 +203,16 @@ impl DataConfig {
             let at = format!("{place}: scenarios[{i}]");
             check_count(&at, "runs", s.runs, 1, 100_000)?;
             check_positive(&at, "duration_s", s.duration_s, 3600.0)?;
+            let samples = s.duration_s * self.sample_rate_hz;
+            if ((self.window - 1) * self.decimation) as f64 >= samples {
+                return Err(field(
+                    "window",
+                    format!(
+                        "{} samples (× decimation {}) do not fit in the {} s runs of scenarios[{i}] ({samples:.0} samples)",
+                        self.window, self.decimation, s.duration_s
+                    ),
+                ));
+            }
             let given = [
                 s.speed_kmh.is_some(),
                 s.speed_range_kmh.is_some(),
