@@ -1,6 +1,102 @@
 //! Command-line definitions (clap) for every subcommand of CONVENTIONS.md.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use roadsense::dataset::Split;
+use roadsense::estimators::lstm::LstmMode;
+use roadsense::sensors::NoiseCase;
+use roadsense::sim::PlantKind;
+use roadsense::train::Backend;
+
+/// `--plant`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum PlantArg {
+    Linear,
+    Nonlinear,
+}
+
+impl From<PlantArg> for PlantKind {
+    fn from(p: PlantArg) -> Self {
+        match p {
+            PlantArg::Linear => PlantKind::Linear,
+            PlantArg::Nonlinear => PlantKind::Nonlinear,
+        }
+    }
+}
+
+/// `--noise`: the paper's sensor noise cases.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum NoiseArg {
+    None,
+    Case1,
+    Case2,
+}
+
+impl From<NoiseArg> for NoiseCase {
+    fn from(n: NoiseArg) -> Self {
+        match n {
+            NoiseArg::None => NoiseCase::None,
+            NoiseArg::Case1 => NoiseCase::Case1,
+            NoiseArg::Case2 => NoiseCase::Case2,
+        }
+    }
+}
+
+/// `--estimator`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EstimatorArg {
+    DkfUi,
+    Lstm,
+}
+
+/// `--mode`: LSTM inference mode.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    Window,
+    Streaming,
+}
+
+impl From<ModeArg> for LstmMode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Window => LstmMode::Window,
+            ModeArg::Streaming => LstmMode::Streaming,
+        }
+    }
+}
+
+/// `--backend`: burn CPU backend.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum BackendArg {
+    Flex,
+    Ndarray,
+}
+
+impl From<BackendArg> for Backend {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Flex => Backend::Flex,
+            BackendArg::Ndarray => Backend::Ndarray,
+        }
+    }
+}
+
+/// `--split`: where an imported log goes.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SplitArg {
+    Train,
+    Validation,
+    Test,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Self {
+        match s {
+            SplitArg::Train => Split::Train,
+            SplitArg::Validation => Split::Validation,
+            SplitArg::Test => Split::Test,
+        }
+    }
+}
 use std::path::PathBuf;
 
 /// Estimate road profiles and tyre normal forces from body sensors.
@@ -100,11 +196,11 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub road: Option<PathBuf>,
     /// Plant making the ground truth: linear or nonlinear.
-    #[arg(long, value_parser = ["linear", "nonlinear"])]
-    pub plant: Option<String>,
+    #[arg(long, value_enum)]
+    pub plant: Option<PlantArg>,
     /// Sensor noise: none, case1 or case2.
-    #[arg(long, value_parser = ["none", "case1", "case2"])]
-    pub noise: Option<String>,
+    #[arg(long, value_enum)]
+    pub noise: Option<NoiseArg>,
     /// Seed of the road and the noise (overrides the config).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -182,8 +278,8 @@ pub struct TireArgs {
 #[derive(Debug, Args)]
 pub struct InferArgs {
     /// Which estimator: dkf-ui or lstm.
-    #[arg(long, value_parser = ["dkf-ui", "lstm"])]
-    pub estimator: String,
+    #[arg(long, value_enum)]
+    pub estimator: EstimatorArg,
     /// DKF-UI config (default: the paper's Table 4 tuning with consistent forces).
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -197,11 +293,11 @@ pub struct InferArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// LSTM inference mode: window (the paper) or streaming (state carried, O(1) per sample).
-    #[arg(long, default_value = "window", value_parser = ["window", "streaming"])]
-    pub mode: String,
+    #[arg(long, value_enum, default_value = "window")]
+    pub mode: ModeArg,
     /// burn CPU backend.
-    #[arg(long, default_value = "flex", value_parser = ["flex", "ndarray"])]
-    pub backend: String,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: BackendArg,
 }
 
 #[derive(Debug, Args)]
@@ -220,8 +316,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// burn CPU backend (overrides the config).
-    #[arg(long, value_parser = ["flex", "ndarray"])]
-    pub backend: Option<String>,
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendArg>,
 }
 
 #[derive(Debug, Args)]
@@ -240,8 +336,8 @@ pub struct DatasetArgs {
     #[arg(long)]
     pub mapping: Option<PathBuf>,
     /// Split the imported log goes to.
-    #[arg(long, default_value = "train", value_parser = ["train", "validation", "test"])]
-    pub split: String,
+    #[arg(long, value_enum, default_value = "train")]
+    pub split: SplitArg,
     /// Output folder (manifest.json and runs/).
     #[arg(long)]
     pub out: PathBuf,

@@ -75,16 +75,6 @@ pub enum NoiseCase {
 }
 
 impl NoiseCase {
-    /// Parse `none`, `case1`, `case2`.
-    pub fn parse(text: &str) -> Option<NoiseCase> {
-        match text {
-            "none" => Some(NoiseCase::None),
-            "case1" => Some(NoiseCase::Case1),
-            "case2" => Some(NoiseCase::Case2),
-            _ => None,
-        }
-    }
-
     /// Noise variances of this case, each in its signal's unit squared.
     pub fn variances(self) -> NoiseVariances {
         let scale = match self {

@@ -36,17 +36,6 @@ pub enum PlantKind {
     Nonlinear,
 }
 
-impl PlantKind {
-    /// Parse `linear` or `nonlinear`.
-    pub fn parse(text: &str) -> Option<PlantKind> {
-        match text {
-            "linear" => Some(PlantKind::Linear),
-            "nonlinear" => Some(PlantKind::Nonlinear),
-            _ => None,
-        }
-    }
-}
-
 /// The vehicle of a config: a path to a vehicle JSON (relative to the config's folder)
 /// or the parameters inline (as run sidecars store them).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -457,7 +457,13 @@ fn out_of_range_fields_are_refused_by_name() {
         r#"{"input_set": "paper", "seed": 1, "window": 2000, "scenarios": [{"name": "x", "runs": 2, "duration_s": 1, "speed_kmh": 60}]}"#,
     )
     .unwrap();
-    let o = roadsense(&["dataset", "--config", s(&short), "--out", s(&dir.join("short"))]);
+    let o = roadsense(&[
+        "dataset",
+        "--config",
+        s(&short),
+        "--out",
+        s(&dir.join("short")),
+    ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("field window"), "{}", stderr(&o));
     let sim = dir.join("long.json");

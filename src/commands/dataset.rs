@@ -2,17 +2,13 @@
 
 use crate::cli::DatasetArgs;
 use indicatif::{ProgressBar, ProgressStyle};
-use roadsense::dataset::{DataConfig, Split, generate, import};
+use roadsense::dataset::{DataConfig, generate, import};
 use std::process::ExitCode;
 
 pub fn run(args: DatasetArgs) -> anyhow::Result<ExitCode> {
     let manifest = if let Some(csv) = &args.from_csv {
         let mapping = args.mapping.as_ref().expect("clap requires --mapping");
-        let split = match args.split.as_str() {
-            "validation" => Split::Validation,
-            "test" => Split::Test,
-            _ => Split::Train,
-        };
+        let split = args.split.into();
         if !args.force && args.out.join("manifest.json").exists() {
             anyhow::bail!(
                 "--out {}: a dataset is already there; choose another folder, or --force to replace it (nothing was changed)",

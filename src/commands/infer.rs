@@ -1,6 +1,6 @@
 //! `roadsense infer`: run an estimator over a run CSV and write `t_s` + `est_*`.
 
-use crate::cli::InferArgs;
+use crate::cli::{EstimatorArg, InferArgs};
 use anyhow::Context;
 use roadsense::estimators::Estimator;
 use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
@@ -14,16 +14,11 @@ use std::process::ExitCode;
 
 pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
     roadsense::io::refuse_overwriting_input(&args.out, &args.input, "--out")?;
-    if args.estimator == "lstm" {
+    if args.estimator == EstimatorArg::Lstm {
         let Some(dir) = &args.checkpoint else {
             anyhow::bail!("--checkpoint: `infer --estimator lstm` needs a checkpoint folder");
         };
-        let mode = if args.mode == "streaming" {
-            LstmMode::Streaming
-        } else {
-            LstmMode::Window
-        };
-        let backend = Backend::parse(&args.backend).expect("clap checked the value");
+        let (mode, backend): (LstmMode, Backend) = (args.mode.into(), args.backend.into());
         let mut runner = LstmRunner::load(dir, backend, mode)?;
         let source = args.input.display().to_string();
         let run = Table::read_csv(&args.input)?;

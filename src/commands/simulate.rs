@@ -3,8 +3,7 @@
 use crate::cli::SimulateArgs;
 use anyhow::Context;
 use roadsense::io::{to_json_bytes, write_atomic};
-use roadsense::sensors::NoiseCase;
-use roadsense::sim::{self, PlantKind, RunSidecar, SimConfig};
+use roadsense::sim::{self, RunSidecar, SimConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -17,11 +16,11 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
     {
         road_file = sidecar.road_file.map(PathBuf::from);
     }
-    if let Some(plant) = &args.plant {
-        config.plant = PlantKind::parse(plant).expect("clap checked the value");
+    if let Some(plant) = args.plant {
+        config.plant = plant.into();
     }
-    if let Some(noise) = &args.noise {
-        config.noise = NoiseCase::parse(noise).expect("clap checked the value");
+    if let Some(noise) = args.noise {
+        config.noise = noise.into();
     }
     if let Some(seed) = args.seed {
         config.seed = seed;

@@ -2,7 +2,7 @@
 
 use crate::cli::TrainArgs;
 use indicatif::{ProgressBar, ProgressStyle};
-use roadsense::train::{self, Backend, EpochLog, TrainConfig, TrainObserver};
+use roadsense::train::{self, EpochLog, TrainConfig, TrainObserver};
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,8 +52,8 @@ const BLOCK_GROUP_ROWS: usize = 8192;
 
 pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let mut config = TrainConfig::load(&args.config)?;
-    if let Some(b) = &args.backend {
-        config.backend = Backend::parse(b).expect("clap checked the value");
+    if let Some(b) = args.backend {
+        config.backend = b.into();
     }
     if let Some(ck) = &args.checkpoint {
         config.checkpoint = roadsense::io::normalize(ck).display().to_string();

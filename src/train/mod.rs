@@ -36,15 +36,6 @@ pub enum Backend {
 }
 
 impl Backend {
-    /// Parse `flex` or `ndarray`.
-    pub fn parse(text: &str) -> Option<Backend> {
-        match text {
-            "flex" => Some(Backend::Flex),
-            "ndarray" => Some(Backend::Ndarray),
-            _ => None,
-        }
-    }
-
     /// The plain (inference) device.
     #[allow(deprecated)]
     pub fn device(self) -> Device {
