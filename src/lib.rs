@@ -13,6 +13,7 @@ pub mod model;
 pub mod report;
 pub mod road;
 pub mod sensors;
+pub mod signal;
 pub mod sim;
 pub mod train;
 pub mod units;

@@ -172,16 +172,8 @@ pub fn run_data(
     let n = table.rows();
     let mut columns: Vec<Vec<f64>> = Vec::with_capacity(names_in.len());
     for name in names_in {
-        let col = table.column(name, source)?.to_vec();
-        columns.push(if decimation > 1 {
-            lowpass_causal(
-                &col,
-                0.4 * sample_rate_hz / decimation as f64,
-                sample_rate_hz,
-            )
-        } else {
-            col
-        });
+        let col = table.column(name, source)?;
+        columns.push(crate::signal::anti_alias(col, decimation, sample_rate_hz));
     }
     let outs: Vec<&[f64]> = names_out
         .iter()
@@ -200,24 +192,6 @@ pub fn run_data(
         inputs,
         outputs,
     })
-}
-
-/// Causal second-order Butterworth low-pass (bilinear, pre-warped), from rest at x[0].
-pub fn lowpass_causal(x: &[f64], cutoff_hz: f64, sample_rate_hz: f64) -> Vec<f64> {
-    let k = (std::f64::consts::PI * cutoff_hz / sample_rate_hz).tan();
-    let sqrt2 = std::f64::consts::SQRT_2;
-    let norm = 1.0 / (1.0 + sqrt2 * k + k * k);
-    let (b0, b1, b2) = (k * k * norm, 2.0 * k * k * norm, k * k * norm);
-    let (a1, a2) = (2.0 * (k * k - 1.0) * norm, (1.0 - sqrt2 * k + k * k) * norm);
-    let first = x.first().copied().unwrap_or(0.0);
-    let (mut x1, mut x2, mut y1, mut y2) = (first, first, first, first);
-    x.iter()
-        .map(|&x0| {
-            let y0 = b0 * x0 + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
-            (x2, x1, y2, y1) = (x1, x0, y1, y0);
-            y0
-        })
-        .collect()
 }
 
 #[derive(Serialize, Deserialize)]

@@ -87,15 +87,7 @@ impl LstmRunner {
                     ))
                 })?;
                 super::check_measurement(name, col, source)?;
-                let col = if m.decimation > 1 {
-                    crate::dataset::generate::lowpass_causal(
-                        col,
-                        0.4 * m.sample_rate_hz / m.decimation as f64,
-                        m.sample_rate_hz,
-                    )
-                } else {
-                    col.to_vec()
-                };
+                let col = crate::signal::anti_alias(col, m.decimation, m.sample_rate_hz);
                 Ok(col
                     .iter()
                     .map(|v| ((v - n.input_mean[j]) / n.input_std[j]) as f32)

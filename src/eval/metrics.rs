@@ -55,35 +55,6 @@ pub fn peak_error(t_s: &[f64], truth: &[f64], estimate: &[f64], settle_s: f64) -
         .fold(0.0, f64::max)
 }
 
-/// Second-order Butterworth high-pass (bilinear transform with pre-warping) as
-/// `(b0, b1, b2, a1, a2)` for `y[n] = b0 x[n] + b1 x[n−1] + b2 x[n−2] − a1 y[n−1] − a2 y[n−2]`.
-pub fn butterworth_highpass(cutoff_hz: f64, sample_rate_hz: f64) -> [f64; 5] {
-    let k = (std::f64::consts::PI * cutoff_hz / sample_rate_hz).tan();
-    let sqrt2 = std::f64::consts::SQRT_2;
-    let norm = 1.0 / (1.0 + sqrt2 * k + k * k);
-    [
-        norm,
-        -2.0 * norm,
-        norm,
-        2.0 * (k * k - 1.0) * norm,
-        (1.0 - sqrt2 * k + k * k) * norm,
-    ]
-}
-
-/// Run the high-pass biquad from the steady state of a constant input equal to the first
-/// sample (the input history at x[0], the output at 0: scipy's `lfilter_zi` for a high-pass).
-fn biquad(c: &[f64; 5], x: &[f64]) -> Vec<f64> {
-    let first = x.first().copied().unwrap_or(0.0);
-    let (mut x1, mut x2, mut y1, mut y2) = (first, first, 0.0, 0.0);
-    x.iter()
-        .map(|&x0| {
-            let y0 = c[0] * x0 + c[1] * x1 + c[2] * x2 - c[3] * y1 - c[4] * y2;
-            (x2, x1, y2, y1) = (x1, x0, y1, y0);
-            y0
-        })
-        .collect()
-}
-
 /// Zero-phase high-pass: the Butterworth filter run forward and backward over the signal
 /// extended at both ends by odd reflection (as `scipy.signal.filtfilt` does), so the
 /// magnitude response is |H|² = 1/(1 + (fc/f)⁴) and the phase is zero.
@@ -92,16 +63,17 @@ pub fn highpass_zero_phase(signal: &[f64], cutoff_hz: f64, sample_rate_hz: f64) 
     if n < 3 {
         return vec![0.0; n];
     }
-    let c = butterworth_highpass(cutoff_hz, sample_rate_hz);
+    let filter =
+        crate::signal::Biquad::butterworth(crate::signal::Pass::High, cutoff_hz, sample_rate_hz);
     let pad = ((3.0 * sample_rate_hz / cutoff_hz).ceil() as usize).min(n - 1);
     let (first, last) = (signal[0], signal[n - 1]);
     let mut extended = Vec::with_capacity(n + 2 * pad);
     extended.extend((1..=pad).rev().map(|i| 2.0 * first - signal[i]));
     extended.extend_from_slice(signal);
     extended.extend((1..=pad).map(|i| 2.0 * last - signal[n - 1 - i]));
-    let mut forward = biquad(&c, &extended);
+    let mut forward = filter.run(&extended);
     forward.reverse();
-    let mut both = biquad(&c, &forward);
+    let mut both = filter.run(&forward);
     both.reverse();
     both[pad..pad + n].to_vec()
 }
