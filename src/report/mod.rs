@@ -45,14 +45,12 @@ fn with_png(
     draw: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
     font();
-    let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
-    {
-        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+    crate::io::write_atomic_with(path, |tmp| {
+        let root = BitMapBackend::new(tmp, size).into_drawing_area();
         root.fill(&WHITE).map_err(err(path))?;
         draw(&root)?;
-        root.present().map_err(err(path))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+        root.present().map_err(err(path))
+    })
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {

@@ -104,9 +104,9 @@ fn save_record(
     path: &Path,
     save: impl FnOnce(&Path) -> std::result::Result<(), burn::store::RecordError>,
 ) -> Result<()> {
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    save(&tmp).map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    crate::io::write_atomic_with(path, |tmp| {
+        save(tmp).map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))
+    })
 }
 
 /// Check `bytes` (the file at `path`) against the sum `state` records for its name, when it
