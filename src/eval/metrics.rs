@@ -1,6 +1,10 @@
 //! Metrics of CONVENTIONS.md: RMSE(k) (paper Eq. 34), MRMSE, plain RMSE, peak error, the
 //! band-limited variants through a zero-phase Butterworth high-pass, warp, and Eq. 35.
 
+/// The settling time Eq. 34's MRMSE starts after unless a config says otherwise, s
+/// (CONVENTIONS.md).
+pub const DEFAULT_SETTLE_S: f64 = 1.0;
+
 /// RMSE(k) = sqrt((1/k) Σ_{i≤k} (y_i − ŷ_i)²) for every k (paper Eq. 34).
 pub fn rmse_k(truth: &[f64], estimate: &[f64]) -> Vec<f64> {
     let mut sum = 0.0;

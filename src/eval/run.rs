@@ -65,7 +65,7 @@ pub struct Case {
 }
 
 fn default_settle() -> f64 {
-    1.0
+    metrics::DEFAULT_SETTLE_S
 }
 fn default_cutoff() -> f64 {
     0.5

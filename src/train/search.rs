@@ -535,14 +535,14 @@ impl TrainObserver for TrialObserver<'_> {
 #[derive(Debug, Clone, Default)]
 struct SplitScores {
     rmse: BTreeMap<String, f64>,
-    /// CONVENTIONS.md's MRMSE: per run, the mean of the cumulative RMSE(k) over the window
-    /// ends (every `stride` samples) at t ≥ 1 s, then the mean over the split's runs.
+    /// CONVENTIONS.md's MRMSE (`eval::metrics::mrmse`): per run, over the window ends (every
+    /// `stride` samples) with t ≥ the default settling time, then the mean over the runs.
     mrmse: BTreeMap<String, f64>,
 }
 
 /// Score the best weights of a trial on a split, through the memory front-end if it has one.
 fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
-    const SETTLE_S: f64 = 1.0;
+    use crate::eval::metrics;
     let ck = super::checkpoint::Checkpoint::read(Path::new(&config.checkpoint))?;
     let device = config.backend.device();
     let model = ck.load_model_best(ck.model.init(&device))?;
@@ -561,8 +561,11 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
     let n = &ck.normalization;
     let no = names.len();
     let rate = ds.manifest.sample_rate_hz;
-    // Squared errors per window, in window order.
-    let mut sq: Vec<f64> = Vec::with_capacity(windows.len() * no);
+    // Truth and estimate at every window end, denormalised, in window order.
+    let (mut truth, mut estimate) = (
+        Vec::with_capacity(windows.len() * no),
+        Vec::with_capacity(windows.len() * no),
+    );
     for chunk in windows.chunks(1000) {
         let (x, y) = super::batch_tensors(&ds, chunk, &device);
         let extra = fir.as_ref().map(|f| f.batch(&ds, chunk, &device));
@@ -576,52 +579,51 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
             .map_err(|e| Error::Invalid(format!("{e:?}")))?;
         for (p, t) in pred.chunks(no).zip(y.chunks(no)) {
             for j in 0..no {
-                let d = (p[j] as f64 - t[j] as f64) * n.output_std[j];
-                sq.push(d * d);
+                let scale = |v: f32| v as f64 * n.output_std[j] + n.output_mean[j];
+                estimate.push(scale(p[j]));
+                truth.push(scale(t[j]));
             }
         }
     }
-    let mut sums = vec![0.0f64; no];
-    let (mut mrmse_sum, mut runs) = (vec![0.0f64; no], 0usize);
-    let mut i = 0;
-    while i < windows.len() {
-        let run = windows[i].run;
-        let mut j = i;
-        while j < windows.len() && windows[j].run == run {
-            j += 1;
-        }
-        let (mut cum, mut acc, mut count) = (vec![0.0f64; no], vec![0.0f64; no], 0usize);
-        for (k, w) in windows[i..j].iter().enumerate() {
-            let e = &sq[(i + k) * no..(i + k + 1) * no];
-            for o in 0..no {
-                cum[o] += e[o];
-                sums[o] += e[o];
-            }
-            if w.end as f64 / rate >= SETTLE_S {
-                for o in 0..no {
-                    acc[o] += (cum[o] / (k + 1) as f64).sqrt();
-                }
-                count += 1;
-            }
-        }
-        if count > 0 {
-            for o in 0..no {
-                mrmse_sum[o] += acc[o] / count as f64;
-            }
-            runs += 1;
-        }
-        i = j;
-    }
-    let total = windows.len();
+    // Eq. 34's MRMSE per run (eval::metrics, the same function as every report) over the
+    // window ends, then the mean over the runs; the plain RMSE over all window ends.
+    let column = |v: &[f64], rows: std::ops::Range<usize>, o: usize| -> Vec<f64> {
+        rows.map(|r| v[r * no + o]).collect()
+    };
     let mut scores = SplitScores::default();
+    let from_start = vec![0.0; windows.len()];
     for (o, name) in names.into_iter().enumerate() {
-        if total > 0 {
-            scores
-                .rmse
-                .insert(name.clone(), (sums[o] / total as f64).sqrt());
+        let mut per_run = Vec::new();
+        let mut i = 0;
+        while i < windows.len() {
+            let run = windows[i].run;
+            let j = i + windows[i..].iter().take_while(|w| w.run == run).count();
+            let t: Vec<f64> = windows[i..j].iter().map(|w| w.end as f64 / rate).collect();
+            let m = metrics::mrmse(
+                &t,
+                &column(&truth, i..j, o),
+                &column(&estimate, i..j, o),
+                metrics::DEFAULT_SETTLE_S,
+            );
+            if m.is_finite() {
+                per_run.push(m);
+            }
+            i = j;
         }
-        if runs > 0 {
-            scores.mrmse.insert(name, mrmse_sum[o] / runs as f64);
+        if !windows.is_empty() {
+            let rows = 0..windows.len();
+            let rmse = metrics::rmse(
+                &from_start,
+                &column(&truth, rows.clone(), o),
+                &column(&estimate, rows, o),
+                0.0,
+            );
+            scores.rmse.insert(name.clone(), rmse);
+        }
+        if !per_run.is_empty() {
+            scores
+                .mrmse
+                .insert(name, per_run.iter().sum::<f64>() / per_run.len() as f64);
         }
     }
     Ok(scores)
