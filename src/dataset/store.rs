@@ -104,6 +104,21 @@ pub struct Normalization {
 }
 
 impl Normalization {
+    /// Input `j` normalised: `(v − mean)/std` (the one definition; EXPORT.md).
+    pub fn input(&self, j: usize, v: f64) -> f32 {
+        ((v - self.input_mean[j]) / self.input_std[j]) as f32
+    }
+
+    /// Output `j` normalised: `(v − mean)/std`.
+    pub fn output(&self, j: usize, v: f64) -> f32 {
+        ((v - self.output_mean[j]) / self.output_std[j]) as f32
+    }
+
+    /// A normalised output `j` back in its unit: `v·std + mean`.
+    pub fn denormalise_output(&self, j: usize, v: f32) -> f64 {
+        v as f64 * self.output_std[j] + self.output_mean[j]
+    }
+
     /// Check the statistics (a hand-edited file could hold anything): every mean finite,
     /// every std finite and positive, means and stds of equal length. `place` names the file.
     pub fn validate(&self, place: &str) -> Result<()> {
@@ -323,7 +338,7 @@ impl Dataset {
     fn push_sample_inputs(&self, run: usize, k: usize, out: &mut Vec<f32>) {
         let n = &self.manifest.normalization;
         for (j, v) in self.runs[run].input(k).iter().enumerate() {
-            out.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
+            out.push(n.input(j, *v as f64));
         }
     }
 
@@ -333,7 +348,7 @@ impl Dataset {
         let n = &self.manifest.normalization;
         out.clear();
         for (j, v) in run.output(w.end as usize).iter().enumerate() {
-            out.push(((*v as f64 - n.output_mean[j]) / n.output_std[j]) as f32);
+            out.push(n.output(j, *v as f64));
         }
     }
 

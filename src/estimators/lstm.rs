@@ -88,10 +88,7 @@ impl LstmRunner {
                 })?;
                 super::check_measurement(name, col, source)?;
                 let col = crate::signal::anti_alias(col, m.decimation, m.sample_rate_hz);
-                Ok(col
-                    .iter()
-                    .map(|v| ((v - n.input_mean[j]) / n.input_std[j]) as f32)
-                    .collect())
+                Ok(col.iter().map(|v| n.input(j, *v)).collect())
             })
             .collect()
     }
@@ -127,8 +124,8 @@ impl LstmRunner {
         let n = &self.checkpoint.meta.normalization;
         for row in rows.chunks(8) {
             for i in 0..4 {
-                out.fz_n[i].push(row[i] as f64 * n.output_std[i] + n.output_mean[i]);
-                out.road_m[i].push(row[4 + i] as f64 * n.output_std[4 + i] + n.output_mean[4 + i]);
+                out.fz_n[i].push(n.denormalise_output(i, row[i]));
+                out.road_m[i].push(n.denormalise_output(4 + i, row[4 + i]));
             }
         }
     }

@@ -429,10 +429,10 @@ fn run_sequence(ds: &Dataset, run: usize) -> (Vec<f32>, Vec<f32>, usize) {
     let mut steps = 0;
     for k in (0..r.samples).step_by(dec) {
         for (j, v) in r.input(k).iter().enumerate() {
-            x.push(((*v as f64 - n.input_mean[j]) / n.input_std[j]) as f32);
+            x.push(n.input(j, *v as f64));
         }
         for (j, v) in r.output(k).iter().enumerate() {
-            y.push(((*v as f64 - n.output_mean[j]) / n.output_std[j]) as f32);
+            y.push(n.output(j, *v as f64));
         }
         steps += 1;
     }
@@ -573,7 +573,7 @@ fn normalised_run_inputs(ds: &Dataset, run: usize) -> Vec<f32> {
     r.inputs
         .iter()
         .enumerate()
-        .map(|(i, v)| ((*v as f64 - n.input_mean[i % ni]) / n.input_std[i % ni]) as f32)
+        .map(|(i, v)| n.input(i % ni, *v as f64))
         .collect()
 }
 

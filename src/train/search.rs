@@ -579,9 +579,8 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
             .map_err(|e| Error::Invalid(format!("{e:?}")))?;
         for (p, t) in pred.chunks(no).zip(y.chunks(no)) {
             for j in 0..no {
-                let scale = |v: f32| v as f64 * n.output_std[j] + n.output_mean[j];
-                estimate.push(scale(p[j]));
-                truth.push(scale(t[j]));
+                estimate.push(n.denormalise_output(j, p[j]));
+                truth.push(n.denormalise_output(j, t[j]));
             }
         }
     }
