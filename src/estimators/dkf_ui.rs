@@ -33,7 +33,9 @@ use crate::io::Table;
 use crate::sensors::NoiseCase;
 use crate::units;
 use crate::vehicle::VehicleParams;
-use crate::vehicle::linear::{Hold, LinearFullCar, NQ, NX, PITCH, ROLL, ZS, zu_index};
+use crate::vehicle::linear::{
+    Hold, LinearFullCar, NQ, NX, PITCH, ROLL, ZS, corner_height, zu_index,
+};
 use crate::wheel::{Wheel, wheel_column};
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
@@ -585,8 +587,8 @@ impl Estimator for DkfUi {
                 let axle = self.vehicle.axle(w);
                 let corner_y = self.vehicle.corner_y_m(w);
                 let corner_x = self.vehicle.corner_x_m(w);
-                let zc = x[ZS] + corner_y * x[ROLL] - corner_x * x[PITCH];
-                let zcd = x[NQ + ZS] + corner_y * x[NQ + ROLL] - corner_x * x[NQ + PITCH];
+                let zc = corner_height(&x.as_slice()[..NQ], corner_x, corner_y);
+                let zcd = corner_height(&x.as_slice()[NQ..], corner_x, corner_y);
                 let fz = match self.config.force_formula {
                     ForceFormula::Consistent => {
                         car.static_force_n[w] + axle.tire_stiffness_npm * (road - zu)

@@ -25,6 +25,18 @@ pub const ROLL: usize = 1;
 /// Index of pitch in `q`.
 pub const PITCH: usize = 2;
 
+/// The body's height at a corner (x_m, y_m) from the first three entries of `q` (heave,
+/// roll, pitch), small angles: `z_corner = z_s + y·φ − x·θ` (CONVENTIONS.md). With the
+/// rates `q̇` it gives the corner's vertical speed.
+pub fn corner_height(q: &[f64], x_m: f64, y_m: f64) -> f64 {
+    q[ZS] + y_m * q[ROLL] - x_m * q[PITCH]
+}
+
+/// The corner-height row `[1, y, −x]` of [`corner_height`], for the model's matrices.
+pub fn corner_row(x_m: f64, y_m: f64) -> [f64; 3] {
+    [1.0, y_m, -x_m]
+}
+
 /// Index of the unsprung mass of `wheel` in `q`.
 pub fn zu_index(wheel: Wheel) -> usize {
     3 + wheel.index()
@@ -84,7 +96,7 @@ impl LinearFullCar {
             let axle = p.axle(w);
             let u = zu_index(w);
             mass[(u, u)] = axle.unsprung_mass_kg;
-            let t = [1.0, p.corner_y_m(w), -p.corner_x_m(w)];
+            let t = corner_row(p.corner_x_m(w), p.corner_y_m(w));
             for (matrix, rate) in [
                 (&mut stiffness, axle.spring_stiffness_npm),
                 (&mut damping, axle.damping_nspm),

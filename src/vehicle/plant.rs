@@ -10,7 +10,7 @@
 //! preload of the design sprung mass and the run starts in a computed static equilibrium.
 
 use super::integrate::rk4_step;
-use super::linear::{LinearFullCar, NQ, NX, PITCH, ROLL, ZS, zu_index};
+use super::linear::{LinearFullCar, NQ, NX, PITCH, ROLL, ZS, corner_height, zu_index};
 use super::params::{DrivenAxle, NonlinearParams, VehicleParams};
 use super::tire::Mf52Tire;
 use crate::error::{Error, Result};
@@ -290,8 +290,8 @@ impl<'a> NonlinearPlant<'a> {
         let mut travel_rate = [0.0; 4];
         for w in Wheel::ALL {
             let (x, y, i) = (self.corner_x[w], self.corner_y[w], w.index());
-            let zc = s[ZS] + y * s[ROLL] - x * s[PITCH];
-            let zcd = s[NQ + ZS] + y * s[NQ + ROLL] - x * s[NQ + PITCH];
+            let zc = corner_height(&s.as_slice()[..NQ], x, y);
+            let zcd = corner_height(&s.as_slice()[NQ..], x, y);
             travel[i] = s[zu_index(w)] - zc;
             travel_rate[i] = s[NQ + zu_index(w)] - zcd;
         }
