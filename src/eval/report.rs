@@ -3,8 +3,8 @@
 //! for studies with several cases, and a markdown report laid out like the paper's Table 6
 //! with the paper's numbers beside ours, the warp reference, timings and Eq. 35.
 
-use super::run::{RunReference, RunScores, mean_std};
-use serde::Serialize;
+pub use super::run::{CaseResult, EvalResult};
+use super::run::{RunScores, mean_std};
 
 /// The paper's Table 6 (C-class road, 60 km/h): (force N, road m) per wheel lf, lr, rf, rr.
 pub const PAPER_LSTM: [(f64, f64); 4] = [
@@ -22,32 +22,6 @@ pub const PAPER_DKF: [(f64, f64); 4] = [
 ];
 
 const WHEELS: [&str; 4] = ["lf", "lr", "rf", "rr"];
-
-/// All scores of one case.
-#[derive(Debug, Clone, Serialize)]
-pub struct CaseResult {
-    pub name: String,
-    pub seeds: Vec<u64>,
-    /// Per estimator (in config order), per seed.
-    pub scores: Vec<Vec<RunScores>>,
-    pub references: Vec<RunReference>,
-}
-
-/// A whole evaluation.
-#[derive(Debug, Clone, Serialize)]
-pub struct EvalResult {
-    pub labels: Vec<String>,
-    pub notes: Vec<String>,
-    pub cases: Vec<CaseResult>,
-    pub machine: crate::bench::Machine,
-    pub settle_s: f64,
-    pub road_cutoff_hz: f64,
-    /// The estimators the plots show (indices into `labels`).
-    pub plotted: Vec<usize>,
-    /// The first run of each case with the plotted estimators' estimates.
-    #[serde(skip)]
-    pub samples: Vec<super::run::Sample>,
-}
 
 /// A case name as a file-name part: lower case; `+`, `−` and `→` as words (so `m_s +15 %`
 /// and `m_s −15 %` stay apart), anything else but letters and digits as `_`.

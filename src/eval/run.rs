@@ -391,7 +391,7 @@ pub fn evaluate(
     path: &Path,
     checkpoint_override: Option<&Path>,
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<super::report::EvalResult> {
+) -> Result<EvalResult> {
     use rayon::prelude::*;
     let probe = load_estimators(config, path, checkpoint_override)?;
     let notes: Vec<String> = probe
@@ -458,10 +458,10 @@ pub fn evaluate(
             Ok((c, reference, scores, sample))
         })
         .collect();
-    let mut cases: Vec<super::report::CaseResult> = config
+    let mut cases: Vec<CaseResult> = config
         .cases
         .iter()
-        .map(|c| super::report::CaseResult {
+        .map(|c| CaseResult {
             name: c.name.clone(),
             seeds: config.seeds.clone(),
             scores: vec![Vec::new(); labels.len()],
@@ -479,7 +479,7 @@ pub fn evaluate(
             }
         }
     }
-    Ok(super::report::EvalResult {
+    Ok(EvalResult {
         labels,
         notes,
         cases,
@@ -512,4 +512,30 @@ pub struct Sample {
     pub road: crate::road::RoadProfile,
     pub run: Table,
     pub estimates: Vec<(String, crate::estimators::Estimates)>,
+}
+
+/// All scores of one case.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseResult {
+    pub name: String,
+    pub seeds: Vec<u64>,
+    /// Per estimator (in config order), per seed.
+    pub scores: Vec<Vec<RunScores>>,
+    pub references: Vec<RunReference>,
+}
+
+/// A whole evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalResult {
+    pub labels: Vec<String>,
+    pub notes: Vec<String>,
+    pub cases: Vec<CaseResult>,
+    pub machine: crate::bench::Machine,
+    pub settle_s: f64,
+    pub road_cutoff_hz: f64,
+    /// The estimators the plots show (indices into `labels`).
+    pub plotted: Vec<usize>,
+    /// The first run of each case with the plotted estimators' estimates.
+    #[serde(skip)]
+    pub samples: Vec<super::run::Sample>,
 }

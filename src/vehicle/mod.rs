@@ -4,6 +4,7 @@ pub mod integrate;
 pub mod linear;
 pub mod params;
 pub mod plant;
+pub mod speed;
 pub mod tire;
 
 pub use linear::{LinearFullCar, NQ, NX};

@@ -12,10 +12,10 @@
 use super::integrate::rk4_step;
 use super::linear::{LinearFullCar, NQ, NX, PITCH, ROLL, ZS, corner_height, zu_index};
 use super::params::{DrivenAxle, NonlinearParams, VehicleParams};
+use super::speed::SpeedSchedule;
 use super::tire::Mf52Tire;
 use crate::error::{Error, Result};
 use crate::road::{RoadProfile, Track};
-use crate::sim::SpeedSchedule;
 use crate::wheel::{PerWheel, Wheel};
 use nalgebra::{DMatrix, DVector, SVector};
 
