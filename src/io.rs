@@ -64,8 +64,11 @@ impl Table {
     /// Write as CSV (header, then rows; numbers in Rust's shortest round-trip form).
     pub fn to_csv_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.rows() * self.names.len() * 20 + 64);
-        out.extend_from_slice(self.names.join(",").as_bytes());
-        out.push(b'\n');
+        // The header through the csv crate: a name with a comma or a quote (an imported
+        // log's) is quoted as RFC 4180 says; plain names come out as they are.
+        let mut header = csv::Writer::from_writer(Vec::new());
+        header.write_record(&self.names).expect("csv into memory");
+        out.extend_from_slice(&header.into_inner().expect("csv into memory"));
         let mut buffer = ryu_like::Buffer::default();
         for row in 0..self.rows() {
             for (j, col) in self.columns.iter().enumerate() {

@@ -502,3 +502,18 @@ fn out_of_range_fields_are_refused_by_name() {
         assert!(stderr(&o).contains(field), "{field}: {}", stderr(&o));
     }
 }
+
+/// A run whose column names hold a comma or a quote (an imported log's) writes a CSV that
+/// reads back with the same names (the header was joined with commas, unquoted).
+#[test]
+fn odd_column_names_survive_a_csv_round_trip() {
+    let dir = scratch("csvnames");
+    let mut t = roadsense::io::Table::new();
+    t.push("t_s", vec![0.0, 0.001]);
+    t.push("force, \"lf\"", vec![1.0, 2.0]);
+    let path = dir.join("t.csv");
+    roadsense::io::write_atomic(&path, &t.to_csv_bytes()).unwrap();
+    let back = roadsense::io::Table::read_csv(&path).unwrap();
+    assert_eq!(back.names(), t.names());
+    assert_eq!(back.get("force, \"lf\"").unwrap(), &[1.0, 2.0]);
+}

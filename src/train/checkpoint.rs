@@ -193,14 +193,30 @@ pub fn write(
     .into_iter()
     .collect();
     let state = &state;
-    let mut csv = String::from("epoch,learning_rate,train_loss,validation_loss,seconds\n");
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    let io = |e: csv::Error| Error::Invalid(format!("{}: {e}", dir.join("log.csv").display()));
+    csv.write_record([
+        "epoch",
+        "learning_rate",
+        "train_loss",
+        "validation_loss",
+        "seconds",
+    ])
+    .map_err(io)?;
     for l in &state.logs {
-        csv.push_str(&format!(
-            "{},{},{},{},{}\n",
-            l.epoch, l.learning_rate, l.train_loss, l.validation_loss, l.seconds
-        ));
+        csv.write_record([
+            l.epoch.to_string(),
+            l.learning_rate.to_string(),
+            l.train_loss.to_string(),
+            l.validation_loss.to_string(),
+            l.seconds.to_string(),
+        ])
+        .map_err(io)?;
     }
-    write_atomic(&dir.join("log.csv"), csv.as_bytes())?;
+    let csv = csv
+        .into_inner()
+        .map_err(|e| Error::Invalid(format!("{}: {e}", dir.join("log.csv").display())))?;
+    write_atomic(&dir.join("log.csv"), &csv)?;
     write_atomic(&dir.join("state.json"), &to_json_bytes(state))?;
     if improved {
         std::fs::rename(dir.join(BEST_NEXT), dir.join("best.bpk"))
