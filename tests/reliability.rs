@@ -517,3 +517,23 @@ fn odd_column_names_survive_a_csv_round_trip() {
     assert_eq!(back.names(), t.names());
     assert_eq!(back.get("force, \"lf\"").unwrap(), &[1.0, 2.0]);
 }
+
+/// An eval config's estimator kind is one of dkf-ui and lstm; anything else is refused with
+/// the file and the value (it once loaded as an LSTM).
+#[test]
+fn an_unknown_estimator_kind_is_refused() {
+    let dir = scratch("kind");
+    let eval = dir.join("eval.json");
+    std::fs::write(
+        &eval,
+        r#"{"scenario": "s.json", "seeds": [1, 2, 3, 4, 5], "estimators": [{"label": "k", "kind": "kalman"}]}"#,
+    )
+    .unwrap();
+    let o = roadsense(&["eval", "--config", s(&eval), "--out", s(&dir.join("ev"))]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = stderr(&o);
+    assert!(
+        err.contains("eval.json") && err.contains("kalman") && err.contains("dkf-ui"),
+        "{err}"
+    );
+}

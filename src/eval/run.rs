@@ -22,7 +22,7 @@ pub struct EstimatorSpec {
     /// Row label in the tables.
     pub label: String,
     /// `dkf-ui` or `lstm`.
-    pub kind: String,
+    pub kind: EstimatorKind,
     /// DKF-UI config (relative to the eval config).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub config: Option<String>,
@@ -44,6 +44,16 @@ pub struct EstimatorSpec {
 
 /// One case of a study: changes to the nominal scenario (plant only; estimators keep
 /// their nominal models).
+/// Which estimator an eval config entry runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorKind {
+    /// `dkf-ui`: the Kalman filter with unknown-input estimation (`config`: a DKF-UI preset).
+    DkfUi,
+    /// `lstm`: a trained checkpoint (`checkpoint`, `mode`).
+    Lstm,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct Case {
@@ -207,15 +217,6 @@ impl EvalConfig {
                     format!("`{}`: mode must be window or streaming, got `{m}`", e.label),
                 ));
             }
-            if e.kind != "dkf-ui" && e.kind != "lstm" {
-                return Err(Error::field(
-                    format!("{place}: field estimators"),
-                    format!(
-                        "`{}`: kind must be dkf-ui or lstm, got `{}`",
-                        e.label, e.kind
-                    ),
-                ));
-            }
         }
         if c.estimators.iter().filter(|e| e.plot).count() > 4 {
             return Err(Error::field(
@@ -249,8 +250,8 @@ pub fn load_estimators(
         .estimators
         .iter()
         .map(|e| {
-            let loaded = match e.kind.as_str() {
-                "dkf-ui" => {
+            let loaded = match e.kind {
+                EstimatorKind::DkfUi => {
                     let (c, vehicle) = match &e.config {
                         Some(rel) => DkfUiConfig::load(&beside(path, rel))?,
                         None => (
@@ -264,7 +265,7 @@ pub fn load_estimators(
                         noise: NoiseCase::None,
                     })
                 }
-                _ => {
+                EstimatorKind::Lstm => {
                     let dir = match (checkpoint_override, first_lstm) {
                         (Some(p), true) => p.to_path_buf(),
                         _ => beside(
