@@ -35,8 +35,12 @@ fn car_system(hold: HoldName, q: f64, r: f64) -> (UnknownInputSystem, SMatrix<f6
         },
         vehicle: VehicleParams::paper_sedan(),
         noise: NoiseCase::None,
+        plant_is_linear: false,
     };
     f.system(0.001)
+        .expect("the Table 2 car needs no file")
+        .heights()
+        .expect("the Table 2 car has no tyre damping")
 }
 
 /// A road-like input: a random walk in each wheel's height.
@@ -302,6 +306,7 @@ fn errors(run: &roadsense::io::Table, config: DkfUiConfig) -> (f64, f64) {
         config,
         vehicle: VehicleParams::paper_sedan(),
         noise: NoiseCase::None,
+        plant_is_linear: false,
     };
     let est = f.estimate(run, "test run").unwrap();
     let t = run.get("t_s").unwrap();
@@ -399,6 +404,7 @@ fn a_measurement_set_without_wheel_accelerometers_is_refused() {
         config,
         vehicle: VehicleParams::paper_sedan(),
         noise: NoiseCase::None,
+        plant_is_linear: false,
     };
     let err = f.estimate(&run, "run.csv").unwrap_err().to_string();
     assert!(err.contains("rank"), "{err}");

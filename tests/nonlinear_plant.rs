@@ -341,3 +341,115 @@ fn without_damping_the_energy_of_free_vibration_is_conserved() {
         );
     }
 }
+
+/// Tyre-force deviations from the mean of the linear car `car` driven over `road` at
+/// constant `v_mps` (RK4 at 1 kHz, the road's heights and rates `slope·v` as inputs).
+fn linear_forces(
+    car: &roadsense::vehicle::LinearFullCar,
+    p: &VehicleParams,
+    road: &RoadProfile,
+    v_mps: f64,
+    n: usize,
+) -> Vec<[f64; 4]> {
+    use nalgebra::SVector;
+    use roadsense::vehicle::integrate::rk4_step;
+    use roadsense::vehicle::plant::RoadInput;
+    let input = RoadInput {
+        road,
+        wheelbase_m: p.wheelbase_m(),
+    };
+    let at = |t: f64| {
+        let (z, slope) = input.at(v_mps * t);
+        (SVector::<f64, 4>::from(z), SVector::<f64, 4>::from(slope) * v_mps)
+    };
+    let dt = 1e-3;
+    let mut x = car.settled_state(&at(0.0).0);
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let (r, rd) = at(t);
+        out.push(car.tire_forces_with_rate_n(&x, &r, &rd).0);
+        x = rk4_step(t, &x, dt, |t, s| {
+            let (r, rd) = at(t);
+            car.derivative_with_rate(s, &r, &rd)
+        });
+    }
+    out
+}
+
+/// Relative RMS difference of the dynamic tyre forces (each series less its mean) after
+/// the first second (the plant settles with the tyre damper's force of the road's rate at
+/// t = 0, the linear model without: a start-up transient), worst wheel.
+fn relative_force_error(plant: &Table, model: &[[f64; 4]]) -> f64 {
+    let names = ["fz_lf_n", "fz_lr_n", "fz_rf_n", "fz_rr_n"];
+    (0..4)
+        .map(|i| {
+            let a = &col(plant, names[i])[3000..];
+            let b: Vec<f64> = model[3000..].iter().map(|f| f[i]).collect();
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+            let (ma, mb) = (mean(a), mean(&b));
+            let (mut e, mut s) = (0.0, 0.0);
+            for (x, y) in a.iter().zip(&b) {
+                e += ((x - ma) - (y - mb)).powi(2);
+                s += (x - ma).powi(2);
+            }
+            (e / s).sqrt()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
+    use roadsense::vehicle::{LinearFullCar, linearised_car};
+    // A class A road at a fifth of its height: no tyre leaves the road, no stop is reached,
+    // so what remains of the plant's nonlinearity is the asymmetric damper.
+    let mut road = RoadConfig::stationary(roadsense::road::RoadClass::A)
+        .synthesize(200.0, 11)
+        .unwrap();
+    for z in road.left_m.iter_mut().chain(road.right_m.iter_mut()) {
+        *z *= 0.2;
+    }
+    // 61 km/h: at 60 km/h the rear axle crosses the road's 5 cm grid exactly on samples,
+    // where the slope (the tyre damper's input) is decided by the last bit of the position.
+    let v = 61.0 / 3.6;
+    let n = 6000;
+    let simulate = |p: &VehicleParams| {
+        sim::simulate(
+            &config(p.clone(), PlantKind::Nonlinear, 6.0, vec![(0.0, 61.0)]),
+            &road,
+        )
+        .unwrap()
+    };
+    // Symmetric dampers at the linearisation's rate: everything else in the plant is linear
+    // about the static equilibrium, so the model must match it closely.
+    let mut symmetric = VehicleParams::paper_sedan();
+    let n_params = symmetric.nonlinear.as_mut().unwrap();
+    n_params.front_damper = None;
+    n_params.rear_damper = None;
+    // The longitudinal dynamics (speed controller, drive-force pitch moment) are left out
+    // of the linearisation too; without them the plant is linear about its equilibrium.
+    n_params.longitudinal = None;
+    let plant = simulate(&symmetric);
+    let model = linear_forces(&linearised_car(&symmetric).unwrap(), &symmetric, &road, v, n);
+    let table2 = linear_forces(&LinearFullCar::new(&symmetric), &symmetric, &road, v, n);
+    let (e_lin, e_t2) = (
+        relative_force_error(&plant, &model),
+        relative_force_error(&plant, &table2),
+    );
+    eprintln!("symmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
+    assert!(e_lin < 0.05, "linearised model {e_lin:.4} of the dynamic force"); // measured 0.026
+    assert!(e_t2 > 5.0 * e_lin, "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}");
+    // The shipped car (bump 2100, rebound 3900 N·s/m): the statistical linearisation
+    // (3000 N·s/m) leaves the damper's asymmetry as the difference.
+    let real = VehicleParams::paper_sedan();
+    let plant = simulate(&real);
+    let model = linear_forces(&linearised_car(&real).unwrap(), &real, &road, v, n);
+    let table2 = linear_forces(&LinearFullCar::new(&real), &real, &road, v, n);
+    let (e_lin, e_t2) = (
+        relative_force_error(&plant, &model),
+        relative_force_error(&plant, &table2),
+    );
+    eprintln!("asymmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
+    assert!(e_lin < 0.15, "linearised model {e_lin:.4} of the dynamic force"); // measured 0.117
+    assert!(e_t2 > 1.5 * e_lin, "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}");
+}

@@ -95,6 +95,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         for (label, file) in [
             ("paper (Table 4)", "configs/dkfui/paper.json"),
             ("tuned", "configs/dkfui/tuned.json"),
+            ("default (linearised, FOH)", "configs/dkfui/default.json"),
         ] {
             let (dkf_config, vehicle) =
                 roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
@@ -102,6 +103,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 config: dkf_config,
                 vehicle,
                 noise: config.noise,
+                plant_is_linear: false,
             };
             timings.push(bench::time(
                 &format!("DKF-UI {label}: a 9 s run at 1 kHz"),

@@ -7,7 +7,7 @@ use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
 use roadsense::estimators::lstm::{LstmMode, LstmRunner};
 use roadsense::io::{Table, write_atomic};
 use roadsense::sensors::NoiseCase;
-use roadsense::sim::{RunSidecar, sidecar_path};
+use roadsense::sim::{PlantKind, RunSidecar, sidecar_path};
 use roadsense::train::Backend;
 use roadsense::vehicle::VehicleParams;
 use std::process::ExitCode;
@@ -30,23 +30,24 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
     }
     let (config, vehicle) = match &args.config {
         Some(path) => DkfUiConfig::load(path)?,
-        None => (DkfUiConfig::default(), VehicleParams::paper_sedan()),
+        None => (DkfUiConfig::strongest(), VehicleParams::paper_sedan()),
     };
     let source = args.input.display().to_string();
     let run = Table::read_csv(&args.input)?;
     // The run's noise case, for R from the sensor noise: from its sidecar when there is one.
     let sidecar = sidecar_path(&args.input);
-    let noise = if sidecar.exists() {
+    let (noise, plant_is_linear) = if sidecar.exists() {
         roadsense::io::read_json::<RunSidecar>(&sidecar)
-            .map(|s| s.config.noise)
-            .unwrap_or(NoiseCase::None)
+            .map(|s| (s.config.noise, s.config.plant == PlantKind::Linear))
+            .unwrap_or((NoiseCase::None, false))
     } else {
-        NoiseCase::None
+        (NoiseCase::None, false)
     };
     let mut filter = DkfUi {
         config,
         vehicle,
         noise,
+        plant_is_linear,
     };
     let estimates = filter.estimate(&run, &source)?;
     let table = estimates.to_table(run.column("t_s", &source)?);

@@ -3,8 +3,12 @@
 //! "Unbiased minimum-variance input and state estimation for linear discrete-time systems
 //! with direct feedthrough", Automatica 43 (2007) 934–937.
 //!
-//! Model: the linear 7-DOF car of [`crate::vehicle::LinearFullCar`], road heights as the
-//! unknown input `d`, discretised exactly (ZOH or FOH). Measurements (paper Table 3) are
+//! Model: the linear 7-DOF car of [`crate::vehicle::LinearFullCar`] — the paper's Table 2
+//! car (`"model": "table2"`) or the plant's own linearisation (`"model": "linearised"`,
+//! [`crate::vehicle::linearise`]: anti-roll bars, `.tir` tyre stiffness and damping,
+//! effective damper rates) — road heights as the unknown input `d`, discretised exactly
+//! (ZOH or FOH). With tyre damping the wheel accelerations also see the road's rate; the
+//! filter takes it as `(d_k − d̂_{k−1})/T`, the previous input estimate a known input. Measurements (paper Table 3) are
 //! `y = C x + H d + v`; the accelerations depend on the road through the tyre stiffness,
 //! so H has full column rank.
 //!
@@ -84,6 +88,9 @@ fn default_p0() -> f64 {
 fn default_q() -> f64 {
     1e-14
 }
+fn default_q_road() -> f64 {
+    1e-10
+}
 fn default_r() -> NoiseSpec {
     NoiseSpec::Scalar(1e-28)
 }
@@ -92,6 +99,17 @@ fn default_r_floor() -> f64 {
 }
 fn default_hold() -> HoldName {
     HoldName::Zoh
+}
+
+/// The linear car the filter models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelName {
+    /// The paper's Table 2 car (no anti-roll bars, no tyre damping).
+    #[default]
+    Table2,
+    /// The vehicle file's own linearisation (`vehicle::linearise`).
+    Linearised,
 }
 
 /// Hold of the road input between samples.
@@ -121,6 +139,10 @@ pub fn paper_measurements() -> Vec<String> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DkfUiConfig {
+    /// The linear car: `table2` (the paper) or `linearised` (the plant's own); default
+    /// table2.
+    #[serde(default)]
+    pub model: ModelName,
     /// Exact discretisation: `zoh` (the paper) or `foh`; default zoh.
     #[serde(default = "default_hold")]
     pub hold: HoldName,
@@ -136,6 +158,11 @@ pub struct DkfUiConfig {
     /// Process noise on the rate states, SI² per step; default 1e-14.
     #[serde(default = "default_q")]
     pub q_rate_si: f64,
+    /// Process noise on the previous road input when it is a state (a model with tyre
+    /// damping, [`FilterSystem::PreviousInput`]), m² per step; it is copied exactly, so this
+    /// only keeps the covariance positive; default 1e-10.
+    #[serde(default = "default_q_road")]
+    pub q_road_si: f64,
     /// Measurement noise: a number (R = r·I, SI²) or `"from-noise"`; default 1e-28 (Table 4).
     #[serde(default = "default_r")]
     pub r_si: NoiseSpec,
@@ -149,6 +176,12 @@ pub struct DkfUiConfig {
     /// takes the run's true signal (an ideal sensor).
     #[serde(default = "paper_measurements")]
     pub measurements: Vec<String>,
+    /// Prior on the suspension's warp travel `δ_lf − δ_lr − δ_rf + δ_rr` (m, standard
+    /// deviation per sample), a zero pseudo-measurement each step: the warp is invisible to
+    /// the sensors at low frequency (module docs), so without a prior the estimate drifts
+    /// in it. Absent: no prior (the paper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warp_prior_m: Option<f64>,
     /// The car the filter models (a vehicle JSON relative to this config); default the
     /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -162,6 +195,18 @@ impl Default for DkfUiConfig {
 }
 
 impl DkfUiConfig {
+    /// The default DKF-UI (`configs/dkfui/default.json`, compiled in): the plant's own
+    /// linearisation, FOH, gyro rates, wheel-balance forces and the warp prior — the
+    /// strongest preset on the tuning seeds (configs/dkfui/README.md). `infer` without
+    /// `--config` and eval entries without `config` use it.
+    pub fn strongest() -> DkfUiConfig {
+        let config: DkfUiConfig = serde_json::from_str(include_str!(
+            "../../configs/dkfui/default.json"
+        ))
+        .expect("the shipped default DKF-UI config parses");
+        config
+    }
+
     /// Read and validate a DKF-UI config; returns it with the vehicle it models.
     pub fn load(path: &std::path::Path) -> Result<(DkfUiConfig, VehicleParams)> {
         let config: DkfUiConfig = crate::io::read_json(path)?;
@@ -169,8 +214,16 @@ impl DkfUiConfig {
         config.validate(&place)?;
         let vehicle = match &config.vehicle {
             Some(v) => {
-                let vpath = path.parent().unwrap_or(std::path::Path::new(".")).join(v);
-                let params: VehicleParams = crate::io::read_json(&vpath)?;
+                let vpath = crate::io::normalize(
+                    &path.parent().unwrap_or(std::path::Path::new(".")).join(v),
+                );
+                let mut params: VehicleParams = crate::io::read_json(&vpath)?;
+                if let Some(n) = &mut params.nonlinear {
+                    let dir = vpath.parent().unwrap_or(std::path::Path::new("."));
+                    n.tire_file = crate::io::normalize(&dir.join(&n.tire_file))
+                        .display()
+                        .to_string();
+                }
                 params.validate(&vpath.display().to_string())?;
                 params
             }
@@ -185,6 +238,7 @@ impl DkfUiConfig {
             ("p0_si", self.p0_si),
             ("q_displacement_si", self.q_displacement_si),
             ("q_rate_si", self.q_rate_si),
+            ("q_road_si", self.q_road_si),
             ("r_floor_si", self.r_floor_si),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -208,6 +262,14 @@ impl DkfUiConfig {
                 ));
             }
             _ => {}
+        }
+        if let Some(v) = self.warp_prior_m
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(Error::field(
+                format!("{place}: field warp_prior_m"),
+                format!("must be a positive standard deviation in m, got {v}"),
+            ));
         }
         for m in &self.measurements {
             if measurement_row(m).is_none() {
@@ -275,52 +337,52 @@ fn noise_variance_si(name: &str, case: NoiseCase) -> f64 {
 /// `x_{k+1} = A x_k + G d_k + w_k`, `y_k = C x_k + H d_k + v_k`,
 /// `w ~ N(0, diag(q))`, `v ~ N(0, diag(r))`.
 #[derive(Debug, Clone)]
-pub struct UnknownInputSystem {
-    pub a: SMatrix<f64, NX, NX>,
-    pub g: SMatrix<f64, NX, 4>,
+pub struct UnknownInputSystem<const N: usize = NX> {
+    pub a: SMatrix<f64, N, N>,
+    pub g: SMatrix<f64, N, 4>,
     pub c: DMatrix<f64>,
     pub h: DMatrix<f64>,
-    pub q: SVector<f64, NX>,
+    pub q: SVector<f64, N>,
     pub r: DVector<f64>,
 }
 
 /// The projected square-root Gillijns–De Moor filter on an [`UnknownInputSystem`].
 #[derive(Debug, Clone)]
-pub struct SquareRootGdm {
+pub struct SquareRootGdm<const N: usize = NX> {
     w1: DMatrix<f64>,
     w2: DMatrix<f64>,
-    c1: SMatrix<f64, 4, NX>,
-    c2_rows: Vec<SVector<f64, NX>>,
+    c1: SMatrix<f64, 4, N>,
+    c2_rows: Vec<SVector<f64, N>>,
     t_inv: SMatrix<f64, 4, 4>,
-    a_bar: SMatrix<f64, NX, NX>,
-    b_bar: SMatrix<f64, NX, 4>,
-    q_sqrt: SMatrix<f64, NX, NX>,
-    q: SMatrix<f64, NX, NX>,
-    b_bar_outer: SMatrix<f64, NX, NX>,
-    g_t_inv: SMatrix<f64, NX, 4>,
+    a_bar: SMatrix<f64, N, N>,
+    b_bar: SMatrix<f64, N, 4>,
+    q_sqrt: SMatrix<f64, N, N>,
+    q: SMatrix<f64, N, N>,
+    b_bar_outer: SMatrix<f64, N, N>,
+    g_t_inv: SMatrix<f64, N, 4>,
     /// Prior state estimate and covariance square root (P = S·Sᵀ).
-    pub x: SVector<f64, NX>,
-    pub s: SMatrix<f64, NX, NX>,
+    pub x: SVector<f64, N>,
+    pub s: SMatrix<f64, N, N>,
     covariances: bool,
 }
 
 /// One step's estimates with their error covariances.
 #[derive(Debug, Clone)]
-pub struct GdmStep {
+pub struct GdmStep<const N: usize = NX> {
     /// Filtered state x̂_{k|k}.
-    pub x: SVector<f64, NX>,
+    pub x: SVector<f64, N>,
     /// Input estimate d̂_k.
     pub d: SVector<f64, 4>,
     /// Covariance of x − x̂_{k|k}.
-    pub p_x: SMatrix<f64, NX, NX>,
+    pub p_x: SMatrix<f64, N, N>,
     /// Covariance of d − d̂_k.
     pub p_d: SMatrix<f64, 4, 4>,
 }
 
-impl SquareRootGdm {
+impl<const N: usize> SquareRootGdm<N> {
     /// Set up the filter; fails when the measurements cannot reconstruct the inputs
     /// (H without full column rank).
-    pub fn new(sys: &UnknownInputSystem, x0: SVector<f64, NX>, p0: f64) -> Result<Self> {
+    pub fn new(sys: &UnknownInputSystem<N>, x0: SVector<f64, N>, p0: f64) -> Result<Self> {
         let p = sys.c.nrows();
         if p < 4 {
             return Err(Error::Invalid(format!(
@@ -358,9 +420,9 @@ impl SquareRootGdm {
         let w2 = u.columns(4, p - 4).transpose() * &l_inv;
         let c1 = &w1 * &sys.c;
         let c2 = &w2 * &sys.c;
-        let c1s = SMatrix::<f64, 4, NX>::from_fn(|i, j| c1[(i, j)]);
+        let c1s = SMatrix::<f64, 4, N>::from_fn(|i, j| c1[(i, j)]);
         let c2_rows = (0..c2.nrows())
-            .map(|j| SVector::<f64, NX>::from_fn(|i, _| c2[(j, i)]))
+            .map(|j| SVector::<f64, N>::from_fn(|i, _| c2[(j, i)]))
             .collect();
         let g_t_inv = sys.g * t_inv;
         Ok(SquareRootGdm {
@@ -376,9 +438,14 @@ impl SquareRootGdm {
             c2_rows,
             t_inv,
             x: x0,
-            s: SMatrix::<f64, NX, NX>::identity() * p0.sqrt(),
+            s: SMatrix::<f64, N, N>::identity() * p0.sqrt(),
             covariances: true,
         })
+    }
+
+    /// Number of measurements the filter takes.
+    pub fn measurements(&self) -> usize {
+        self.w1.ncols()
     }
 
     /// Skip computing the error covariances of each step (they are reported as zero):
@@ -389,7 +456,7 @@ impl SquareRootGdm {
     }
 
     /// Process measurement `y` (SI); returns the estimates and advances to the next prior.
-    pub fn step(&mut self, y: &DVector<f64>) -> GdmStep {
+    pub fn step(&mut self, y: &DVector<f64>) -> GdmStep<N> {
         let z1 = &self.w1 * y;
         let z2 = &self.w2 * y;
         // Potter's square-root update with each d-free, whitened scalar measurement.
@@ -428,13 +495,12 @@ impl SquareRootGdm {
         self.s = match prior.cholesky() {
             Some(c) => c.l(),
             None => {
-                let mut f = SMatrix::<f64, { NX + 4 + NX }, NX>::zeros();
-                f.fixed_view_mut::<NX, NX>(0, 0).copy_from(&a_s.transpose());
-                f.fixed_view_mut::<4, NX>(NX, 0)
-                    .copy_from(&self.b_bar.transpose());
-                f.fixed_view_mut::<NX, NX>(NX + 4, 0)
-                    .copy_from(&self.q_sqrt);
-                f.qr().r().transpose()
+                let mut f = DMatrix::<f64>::zeros(N + 4 + N, N);
+                f.view_mut((0, 0), (N, N)).copy_from(&a_s.transpose());
+                f.view_mut((N, 0), (4, N)).copy_from(&self.b_bar.transpose());
+                f.view_mut((N + 4, 0), (N, N)).copy_from(&self.q_sqrt);
+                let r = f.qr().r();
+                SMatrix::<f64, N, N>::from_fn(|i, j| r[(j, i)])
             }
         };
         out
@@ -448,20 +514,66 @@ pub struct DkfUi {
     pub vehicle: VehicleParams,
     /// The run's noise case (for `r_si: "from-noise"`).
     pub noise: NoiseCase,
+    /// The run was made by the linear plant: the plant's own linearisation
+    /// (`"model": "linearised"`) is then the Table 2 car, whatever the vehicle's
+    /// `nonlinear` section says.
+    pub plant_is_linear: bool,
+}
+
+/// Number of states of the filter with the road heights as states.
+pub const NA: usize = NX + 4;
+
+/// The discrete system a [`DkfUi`] runs on.
+#[derive(Debug, Clone)]
+pub enum FilterSystem {
+    /// The paper's form: the road heights are the unknown input (ZOH or FOH; for FOH the
+    /// filter's coordinates are ξ = x − Γ1 d, so x = ξ + Γ1 d).
+    Heights {
+        sys: UnknownInputSystem<NX>,
+        gamma1: SMatrix<f64, NX, 4>,
+    },
+    /// A model whose accelerations see the road's rate (tyre damping), FOH: over a step the
+    /// road is linear, `ṙ = (d_{k+1} − d_k)/T` in the state equation, and the accelerations
+    /// at sample k see `(d_k − d_{k−1})/T`, so the previous input is four more states
+    /// (`[ξ; d_{k−1}]`, copied exactly) and `y_k = C ξ_k + H d_k − F d_{k−1}`.
+    PreviousInput {
+        sys: UnknownInputSystem<NA>,
+        gamma1: SMatrix<f64, NX, 4>,
+    },
+}
+
+impl FilterSystem {
+    /// The system of the paper's form (tests and studies of the filter itself).
+    pub fn heights(self) -> Option<(UnknownInputSystem<NX>, SMatrix<f64, NX, 4>)> {
+        match self {
+            FilterSystem::Heights { sys, gamma1 } => Some((sys, gamma1)),
+            FilterSystem::PreviousInput { .. } => None,
+        }
+    }
 }
 
 impl DkfUi {
-    /// The filter's system for sample time `dt_s`; for FOH also Γ1 (x = ξ + Γ1 d).
-    pub fn system(&self, dt_s: f64) -> (UnknownInputSystem, SMatrix<f64, NX, 4>) {
-        let car = LinearFullCar::new(&self.vehicle);
-        let hold = match self.config.hold {
-            HoldName::Zoh => Hold::Zoh,
-            HoldName::Foh => Hold::Foh,
-        };
-        let dm = car.discretize(dt_s, hold);
-        let p = self.config.measurements.len();
+    /// The linear car the filter models.
+    pub fn car(&self) -> Result<LinearFullCar> {
+        self.car_of(&self.vehicle)
+    }
+
+    /// Number of rows of the filter's measurement: the measurements, then the priors'
+    /// pseudo-measurements.
+    fn rows(&self) -> usize {
+        self.config.measurements.len() + usize::from(self.config.warp_prior_m.is_some())
+    }
+
+    /// Measurement rows `y = C [x; r] + H d`: C over the car's states and the road heights
+    /// (`C_r`), and the measurement noise variances.
+    fn measurement_model(
+        &self,
+        car: &LinearFullCar,
+    ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
+        let p = self.rows();
         let mut c = DMatrix::<f64>::zeros(p, NX);
-        let mut h = DMatrix::<f64>::zeros(p, 4);
+        let mut c_road = DMatrix::<f64>::zeros(p, 4);
+        let mut c_rate = DMatrix::<f64>::zeros(p, 4);
         let mut r = DVector::<f64>::zeros(p);
         for (i, name) in self.config.measurements.iter().enumerate() {
             let (observed, _) = measurement_row(name).expect("validated");
@@ -472,7 +584,8 @@ impl DkfUi {
                         c[(i, j)] = car.a[(NQ + row, j)];
                     }
                     for j in 0..4 {
-                        h[(i, j)] = car.b[(NQ + row, j)];
+                        c_road[(i, j)] = car.b[(NQ + row, j)];
+                        c_rate[(i, j)] = car.b_rate[(NQ + row, j)];
                     }
                 }
             }
@@ -483,30 +596,185 @@ impl DkfUi {
                 }
             };
         }
-        // FOH, x_{k+1} = Φx + Γ0 d_k + Γ1 d_{k+1}: with ξ = x − Γ1 d the system takes the
-        // standard form ξ_{k+1} = Φξ + (ΦΓ1 + Γ0) d_k, y = Cξ + (CΓ1 + H) d.
-        let gamma1 = dm.gamma1;
-        let g = dm.phi * gamma1 + dm.gamma0;
-        let c_g1 = &c * DMatrix::from_fn(NX, 4, |i, j| gamma1[(i, j)]);
-        let h = h + c_g1;
-        let q = SVector::<f64, NX>::from_fn(|i, _| {
+        if let Some(sigma) = self.config.warp_prior_m {
+            let i = p - 1;
+            for (w, sign) in Wheel::ALL.into_iter().zip(warp_signs()) {
+                let t = crate::vehicle::linear::corner_row(
+                    self.vehicle.corner_x_m(w),
+                    self.vehicle.corner_y_m(w),
+                );
+                for j in 0..3 {
+                    c[(i, j)] -= sign * t[j];
+                }
+                c[(i, zu_index(w))] += sign;
+            }
+            r[i] = sigma * sigma;
+        }
+        (c, c_road, c_rate, r)
+    }
+
+    /// The filter's system for sample time `dt_s`.
+    pub fn system(&self, dt_s: f64) -> Result<FilterSystem> {
+        let car = self.car()?;
+        self.system_of(&car, dt_s)
+    }
+
+    fn system_of(&self, car: &LinearFullCar, dt_s: f64) -> Result<FilterSystem> {
+        let (c, c_road, c_rate, r) = self.measurement_model(car);
+        let q_of = |i: usize| {
             if i < NQ {
                 self.config.q_displacement_si
             } else {
                 self.config.q_rate_si
             }
-        });
-        (
-            UnknownInputSystem {
+        };
+        let hold = match self.config.hold {
+            HoldName::Zoh => Hold::Zoh,
+            HoldName::Foh => Hold::Foh,
+        };
+        let dm = car.discretize(dt_s, hold);
+        // FOH, x_{k+1} = Φx + Γ0 d_k + Γ1 d_{k+1}: with ξ = x − Γ1 d the system takes the
+        // standard form ξ_{k+1} = Φξ + (ΦΓ1 + Γ0) d_k, y = Cξ + (CΓ1 + H) d.
+        let gamma1 = dm.gamma1;
+        let g = dm.phi * gamma1 + dm.gamma0;
+        let rate = c_rate / dt_s;
+        let h = &c_road + &rate + &c * DMatrix::from_fn(NX, 4, |i, j| gamma1[(i, j)]);
+        if car.extras.tire_damping_nspm > 0.0 {
+            if self.config.hold == HoldName::Zoh {
+                return Err(Error::Invalid(
+                    "DKF-UI: a model with tyre damping sees the road's rate, which a zero-order hold \
+                     makes impulsive; use \"hold\": \"foh\""
+                        .into(),
+                ));
+            }
+            let p = c.nrows();
+            let mut a = SMatrix::<f64, NA, NA>::zeros();
+            a.fixed_view_mut::<NX, NX>(0, 0).copy_from(&dm.phi);
+            let mut g_aug = SMatrix::<f64, NA, 4>::zeros();
+            g_aug.fixed_view_mut::<NX, 4>(0, 0).copy_from(&g);
+            g_aug.fixed_view_mut::<4, 4>(NX, 0).fill_with_identity();
+            let mut c_aug = DMatrix::<f64>::zeros(p, NA);
+            c_aug.view_mut((0, 0), (p, NX)).copy_from(&c);
+            c_aug.view_mut((0, NX), (p, 4)).copy_from(&(-rate));
+            let q = SVector::<f64, NA>::from_fn(|i, _| {
+                if i < NX {
+                    q_of(i)
+                } else {
+                    self.config.q_road_si
+                }
+            });
+            return Ok(FilterSystem::PreviousInput {
+                sys: UnknownInputSystem {
+                    a,
+                    g: g_aug,
+                    c: c_aug,
+                    h,
+                    q,
+                    r,
+                },
+                gamma1,
+            });
+        }
+        Ok(FilterSystem::Heights {
+            sys: UnknownInputSystem {
                 a: dm.phi,
                 g,
                 c,
                 h,
-                q,
+                q: SVector::from_fn(|i, _| q_of(i)),
                 r,
             },
             gamma1,
-        )
+        })
+    }
+}
+
+/// Signs of the warp combination in wheel order (lf, lr, rf, rr): `lf − lr − rf + rr`.
+fn warp_signs() -> [f64; 4] {
+    let mut s = [0.0; 4];
+    for w in Wheel::ALL {
+        s[w.index()] = if w.is_front() == w.is_left() { 1.0 } else { -1.0 };
+    }
+    s
+}
+
+/// The filter of a run, on its [`FilterSystem`].
+enum Filter {
+    Heights {
+        gdm: Box<SquareRootGdm<NX>>,
+        gamma1: SMatrix<f64, NX, 4>,
+    },
+    PreviousInput {
+        gdm: Box<SquareRootGdm<NA>>,
+        gamma1: SMatrix<f64, NX, 4>,
+        dt_s: f64,
+    },
+}
+
+/// A filter's estimates of one step in the car's coordinates.
+struct FilterStep {
+    /// The car's state x̂_k.
+    x: SVector<f64, NX>,
+    /// Road heights r̂_k.
+    road: SVector<f64, 4>,
+    /// Road rates `(r̂_k − r̂_{k−1})/T` (zero for a model without tyre damping).
+    road_rate: SVector<f64, 4>,
+}
+
+impl Filter {
+    /// Start at state `x0` on road heights `r0` with P0 = p0·I.
+    fn new(
+        system: FilterSystem,
+        x0: SVector<f64, NX>,
+        r0: SVector<f64, 4>,
+        p0: f64,
+        dt_s: f64,
+    ) -> Result<Self> {
+        Ok(match system {
+            FilterSystem::Heights { sys, gamma1 } => Filter::Heights {
+                gdm: Box::new(SquareRootGdm::new(&sys, x0 - gamma1 * r0, p0)?.without_covariances()),
+                gamma1,
+            },
+            FilterSystem::PreviousInput { sys, gamma1 } => {
+                let mut x = SVector::<f64, NA>::zeros();
+                x.fixed_rows_mut::<NX>(0).copy_from(&(x0 - gamma1 * r0));
+                x.fixed_rows_mut::<4>(NX).copy_from(&r0);
+                Filter::PreviousInput {
+                    gdm: Box::new(SquareRootGdm::new(&sys, x, p0)?.without_covariances()),
+                    gamma1,
+                    dt_s,
+                }
+            }
+        })
+    }
+
+    fn measurements(&self) -> usize {
+        match self {
+            Filter::Heights { gdm, .. } => gdm.measurements(),
+            Filter::PreviousInput { gdm, .. } => gdm.measurements(),
+        }
+    }
+
+    fn step(&mut self, y: &DVector<f64>) -> FilterStep {
+        match self {
+            Filter::Heights { gdm, gamma1 } => {
+                let s = gdm.step(y);
+                FilterStep {
+                    x: s.x + *gamma1 * s.d,
+                    road: s.d,
+                    road_rate: SVector::zeros(),
+                }
+            }
+            Filter::PreviousInput { gdm, gamma1, dt_s } => {
+                let s = gdm.step(y);
+                let previous = s.x.fixed_rows::<4>(NX).into_owned();
+                FilterStep {
+                    x: s.x.fixed_rows::<NX>(0).into_owned() + *gamma1 * s.d,
+                    road: s.d,
+                    road_rate: (s.d - previous) / *dt_s,
+                }
+            }
+        }
     }
 }
 
@@ -534,7 +802,6 @@ impl Estimator for DkfUi {
                 Ok((column, measurement_row(name).expect("validated").1))
             })
             .collect::<Result<_>>()?;
-        let (sys, gamma1) = self.system(dt);
         let mut x0 = SVector::<f64, NX>::zeros();
         let mut d0 = SVector::<f64, 4>::zeros();
         if self.config.x0 == InitialState::FromRun {
@@ -550,14 +817,40 @@ impl Estimator for DkfUi {
                 d0[w.index()] = first(&wheel_column("road", w, "m"))?;
             }
         }
-        let mut filter =
-            SquareRootGdm::new(&sys, x0 - gamma1 * d0, self.config.p0_si)?.without_covariances();
-        let car = LinearFullCar::new(&self.vehicle);
         let n = run.rows();
+        self.filter_run(&self.vehicle, &columns, x0, d0, dt, n)
+    }
+}
+
+impl DkfUi {
+    /// The car of `vehicle` as the config models it.
+    fn car_of(&self, vehicle: &VehicleParams) -> Result<LinearFullCar> {
+        Ok(match self.config.model {
+            ModelName::Linearised if !self.plant_is_linear => {
+                crate::vehicle::linearised_car(vehicle)?
+            }
+            _ => LinearFullCar::new(vehicle),
+        })
+    }
+
+    /// One filter over a run on the car `vehicle`.
+    fn filter_run(
+        &self,
+        vehicle: &VehicleParams,
+        columns: &[(&[f64], f64)],
+        x0: SVector<f64, NX>,
+        d0: SVector<f64, 4>,
+        dt: f64,
+        n: usize,
+    ) -> Result<Estimates> {
+        let car = self.car_of(vehicle)?;
+        let system = self.system_of(&car, dt)?;
+        let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         let mut out = Estimates::default();
-        let mut y = DVector::<f64>::zeros(columns.len());
-        let g = self.vehicle.gravity_mps2;
-        let l = self.vehicle.wheelbase_m();
+        // Measurements, then the pseudo-measurements (zero) of the priors.
+        let mut y = DVector::<f64>::zeros(filter.measurements());
+        let g = vehicle.gravity_mps2;
+        let l = vehicle.wheelbase_m();
         let wheel_acc: Vec<Option<usize>> = Wheel::ALL
             .iter()
             .map(|w| {
@@ -579,35 +872,42 @@ impl Estimator for DkfUi {
             for (i, (col, scale)) in columns.iter().enumerate() {
                 y[i] = col[k] * scale;
             }
-            let step = filter.step(&y);
-            let x = step.x + gamma1 * step.d;
+            let FilterStep { x, road, road_rate } = filter.step(&y);
             for w in Wheel::ALL {
                 let i = w.index();
-                let (zu, road) = (x[zu_index(w)], step.d[i]);
-                let axle = self.vehicle.axle(w);
-                let corner_y = self.vehicle.corner_y_m(w);
-                let corner_x = self.vehicle.corner_x_m(w);
+                let (zu, road) = (x[zu_index(w)], road[i]);
+                let axle = vehicle.axle(w);
+                let corner_y = vehicle.corner_y_m(w);
+                let corner_x = vehicle.corner_x_m(w);
                 let zc = corner_height(&x.as_slice()[..NQ], corner_x, corner_y);
-                let zcd = corner_height(&x.as_slice()[NQ..], corner_x, corner_y);
                 let fz = match self.config.force_formula {
                     ForceFormula::Consistent => {
-                        car.static_force_n[w] + axle.tire_stiffness_npm * (road - zu)
+                        car.static_force_n[w]
+                            + car.tire_stiffness_npm[w] * (road - zu)
+                            + car.extras.tire_damping_nspm
+                                * (road_rate[i] - x[NQ + zu_index(w)])
                     }
                     ForceFormula::WheelBalance => {
-                        let acc = y[wheel_acc[i].expect("checked above")];
-                        car.static_force_n[w]
-                            + axle.unsprung_mass_kg * acc
-                            + axle.spring_stiffness_npm * (zu - zc)
-                            + axle.damping_nspm * (x[NQ + zu_index(w)] - zcd)
+                        // m_u z̈_u = F_tyre − F_susp: the suspension's share of the wheel row
+                        // of K q + C q̇ (the tyre's diagonal terms taken out).
+                        let (col, scale) = columns[wheel_acc[i].expect("checked above")];
+                        let u = zu_index(w);
+                        let mut suspension = -car.tire_stiffness_npm[w] * zu
+                            - car.extras.tire_damping_nspm * x[NQ + u];
+                        for j in 0..NQ {
+                            suspension +=
+                                car.stiffness[(u, j)] * x[j] + car.damping[(u, j)] * x[NQ + j];
+                        }
+                        car.static_force_n[w] + car.mass[(u, u)] * col[k] * scale + suspension
                     }
                     ForceFormula::PaperPrinted => {
                         // Eq. 21: N = (l_r/l)·m·g/2 at the front, (l_f/l)·m·g/2 at the rear.
                         let lever = if w.is_front() {
-                            self.vehicle.a2_m
+                            vehicle.a2_m
                         } else {
-                            self.vehicle.a1_m
+                            vehicle.a1_m
                         };
-                        let n_static = lever / l * self.vehicle.sprung_mass_kg * g / 2.0;
+                        let n_static = lever / l * vehicle.sprung_mass_kg * g / 2.0;
                         axle.unsprung_mass_kg * g
                             + axle.damping_nspm * (zc - zu)
                             + axle.spring_stiffness_npm * (zc - zu)

@@ -255,7 +255,7 @@ pub fn load_estimators(
                     let (c, vehicle) = match &e.config {
                         Some(rel) => DkfUiConfig::load(&beside(path, rel))?,
                         None => (
-                            DkfUiConfig::default(),
+                            DkfUiConfig::strongest(),
                             crate::vehicle::VehicleParams::paper_sedan(),
                         ),
                     };
@@ -263,6 +263,7 @@ pub fn load_estimators(
                         config: c,
                         vehicle,
                         noise: NoiseCase::None,
+                        plant_is_linear: false,
                     })
                 }
                 EstimatorKind::Lstm => {
@@ -353,14 +354,15 @@ pub fn simulate_case(sim: &SimConfig) -> Result<Table> {
 pub fn run_estimator(
     est: &mut Loaded,
     run: &Table,
-    noise: NoiseCase,
+    sim: &SimConfig,
     settle_s: f64,
     cutoff: f64,
 ) -> Result<Option<(RunScores, crate::estimators::Estimates)>> {
     let start = std::time::Instant::now();
     let estimates = match est {
         Loaded::Dkf(d) => {
-            d.noise = noise;
+            d.noise = sim.noise;
+            d.plant_is_linear = sim.plant == crate::sim::PlantKind::Linear;
             d.estimate(run, "evaluation run")?
         }
         Loaded::Lstm(l) => l.estimate(run, "evaluation run")?,
@@ -433,7 +435,7 @@ pub fn evaluate(
             let mut kept = Vec::new();
             for (e, (label, est)) in estimators.iter_mut().enumerate() {
                 let r =
-                    run_estimator(est, &run, sim.noise, config.settle_s, config.road_cutoff_hz)?;
+                    run_estimator(est, &run, &sim, config.settle_s, config.road_cutoff_hz)?;
                 if keep
                     && plotted.contains(&e)
                     && let Some((_, estimates)) = &r

@@ -2,10 +2,12 @@
 
 pub mod integrate;
 pub mod linear;
+pub mod linearise;
 pub mod params;
 pub mod plant;
 pub mod speed;
 pub mod tire;
 
-pub use linear::{LinearFullCar, NQ, NX};
+pub use linear::{LinearExtras, LinearFullCar, NQ, NX};
+pub use linearise::{linearise, linearised_car};
 pub use params::{AxleParams, VehicleParams};
