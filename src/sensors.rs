@@ -113,6 +113,27 @@ pub struct NoiseVariances {
     pub zu_ddot_m2ps4: f64,
 }
 
+impl NoiseVariances {
+    /// The variance of a delivered column (CONVENTIONS.md names, e.g. `meas_zs_ddot_mps2`,
+    /// `meas_zu_ddot_rr_mps2`), in that column's unit squared; `None` for a column the
+    /// sensor chain does not deliver.
+    pub fn of_column(&self, name: &str) -> Option<f64> {
+        Some(match name {
+            "meas_zs_m" => self.zs_m2,
+            "meas_zs_dot_mps" => self.zs_dot_m2ps2,
+            "meas_zs_ddot_mps2" => self.zs_ddot_m2ps4,
+            "meas_roll_rate_dps" => self.roll_rate_d2ps2,
+            "meas_roll_acc_dps2" => self.roll_acc_d2ps4,
+            "meas_pitch_rate_dps" => self.pitch_rate_d2ps2,
+            "meas_pitch_acc_dps2" => self.pitch_acc_d2ps4,
+            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => {
+                self.zu_ddot_m2ps4
+            }
+            _ => return None,
+        })
+    }
+}
+
 /// True body and wheel signals at each sample, the input of the sensor chain.
 #[derive(Debug, Clone, Default)]
 pub struct TrueSignals {

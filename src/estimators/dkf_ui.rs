@@ -78,7 +78,10 @@ pub enum NoiseSpec {
     /// R = r·I in SI units squared (the paper: 1e-28).
     Scalar(f64),
     /// `"from-noise"`: each measurement's variance from the run's noise case (its sidecar),
-    /// converted to SI, floored at `r_floor_si`.
+    /// converted to SI, floored at `r_floor_si`. `"from-data"`: estimated online from the
+    /// measurements themselves (no sidecar needed): the running mean of the squared second
+    /// difference over 6 (the variance of white noise; a sensor's signal at 1 kHz has almost
+    /// none there), floored at `r_floor_si`, the filter re-whitened once a second.
     Named(String),
 }
 
@@ -255,10 +258,10 @@ impl DkfUiConfig {
                     format!("must be within 1e-60 .. 1e30 (a variance in SI units), got {r}"),
                 ));
             }
-            NoiseSpec::Named(n) if n != "from-noise" => {
+            NoiseSpec::Named(n) if n != "from-noise" && n != "from-data" => {
                 return Err(Error::field(
                     format!("{place}: field r_si"),
-                    format!("must be a number or \"from-noise\", got \"{n}\""),
+                    format!("must be a number, \"from-noise\" or \"from-data\", got \"{n}\""),
                 ));
             }
             _ => {}
@@ -520,6 +523,58 @@ pub struct DkfUi {
     pub plant_is_linear: bool,
 }
 
+/// The online estimate of each measurement's white-noise variance: the running mean of
+/// `(y_k − 2y_{k−1} + y_{k−2})²/6` (white noise of variance σ² gives 6σ² there; the smooth
+/// part of a body signal sampled at 1 kHz almost nothing). Reported after 50, 100, 200, …
+/// samples, then once every `every`.
+struct NoiseFloor {
+    history: Vec<[f64; 2]>,
+    sums: Vec<f64>,
+    count: usize,
+    seen: usize,
+    every: usize,
+}
+
+impl NoiseFloor {
+    fn new(columns: usize, every: usize) -> Self {
+        NoiseFloor {
+            history: vec![[0.0; 2]; columns],
+            sums: vec![0.0; columns],
+            count: 0,
+            seen: 0,
+            every: every.max(1),
+        }
+    }
+
+    /// Take one sample; every `every` samples, the variances (floored at `floor`).
+    fn push(&mut self, y: &[f64], floor: f64) -> Option<Vec<f64>> {
+        for (j, v) in y.iter().enumerate() {
+            let [a, b] = self.history[j];
+            if self.seen >= 2 {
+                let d = v - 2.0 * a + b;
+                self.sums[j] += d * d / 6.0;
+            }
+            self.history[j] = [*v, a];
+        }
+        if self.seen >= 2 {
+            self.count += 1;
+        }
+        self.seen += 1;
+        // Early and then once a second: after 50, 100, 200, … samples up to `every`.
+        let due = if self.seen < self.every {
+            self.seen >= 50 && self.seen.is_power_of_two() || self.seen % 50 == 0 && (self.seen / 50).is_power_of_two()
+        } else {
+            self.seen % self.every == 0
+        };
+        (due && self.count > 0).then(|| {
+            self.sums
+                .iter()
+                .map(|s| (s / self.count as f64).max(floor))
+                .collect()
+        })
+    }
+}
+
 /// Number of states of the filter with the road heights as states.
 pub const NA: usize = NX + 4;
 
@@ -591,6 +646,8 @@ impl DkfUi {
             }
             r[i] = match &self.config.r_si {
                 NoiseSpec::Scalar(v) => *v,
+                // Until the first estimate (50 samples): trust no measurement much.
+                NoiseSpec::Named(n) if n == "from-data" => 1.0f64.max(self.config.r_floor_si),
                 NoiseSpec::Named(_) => {
                     noise_variance_si(name, self.noise).max(self.config.r_floor_si)
                 }
@@ -702,10 +759,12 @@ fn warp_signs() -> [f64; 4] {
 enum Filter {
     Heights {
         gdm: Box<SquareRootGdm<NX>>,
+        sys: Box<UnknownInputSystem<NX>>,
         gamma1: SMatrix<f64, NX, 4>,
     },
     PreviousInput {
         gdm: Box<SquareRootGdm<NA>>,
+        sys: Box<UnknownInputSystem<NA>>,
         gamma1: SMatrix<f64, NX, 4>,
         dt_s: f64,
     },
@@ -733,6 +792,7 @@ impl Filter {
         Ok(match system {
             FilterSystem::Heights { sys, gamma1 } => Filter::Heights {
                 gdm: Box::new(SquareRootGdm::new(&sys, x0 - gamma1 * r0, p0)?.without_covariances()),
+                sys: Box::new(sys),
                 gamma1,
             },
             FilterSystem::PreviousInput { sys, gamma1 } => {
@@ -741,11 +801,32 @@ impl Filter {
                 x.fixed_rows_mut::<4>(NX).copy_from(&r0);
                 Filter::PreviousInput {
                     gdm: Box::new(SquareRootGdm::new(&sys, x, p0)?.without_covariances()),
+                    sys: Box::new(sys),
                     gamma1,
                     dt_s,
                 }
             }
         })
+    }
+
+    /// Change the measurement-noise variances of the first `r.len()` rows (the measurements;
+    /// the priors' rows keep theirs), keeping the estimate and its covariance.
+    fn retune(&mut self, r: &[f64]) -> Result<()> {
+        fn apply<const N: usize>(
+            gdm: &mut SquareRootGdm<N>,
+            sys: &mut UnknownInputSystem<N>,
+            r: &[f64],
+        ) -> Result<()> {
+            sys.r.rows_mut(0, r.len()).copy_from_slice(r);
+            let mut fresh = SquareRootGdm::new(sys, gdm.x, 1.0)?.without_covariances();
+            fresh.s = gdm.s;
+            *gdm = fresh;
+            Ok(())
+        }
+        match self {
+            Filter::Heights { gdm, sys, .. } => apply(gdm, sys, r),
+            Filter::PreviousInput { gdm, sys, .. } => apply(gdm, sys, r),
+        }
     }
 
     fn measurements(&self) -> usize {
@@ -757,7 +838,7 @@ impl Filter {
 
     fn step(&mut self, y: &DVector<f64>) -> FilterStep {
         match self {
-            Filter::Heights { gdm, gamma1 } => {
+            Filter::Heights { gdm, gamma1, .. } => {
                 let s = gdm.step(y);
                 FilterStep {
                     x: s.x + *gamma1 * s.d,
@@ -765,7 +846,9 @@ impl Filter {
                     road_rate: SVector::zeros(),
                 }
             }
-            Filter::PreviousInput { gdm, gamma1, dt_s } => {
+            Filter::PreviousInput {
+                gdm, gamma1, dt_s, ..
+            } => {
                 let s = gdm.step(y);
                 let previous = s.x.fixed_rows::<4>(NX).into_owned();
                 FilterStep {
@@ -868,9 +951,16 @@ impl DkfUi {
                 "DKF-UI: force_formula \"wheel-balance\" needs all four wheel accelerometers among the measurements".into(),
             ));
         }
+        let mut floor = matches!(&self.config.r_si, NoiseSpec::Named(n) if n == "from-data")
+            .then(|| NoiseFloor::new(columns.len(), (1.0 / dt).round() as usize));
         for k in 0..n {
             for (i, (col, scale)) in columns.iter().enumerate() {
                 y[i] = col[k] * scale;
+            }
+            if let Some(f) = &mut floor
+                && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
+            {
+                filter.retune(&r)?;
             }
             let FilterStep { x, road, road_rate } = filter.step(&y);
             for w in Wheel::ALL {

@@ -2,6 +2,7 @@
 //! clipping, weight decay, early stopping; checkpoints every epoch (atomic), resume that
 //! ends with the same weights as an uninterrupted run; fine-tuning from a checkpoint.
 
+pub mod augment;
 pub mod checkpoint;
 pub mod export;
 pub mod search;
@@ -159,6 +160,10 @@ pub struct TrainConfig {
     /// the loaded read-out). `--resume` always keeps what it loads.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub refit_fir_on_init_from: bool,
+    /// Sensor noise drawn onto the inputs at training time, fresh every epoch
+    /// ([`augment`]); default none (the dataset's signals as they are).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_augmentation: Option<augment::NoiseAugmentation>,
     /// Backend; default flex.
     #[serde(default = "default_backend")]
     pub backend: Backend,
@@ -185,6 +190,9 @@ impl TrainConfig {
     pub fn validate(&self, place: &str) -> Result<()> {
         let bad = |f: &str, m: String| Error::field(format!("{place}: field {f}"), m);
         self.model.validate(place)?;
+        if let Some(a) = &self.noise_augmentation {
+            a.validate(place)?;
+        }
         if self.learning_rate_drop_period_epochs == 0 {
             return Err(bad(
                 "learning_rate_drop_period_epochs",
@@ -805,19 +813,40 @@ pub fn train(
     };
     let input_names = ds.manifest.input_names.clone();
     let fingerprint = ds.fingerprint();
-    let ds = if config.model.memory.is_empty() {
-        ds
-    } else {
-        if normalization.memory_mean.is_empty() {
-            let (mean, std) = memory_stats(&ds, &config.model.memory);
-            normalization.memory_mean = mean;
-            normalization.memory_std = std;
+    if !config.model.memory.is_empty() && normalization.memory_mean.is_empty() {
+        let (mean, std) = memory_stats(&ds, &config.model.memory);
+        normalization.memory_mean = mean;
+        normalization.memory_std = std;
+    }
+    // The dataset as the LSTM sees it (through the memory front-end, when there is one).
+    let seen = |d: Dataset| {
+        if config.model.memory.is_empty() {
+            d
+        } else {
+            through_memory(d, &config.model.memory, &normalization)
         }
-        through_memory(ds, &config.model.memory, &normalization)
     };
+    // With noise augmentation the clean runs stay, and each epoch (and the fits, and
+    // validation) sees its own draw of noise on them.
+    let raw = config.noise_augmentation.as_ref().map(|_| ds.clone());
+    let noisy = |draw: augment::Draw| -> Result<Option<Dataset>> {
+        match (&config.noise_augmentation, &raw) {
+            (Some(a), Some(r)) => Ok(Some(seen(a.apply(r, config.seed, draw)?))),
+            _ => Ok(None),
+        }
+    };
+    let ds = seen(ds);
+    let validation_ds = noisy(augment::Draw::Validation)?;
+    let validation_ds = validation_ds.as_ref().unwrap_or(&ds);
     let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
+    let fit_ds = if fresh || config.refit_fir_on_init_from {
+        noisy(augment::Draw::Fit)?
+    } else {
+        None
+    };
+    let fit_ds = fit_ds.as_ref().unwrap_or(&ds);
     if fresh && config.skip_init == SkipInit::LeastSquares {
-        let (w, b) = skip_init::fit(&ds, &train_windows)?;
+        let (w, b) = skip_init::fit(fit_ds, &train_windows)?;
         let skip = model.skip.as_mut().ok_or_else(|| {
             Error::Invalid("skip_init least_squares: the model has no skip path".into())
         })?;
@@ -830,7 +859,7 @@ pub fn train(
     if (fresh || refit)
         && let Some(f) = &fir
     {
-        fit_fir(&mut model, &ds, f, &train_windows, config, observer)?;
+        fit_fir(&mut model, fit_ds, f, &train_windows, config, observer)?;
     }
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();
@@ -847,6 +876,8 @@ pub fn train(
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             config.seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
         );
+        let epoch_ds = noisy(augment::Draw::Epoch(epoch))?;
+        let train_ds = epoch_ds.as_ref().unwrap_or(&ds);
         let (train_loss, examples, validation_loss) = match config.training_mode {
             TrainingMode::Window => {
                 let mut order = train_windows.clone();
@@ -857,8 +888,8 @@ pub fn train(
                 let batches = order.len().div_ceil(config.mini_batch_size);
                 let mut train_loss = 0.0;
                 for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
-                    let (x, y) = batch_tensors(&ds, chunk, &device);
-                    let extra = fir.as_ref().map(|f| f.batch(&ds, chunk, &device));
+                    let (x, y) = batch_tensors(train_ds, chunk, &device);
+                    let extra = fir.as_ref().map(|f| f.batch(train_ds, chunk, &device));
                     let loss = weighted_mse(model.forward_with(x, extra), y, weights.clone());
                     let value = loss.clone().into_scalar::<f32>() as f64;
                     if !value.is_finite() {
@@ -874,7 +905,7 @@ pub fn train(
                 }
                 let validation_loss = evaluate_loss(
                     &model.valid(),
-                    &ds,
+                    validation_ds,
                     fir.as_ref(),
                     Split::Validation,
                     config,
@@ -903,7 +934,7 @@ pub fn train(
                 let (mut total, mut count, mut b) = (0.0, 0usize, 0);
                 for group in groups {
                     let seqs: Vec<(Vec<f32>, Vec<f32>, usize)> =
-                        group.iter().map(|&r| run_sequence(&ds, r)).collect();
+                        group.iter().map(|&r| run_sequence(train_ds, r)).collect();
                     let steps = seqs.iter().map(|s| s.2).min().unwrap_or(0);
                     let xs: Vec<&[f32]> = seqs.iter().map(|s| s.0.as_slice()).collect();
                     let ys: Vec<&[f32]> = seqs.iter().map(|s| s.1.as_slice()).collect();
@@ -935,8 +966,13 @@ pub fn train(
                         observer.batch(epoch, b, batches);
                     }
                 }
-                let validation_loss =
-                    evaluate_sequence_loss(&model.valid(), &ds, Split::Validation, config, &plain)?;
+                let validation_loss = evaluate_sequence_loss(
+                    &model.valid(),
+                    validation_ds,
+                    Split::Validation,
+                    config,
+                    &plain,
+                )?;
                 (total, count as f64, validation_loss)
             }
         };
