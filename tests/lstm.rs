@@ -871,3 +871,78 @@ fn fir_fit_reports_progress_chooses_its_ridge_and_stops_cleanly() {
         }
     }
 }
+
+#[test]
+fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume() {
+    use roadsense::dataset::Dataset;
+    use roadsense::sensors::NoiseCase;
+    use roadsense::train::augment::{Draw, NoiseAugmentation};
+    let dir = scratch("augment");
+    let ds_dir = tiny_dataset(&dir);
+    let ds = Dataset::load(&ds_dir).unwrap();
+    let aug: NoiseAugmentation =
+        serde_json::from_value(serde_json::json!({"clean_fraction": 0.0, "per_channel": false}))
+            .unwrap();
+    let a = aug.apply(&ds, 7, Draw::Epoch(3)).unwrap();
+    let b = aug.apply(&ds, 7, Draw::Epoch(3)).unwrap();
+    let c = aug.apply(&ds, 7, Draw::Epoch(4)).unwrap();
+    assert_eq!(a.runs, b.runs, "the same (seed, epoch) draws the same noise");
+    assert_ne!(a.runs, c.runs, "another epoch draws other noise");
+    assert!(a.runs.iter().zip(&ds.runs).all(|(x, y)| x.outputs == y.outputs));
+    // Per run one level u·√scale_max·σ_case1 on every channel: the ratio of the added
+    // noise's variance to case 1's is u²·scale_max ≤ scale_max, the same on every channel.
+    let v = NoiseCase::Case1.variances();
+    for (noisy, clean) in a.runs.iter().zip(&ds.runs) {
+        let ratios: Vec<f64> = ds
+            .manifest
+            .input_names
+            .iter()
+            .enumerate()
+            .map(|(j, name)| {
+                let n = clean.samples as f64;
+                let mean_sq = (0..clean.samples)
+                    .map(|k| (noisy.input(k)[j] as f64 - clean.input(k)[j] as f64).powi(2))
+                    .sum::<f64>()
+                    / n;
+                mean_sq / v.of_column(name).unwrap()
+            })
+            .collect();
+        let max = ratios.iter().cloned().fold(0.0, f64::max);
+        let min = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
+        assert!(max <= 8.0 / 3.0 * 1.3, "ratios {ratios:?}");
+        // 600 samples per channel: the sample variance is within ±25 % of its level.
+        assert!(min >= 0.6 * max - 1e-6, "one level per run: {ratios:?}");
+    }
+    // All clean: nothing changes.
+    let none: NoiseAugmentation =
+        serde_json::from_value(serde_json::json!({"clean_fraction": 1.0})).unwrap();
+    assert_eq!(none.apply(&ds, 7, Draw::Fit).unwrap().runs, ds.runs);
+    // A bad level is refused by field name.
+    let bad: NoiseAugmentation =
+        serde_json::from_value(serde_json::json!({"scale_max": -1.0})).unwrap();
+    let e = bad.validate("t.json").unwrap_err().to_string();
+    assert!(e.contains("noise_augmentation.scale_max"), "{e}");
+    // Training with it is deterministic and resumes to the same bytes.
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let with = |ck: &Path, epochs: usize| {
+        let mut c = tiny_train(&ds_dir, ck, epochs);
+        c.noise_augmentation = Some(serde_json::from_value(serde_json::json!({})).unwrap());
+        c
+    };
+    let (x, y) = (dir.join("x"), dir.join("y"));
+    train::train(&with(&x, 2), Path::new("x.json"), false, None, &Quiet).unwrap();
+    train::train(&with(&y, 1), Path::new("y.json"), false, None, &Quiet).unwrap();
+    train::train(&with(&y, 2), Path::new("y.json"), true, None, &Quiet).unwrap();
+    assert_eq!(
+        std::fs::read(x.join("best.bpk")).unwrap(),
+        std::fs::read(y.join("best.bpk")).unwrap()
+    );
+    let plain = dir.join("plain");
+    train::train(&tiny_train(&ds_dir, &plain, 2), Path::new("p.json"), false, None, &Quiet)
+        .unwrap();
+    assert_ne!(
+        std::fs::read(x.join("last-2.bpk")).ok().or_else(|| std::fs::read(x.join("best.bpk")).ok()),
+        std::fs::read(plain.join("best.bpk")).ok(),
+        "the noise reached the training"
+    );
+}

@@ -562,7 +562,7 @@ impl NoiseFloor {
         self.seen += 1;
         // Early and then once a second: after 50, 100, 200, … samples up to `every`.
         let due = if self.seen < self.every {
-            self.seen >= 50 && self.seen.is_power_of_two() || self.seen % 50 == 0 && (self.seen / 50).is_power_of_two()
+            self.seen % 50 == 0 && (self.seen / 50).is_power_of_two()
         } else {
             self.seen % self.every == 0
         };
@@ -1010,5 +1010,60 @@ impl DkfUi {
             }
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn the_noise_floor_is_the_variance_of_white_noise_on_a_smooth_signal() {
+        // Independent reference: white noise of variance σ² has Var(y_k − 2y_{k−1} + y_{k−2})
+        // = (1 + 4 + 1)σ²; a 2 Hz sine of amplitude 1 sampled at 1 kHz adds
+        // (2·(1 − cos ωT))²/2 ≈ 3e-8 to it.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let sigma = [0.3, 0.01];
+        let mut floor = NoiseFloor::new(2, 1000);
+        let mut last = None;
+        for k in 0..4000 {
+            let t = k as f64 * 1e-3;
+            let y: Vec<f64> = sigma
+                .iter()
+                .map(|s| (std::f64::consts::TAU * 2.0 * t).sin() + Normal::new(0.0, *s).unwrap().sample(&mut rng))
+                .collect();
+            if let Some(r) = floor.push(&y, 1e-12) {
+                last = Some((k, r));
+            }
+        }
+        let (k, r) = last.unwrap();
+        assert_eq!(k, 3999, "estimates once a second after the start-up ones");
+        for (s, v) in sigma.iter().zip(&r) {
+            let ratio = v / (s * s);
+            assert!((ratio - 1.0).abs() < 0.1, "σ {s}: estimate/true {ratio}");
+        }
+        // Early estimates: after 50, 100, 200, 400, 800 samples.
+        let mut early = NoiseFloor::new(1, 1000);
+        let due: Vec<usize> = (0..1000)
+            .filter(|k| early.push(&[*k as f64 * 1e-3], 1e-12).is_some())
+            .collect();
+        assert_eq!(due, vec![49, 99, 199, 399, 799, 999]);
+    }
+
+    #[test]
+    fn the_shipped_default_is_valid_and_models_the_plant() {
+        let c = DkfUiConfig::strongest();
+        c.validate("configs/dkfui/default.json").unwrap();
+        assert_eq!(c.model, ModelName::Linearised);
+        assert_eq!(c.hold, HoldName::Foh);
+        assert_eq!(c.r_si, NoiseSpec::Named("from-data".into()));
+        let bad = DkfUiConfig {
+            r_si: NoiseSpec::Named("from-sidecar".into()),
+            ..c
+        };
+        let e = bad.validate("x.json").unwrap_err().to_string();
+        assert!(e.contains("r_si") && e.contains("from-data"), "{e}");
     }
 }
