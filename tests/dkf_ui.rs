@@ -426,3 +426,65 @@ fn an_extreme_measurement_noise_is_refused_by_field() {
     let err = config.validate("x.json").unwrap_err().to_string();
     assert!(err.contains("x.json") && err.contains("r_si"), "{err}");
 }
+
+/// The sprung-mass estimate of `vehicle` × `scale` driven by the linear plant (no prior, so
+/// nothing pulls it to the nominal mass): its value at the end of a 9 s run.
+fn estimated_mass(scale: f64) -> (f64, f64) {
+    use roadsense::estimators::payload::{HeaveBalance, HeaveSignals, Tracking, track_sprung_mass};
+    use roadsense::sim::{self, PlantKind, SimConfig, VehicleSource};
+    let mut sim = SimConfig::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/sim/c60.json"
+    )))
+    .unwrap();
+    sim.plant = PlantKind::Linear;
+    sim.seed = 77;
+    let nominal = match &mut sim.vehicle {
+        VehicleSource::Inline(p) => {
+            let nominal = (**p).clone();
+            p.sprung_mass_kg *= scale;
+            nominal
+        }
+        VehicleSource::Path(_) => unreachable!("load resolves the vehicle"),
+    };
+    let road = sim::road_for(&sim, None).unwrap();
+    let run = sim::simulate(&sim, &road).unwrap();
+    let deg = std::f64::consts::PI / 180.0;
+    let si = |name: &str, f: f64| -> Vec<f64> { run.get(name).unwrap().iter().map(|v| v * f).collect() };
+    let body = si("meas_zs_ddot_mps2", 1.0);
+    let (roll, pitch) = (si("meas_roll_rate_dps", deg), si("meas_pitch_rate_dps", deg));
+    let wheels: Vec<Vec<f64>> = ["lf", "lr", "rf", "rr"]
+        .iter()
+        .map(|w| si(&format!("meas_zu_ddot_{w}_mps2"), 1.0))
+        .collect();
+    let car = HeaveBalance {
+        stiffness_npm: [nominal.front.spring_stiffness_npm, nominal.rear.spring_stiffness_npm, nominal.front.spring_stiffness_npm, nominal.rear.spring_stiffness_npm],
+        damping_nspm: [nominal.front.damping_nspm, nominal.rear.damping_nspm, nominal.front.damping_nspm, nominal.rear.damping_nspm],
+        corner_x_m: [nominal.a1_m, -nominal.a2_m, nominal.a1_m, -nominal.a2_m],
+        corner_y_m: [nominal.b1_m, nominal.b2_m, -nominal.b1_m, -nominal.b2_m],
+        nominal_mass_kg: nominal.sprung_mass_kg,
+    };
+    let signals = HeaveSignals {
+        body_acc: &body,
+        roll_rate: &roll,
+        pitch_rate: &pitch,
+        wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
+    };
+    let tracking = Tracking {
+        prior_s: 1e-9,
+        ..Tracking::default()
+    };
+    let m = track_sprung_mass(&car, &signals, 1e-3, tracking);
+    (*m.last().unwrap(), nominal.sprung_mass_kg * scale)
+}
+
+#[test]
+fn the_heave_balance_finds_the_sprung_mass_of_the_linear_car() {
+    // The linear plant obeys m_s z̈_s = Σ k δ + c δ̇ exactly (CONVENTIONS.md: y positive to
+    // the left, x forward), so the estimate must land on the true mass, not the nominal one.
+    for scale in [0.85, 1.0, 1.15] {
+        let (estimate, truth) = estimated_mass(scale);
+        let error = (estimate - truth).abs() / truth;
+        assert!(error < 0.02, "m_s × {scale}: estimate {estimate:.1} kg, truth {truth:.1} kg");
+    }
+}

@@ -185,6 +185,11 @@ pub struct DkfUiConfig {
     /// in it. Absent: no prior (the paper).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warp_prior_m: Option<f64>,
+    /// Estimate the sprung mass online from the body's heave balance (needs the body and
+    /// wheel accelerometers and the gyros, [`super::payload`]) and carry its static load in
+    /// the forces; default false (the vehicle's nominal mass).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub estimate_payload: bool,
     /// The car the filter models (a vehicle JSON relative to this config); default the
     /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -901,11 +906,59 @@ impl Estimator for DkfUi {
             }
         }
         let n = run.rows();
-        self.filter_run(&self.vehicle, &columns, x0, d0, dt, n)
+        let payload = if self.config.estimate_payload {
+            Some(self.sprung_mass_track(run, source, dt)?)
+        } else {
+            None
+        };
+        self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())
     }
 }
 
 impl DkfUi {
+    /// The sprung mass after each sample from the body's heave balance
+    /// ([`super::payload`]), with the suspension of the model the config chooses.
+    fn sprung_mass_track(&self, run: &Table, source: &str, dt: f64) -> Result<Vec<f64>> {
+        let params = match self.config.model {
+            ModelName::Linearised if !self.plant_is_linear => {
+                crate::vehicle::linearise(&self.vehicle)?.0
+            }
+            _ => self.vehicle.clone(),
+        };
+        let column = |name: &str, scale: f64| -> Result<Vec<f64>> {
+            let c = run.column(name, source)?;
+            super::check_measurement(name, c, source)?;
+            Ok(c.iter().map(|v| v * scale).collect())
+        };
+        let deg = units::rad_from_deg(1.0);
+        let body = column("meas_zs_ddot_mps2", 1.0)?;
+        let roll = column("meas_roll_rate_dps", deg)?;
+        let pitch = column("meas_pitch_rate_dps", deg)?;
+        let wheels: Vec<Vec<f64>> = Wheel::ALL
+            .iter()
+            .map(|w| column(&wheel_column("meas_zu_ddot", *w, "mps2"), 1.0))
+            .collect::<Result<_>>()?;
+        let car = super::payload::HeaveBalance {
+            stiffness_npm: std::array::from_fn(|i| params.axle(Wheel::ALL[i]).spring_stiffness_npm),
+            damping_nspm: std::array::from_fn(|i| params.axle(Wheel::ALL[i]).damping_nspm),
+            corner_x_m: std::array::from_fn(|i| params.corner_x_m(Wheel::ALL[i])),
+            corner_y_m: std::array::from_fn(|i| params.corner_y_m(Wheel::ALL[i])),
+            nominal_mass_kg: params.sprung_mass_kg,
+        };
+        let signals = super::payload::HeaveSignals {
+            body_acc: &body,
+            roll_rate: &roll,
+            pitch_rate: &pitch,
+            wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
+        };
+        Ok(super::payload::track_sprung_mass(
+            &car,
+            &signals,
+            dt,
+            super::payload::Tracking::default(),
+        ))
+    }
+
     /// The car of `vehicle` as the config models it.
     fn car_of(&self, vehicle: &VehicleParams) -> Result<LinearFullCar> {
         Ok(match self.config.model {
@@ -925,11 +978,21 @@ impl DkfUi {
         d0: SVector<f64, 4>,
         dt: f64,
         n: usize,
+        sprung_mass_kg: Option<&[f64]>,
     ) -> Result<Estimates> {
         let car = self.car_of(vehicle)?;
         let system = self.system_of(&car, dt)?;
         let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         let mut out = Estimates::default();
+        // Static load per kg of sprung mass at each wheel.
+        let static_share: [f64; 4] = {
+            let heavier = VehicleParams {
+                sprung_mass_kg: vehicle.sprung_mass_kg + 1.0,
+                ..vehicle.clone()
+            };
+            let (a, b) = (vehicle.static_tire_force_n(), heavier.static_tire_force_n());
+            std::array::from_fn(|i| b.0[i] - a.0[i])
+        };
         // Measurements, then the pseudo-measurements (zero) of the priors.
         let mut y = DVector::<f64>::zeros(filter.measurements());
         let g = vehicle.gravity_mps2;
@@ -1004,6 +1067,12 @@ impl DkfUi {
                             - axle.tire_stiffness_npm * (zu - road)
                             + n_static
                     }
+                };
+                // The payload: the static load of the estimated sprung mass instead of the
+                // nominal one (the extra mass at the nominal centre of gravity).
+                let fz = match sprung_mass_kg {
+                    Some(m) => fz + (m[k] - vehicle.sprung_mass_kg) * static_share[i],
+                    None => fz,
                 };
                 out.fz_n[i].push(fz);
                 out.road_m[i].push(road);

@@ -2,6 +2,7 @@
 
 pub mod dkf_ui;
 pub mod lstm;
+pub mod payload;
 
 use crate::error::{Error, Result};
 use crate::io::Table;

@@ -1,0 +1,168 @@
+//! The sprung mass (payload) online, from the heave balance of the body: the suspension
+//! pushes the body with `Σ_w (k_w δ_w + c_w δ̇_w) = m_s z̈_s` (the anti-roll bars cancel in the
+//! sum), and with wheel accelerometers every term is measured up to two integrations — the
+//! travel's acceleration is `δ̈_w = z̈_u,w − z̈_c,w`, `z̈_c,w = z̈_s + y_w φ̈ − x_w θ̈`.
+//!
+//! Multiplying the balance by the second-order high-pass `s²/(s + ω)²` leaves only proper,
+//! stable filters of measured signals: `m_s·HP²[z̈_s] = Σ_w (k_w + c_w s)·L²[δ̈_w]` with
+//! `L = 1/(s + ω)` a leaky integrator and `s·L²[x] = L[x] − ω L²[x]`. Both sides are
+//! discretised by the bilinear transform, under which `HP = s·L` holds exactly. The mass is
+//! the running least-squares ratio with exponential forgetting, `m̂ = (Σ a f + ε m₀)/(Σ a² + ε)`,
+//! a = HP²[z̈_s], f the right-hand side; ε a prior of `prior_s` seconds at the nominal mass m₀.
+//! Roll and pitch accelerations are the gyro rates' backward differences (their noise is
+//! integrated twice by L², i.e. once).
+
+/// Bilinear first-order sections at corner ω: leaky integrator `1/(s + ω)` and high-pass
+/// `s/(s + ω)`.
+#[derive(Debug, Clone, Copy)]
+struct FirstOrder {
+    a: f64,
+    gain_integrate: f64,
+    gain_highpass: f64,
+}
+
+impl FirstOrder {
+    fn new(omega: f64, dt: f64) -> Self {
+        let k = 2.0 / dt;
+        FirstOrder {
+            a: (k - omega) / (k + omega),
+            gain_integrate: 1.0 / (k + omega),
+            gain_highpass: k / (k + omega),
+        }
+    }
+}
+
+/// One causal section's state.
+#[derive(Debug, Clone, Copy, Default)]
+struct Section {
+    x1: f64,
+    y1: f64,
+}
+
+impl Section {
+    fn integrate(&mut self, f: &FirstOrder, x: f64) -> f64 {
+        let y = f.a * self.y1 + f.gain_integrate * (x + self.x1);
+        (self.x1, self.y1) = (x, y);
+        y
+    }
+    fn highpass(&mut self, f: &FirstOrder, x: f64) -> f64 {
+        let y = f.a * self.y1 + f.gain_highpass * (x - self.x1);
+        (self.x1, self.y1) = (x, y);
+        y
+    }
+}
+
+/// What the estimator needs of the car: per wheel (lf, lr, rf, rr) the suspension's
+/// stiffness and damping (N/m, N·s/m) and the corner position (m), and the nominal mass.
+#[derive(Debug, Clone)]
+pub struct HeaveBalance {
+    pub stiffness_npm: [f64; 4],
+    pub damping_nspm: [f64; 4],
+    pub corner_x_m: [f64; 4],
+    pub corner_y_m: [f64; 4],
+    pub nominal_mass_kg: f64,
+}
+
+/// Measured signals in SI: body heave acceleration (m/s²), roll and pitch rates (rad/s),
+/// the four wheel accelerations (m/s²).
+pub struct HeaveSignals<'a> {
+    pub body_acc: &'a [f64],
+    pub roll_rate: &'a [f64],
+    pub pitch_rate: &'a [f64],
+    pub wheel_acc: [&'a [f64]; 4],
+}
+
+/// Settings: the filters' corner (Hz), the memory and the prior's weight (s).
+#[derive(Debug, Clone, Copy)]
+pub struct Tracking {
+    pub corner_hz: f64,
+    /// Both sides low-passed here (Butterworth, 2nd order) before the fit: keeps the body
+    /// modes, removes the accelerometer noise that would bias the ratio low.
+    pub lowpass_hz: f64,
+    pub memory_s: f64,
+    pub prior_s: f64,
+}
+
+impl Default for Tracking {
+    fn default() -> Self {
+        // Chosen on road seeds 1001–1005 (configs/dkfui/README.md): a longer memory or a
+        // heavier prior trades the payload's correction for the nominal accuracy.
+        Tracking {
+            corner_hz: 0.2,
+            lowpass_hz: 15.0,
+            memory_s: 30.0,
+            prior_s: 3.0,
+        }
+    }
+}
+
+/// The sprung-mass estimate after each sample, kg (causal).
+pub fn track_sprung_mass(
+    car: &HeaveBalance,
+    s: &HeaveSignals,
+    dt: f64,
+    tracking: Tracking,
+) -> Vec<f64> {
+    let omega = std::f64::consts::TAU * tracking.corner_hz;
+    let f = FirstOrder::new(omega, dt);
+    let forget = (-dt / tracking.memory_s).exp();
+    let n = s.body_acc.len();
+    let (mut hp1, mut hp2) = (Section::default(), Section::default());
+    let (mut lk1, mut lk2, mut lc1, mut lc2) = (
+        Section::default(),
+        Section::default(),
+        Section::default(),
+        Section::default(),
+    );
+    let (mut saf, mut saa) = (0.0, 0.0);
+    // The prior: ε in units of Σa², worth `prior_s` of a 0.3 m/s² band-passed heave.
+    let eps = tracking.prior_s / dt * 0.3 * 0.3;
+    let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, tracking.lowpass_hz, 1.0 / dt);
+    let (mut lpa, mut lpf) = (BiquadState::default(), BiquadState::default());
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let (roll_acc, pitch_acc) = if k == 0 {
+            (0.0, 0.0)
+        } else {
+            (
+                (s.roll_rate[k] - s.roll_rate[k - 1]) / dt,
+                (s.pitch_rate[k] - s.pitch_rate[k - 1]) / dt,
+            )
+        };
+        let (mut gk, mut gc) = (0.0, 0.0);
+        for w in 0..4 {
+            let corner = s.body_acc[k] + car.corner_y_m[w] * roll_acc - car.corner_x_m[w] * pitch_acc;
+            let travel = s.wheel_acc[w][k] - corner;
+            gk += car.stiffness_npm[w] * travel;
+            gc += car.damping_nspm[w] * travel;
+        }
+        let a = hp2.highpass(&f, hp1.highpass(&f, s.body_acc[k]));
+        let u = lk2.integrate(&f, lk1.integrate(&f, gk));
+        let v_c = lc1.integrate(&f, gc);
+        let u_c = lc2.integrate(&f, v_c);
+        let force = lpf.step(&lp, u + (v_c - omega * u_c));
+        let a = lpa.step(&lp, a);
+        saf = forget * saf + a * force;
+        saa = forget * saa + a * a;
+        out.push((saf + eps * car.nominal_mass_kg) / (saa + eps));
+    }
+    out
+}
+
+/// A biquad's state, stepped one sample at a time from rest.
+#[derive(Debug, Clone, Copy, Default)]
+struct BiquadState {
+    x1: f64,
+    x2: f64,
+    y1: f64,
+    y2: f64,
+}
+
+impl BiquadState {
+    fn step(&mut self, q: &crate::signal::Biquad, x: f64) -> f64 {
+        let c = &q.coefficients;
+        let y = c[0] * x + c[1] * self.x1 + c[2] * self.x2 - c[3] * self.y1 - c[4] * self.y2;
+        (self.x2, self.x1, self.y2, self.y1) = (self.x1, x, self.y1, y);
+        y
+    }
+}
