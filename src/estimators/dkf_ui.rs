@@ -81,7 +81,8 @@ pub enum NoiseSpec {
     /// converted to SI, floored at `r_floor_si`. `"from-data"`: estimated online from the
     /// measurements themselves (no sidecar needed): the running mean of the squared second
     /// difference over 6 (the variance of white noise; a sensor's signal at 1 kHz has almost
-    /// none there), floored at `r_floor_si`, the filter re-whitened once a second.
+    /// none there), floored at `r_floor_si`; the filter is re-whitened when an estimate (after
+    /// 50, 100, 200, … samples, then once a second) has moved by more than 5 %.
     Named(String),
 }
 
@@ -372,6 +373,12 @@ pub struct SquareRootGdm<const N: usize = NX> {
     pub x: SVector<f64, N>,
     pub s: SMatrix<f64, N, N>,
     covariances: bool,
+    /// Freeze the gain once the covariance has converged ([`Self::with_steady_state`]).
+    steady_state: bool,
+    /// The frozen measurement-update gain `K = P C2ᵀ (C2 P C2ᵀ + I)⁻¹` (whitened z2).
+    steady_gain: Option<DMatrix<f64>>,
+    /// The previous step's prior square root (for the convergence test).
+    last_prior: Option<SMatrix<f64, N, N>>,
 }
 
 /// One step's estimates with their error covariances.
@@ -448,7 +455,18 @@ impl<const N: usize> SquareRootGdm<N> {
             x: x0,
             s: SMatrix::<f64, N, N>::identity() * p0.sqrt(),
             covariances: true,
+            steady_state: false,
+            steady_gain: None,
+            last_prior: None,
         })
+    }
+
+    /// Once the covariance has converged (its prior square root changes by less than 1e-6
+    /// of itself in a step) keep the gain it gives — the system is time-invariant, so this is
+    /// the same filter — and skip the covariance's propagation from then on.
+    pub fn with_steady_state(mut self) -> Self {
+        self.steady_state = true;
+        self
     }
 
     /// Number of measurements the filter takes.
@@ -467,6 +485,25 @@ impl<const N: usize> SquareRootGdm<N> {
     pub fn step(&mut self, y: &DVector<f64>) -> GdmStep<N> {
         let z1 = &self.w1 * y;
         let z2 = &self.w2 * y;
+        if let Some(k) = &self.steady_gain {
+            let innovation = DVector::from_fn(self.c2_rows.len(), |j, _| {
+                z2[j] - self.c2_rows[j].dot(&self.x)
+            });
+            let dx = k * innovation;
+            for i in 0..N {
+                self.x[i] += dx[i];
+            }
+            let z1v = SVector::<f64, 4>::from_fn(|i, _| z1[i]);
+            let d = self.t_inv * (z1v - self.c1 * self.x);
+            let out = GdmStep {
+                x: self.x,
+                d,
+                p_x: SMatrix::zeros(),
+                p_d: SMatrix::zeros(),
+            };
+            self.x = self.a_bar * self.x + self.g_t_inv * z1v;
+            return out;
+        }
         // Potter's square-root update with each d-free, whitened scalar measurement.
         for j in 0..self.c2_rows.len() {
             let c = self.c2_rows[j];
@@ -511,6 +548,20 @@ impl<const N: usize> SquareRootGdm<N> {
                 SMatrix::<f64, N, N>::from_fn(|i, j| r[(j, i)])
             }
         };
+        let before = self.last_prior.replace(self.s);
+        if self.steady_state
+            && let Some(before) = before
+            && (self.s - before).amax() <= 1e-6 * before.amax()
+        {
+            let p = self.s * self.s.transpose();
+            let m = self.c2_rows.len();
+            let c2 = DMatrix::from_fn(m, N, |j, i| self.c2_rows[j][i]);
+            let pc = DMatrix::from_fn(N, N, |i, j| p[(i, j)]) * c2.transpose();
+            let innovation_cov = &c2 * &pc + DMatrix::<f64>::identity(m, m);
+            if let Some(inv) = innovation_cov.cholesky().map(|c| c.inverse()) {
+                self.steady_gain = Some(pc * inv);
+            }
+        }
         out
     }
 }
@@ -796,7 +847,11 @@ impl Filter {
     ) -> Result<Self> {
         Ok(match system {
             FilterSystem::Heights { sys, gamma1 } => Filter::Heights {
-                gdm: Box::new(SquareRootGdm::new(&sys, x0 - gamma1 * r0, p0)?.without_covariances()),
+                gdm: Box::new(
+                    SquareRootGdm::new(&sys, x0 - gamma1 * r0, p0)?
+                        .without_covariances()
+                        .with_steady_state(),
+                ),
                 sys: Box::new(sys),
                 gamma1,
             },
@@ -805,7 +860,11 @@ impl Filter {
                 x.fixed_rows_mut::<NX>(0).copy_from(&(x0 - gamma1 * r0));
                 x.fixed_rows_mut::<4>(NX).copy_from(&r0);
                 Filter::PreviousInput {
-                    gdm: Box::new(SquareRootGdm::new(&sys, x, p0)?.without_covariances()),
+                    gdm: Box::new(
+                        SquareRootGdm::new(&sys, x, p0)?
+                            .without_covariances()
+                            .with_steady_state(),
+                    ),
                     sys: Box::new(sys),
                     gamma1,
                     dt_s,
@@ -823,7 +882,9 @@ impl Filter {
             r: &[f64],
         ) -> Result<()> {
             sys.r.rows_mut(0, r.len()).copy_from_slice(r);
-            let mut fresh = SquareRootGdm::new(sys, gdm.x, 1.0)?.without_covariances();
+            let mut fresh = SquareRootGdm::new(sys, gdm.x, 1.0)?
+                .without_covariances()
+                .with_steady_state();
             fresh.s = gdm.s;
             *gdm = fresh;
             Ok(())
@@ -1016,6 +1077,7 @@ impl DkfUi {
         }
         let mut floor = matches!(&self.config.r_si, NoiseSpec::Named(n) if n == "from-data")
             .then(|| NoiseFloor::new(columns.len(), (1.0 / dt).round() as usize));
+        let mut tuned_r: Option<Vec<f64>> = None;
         for k in 0..n {
             for (i, (col, scale)) in columns.iter().enumerate() {
                 y[i] = col[k] * scale;
@@ -1023,7 +1085,15 @@ impl DkfUi {
             if let Some(f) = &mut floor
                 && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
             {
-                filter.retune(&r)?;
+                // Re-whiten only when a variance moved by more than 5 %: a settled filter
+                // keeps its steady-state gain.
+                let moved = tuned_r
+                    .as_ref()
+                    .is_none_or(|old: &Vec<f64>| r.iter().zip(old).any(|(a, b)| (a / b - 1.0).abs() > 0.05));
+                if moved {
+                    filter.retune(&r)?;
+                    tuned_r = Some(r);
+                }
             }
             let FilterStep { x, road, road_rate } = filter.step(&y);
             for w in Wheel::ALL {
