@@ -377,8 +377,9 @@ pub struct SquareRootGdm<const N: usize = NX> {
     steady_state: bool,
     /// The frozen measurement-update gain `K = P C2ᵀ (C2 P C2ᵀ + I)⁻¹` (whitened z2).
     steady_gain: Option<DMatrix<f64>>,
-    /// The previous step's prior square root (for the convergence test).
+    /// The prior square root at the last convergence test, and the steps taken.
     last_prior: Option<SMatrix<f64, N, N>>,
+    steps: usize,
 }
 
 /// One step's estimates with their error covariances.
@@ -458,11 +459,12 @@ impl<const N: usize> SquareRootGdm<N> {
             steady_state: false,
             steady_gain: None,
             last_prior: None,
+            steps: 0,
         })
     }
 
-    /// Once the covariance has converged (its prior square root changes by less than 1e-6
-    /// of itself in a step) keep the gain it gives — the system is time-invariant, so this is
+    /// Once the covariance has converged (its prior square root changes by less than 5e-5
+    /// of itself over 50 steps) keep the gain it gives — the system is time-invariant, so this is
     /// the same filter — and skip the covariance's propagation from then on.
     pub fn with_steady_state(mut self) -> Self {
         self.steady_state = true;
@@ -548,10 +550,16 @@ impl<const N: usize> SquareRootGdm<N> {
                 SMatrix::<f64, N, N>::from_fn(|i, j| r[(j, i)])
             }
         };
-        let before = self.last_prior.replace(self.s);
-        if self.steady_state
-            && let Some(before) = before
-            && (self.s - before).amax() <= 1e-6 * before.amax()
+        // Every 50 steps: has the prior square root moved by less than 5e-5 of itself
+        // (1e-6 per step) since the last look?
+        self.steps += 1;
+        let before = if self.steady_state && self.steps % 50 == 0 {
+            self.last_prior.replace(self.s)
+        } else {
+            None
+        };
+        if let Some(before) = before
+            && (self.s - before).amax() <= 5e-5 * before.amax()
         {
             let p = self.s * self.s.transpose();
             let m = self.c2_rows.len();
