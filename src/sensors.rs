@@ -114,6 +114,20 @@ pub struct NoiseVariances {
 }
 
 impl NoiseVariances {
+    /// Every variance × `factor`.
+    pub fn scaled(&self, factor: f64) -> NoiseVariances {
+        NoiseVariances {
+            zs_m2: self.zs_m2 * factor,
+            zs_dot_m2ps2: self.zs_dot_m2ps2 * factor,
+            zs_ddot_m2ps4: self.zs_ddot_m2ps4 * factor,
+            roll_rate_d2ps2: self.roll_rate_d2ps2 * factor,
+            roll_acc_d2ps4: self.roll_acc_d2ps4 * factor,
+            pitch_rate_d2ps2: self.pitch_rate_d2ps2 * factor,
+            pitch_acc_d2ps4: self.pitch_acc_d2ps4 * factor,
+            zu_ddot_m2ps4: self.zu_ddot_m2ps4 * factor,
+        }
+    }
+
     /// The variance of a delivered column (CONVENTIONS.md names, e.g. `meas_zs_ddot_mps2`,
     /// `meas_zu_ddot_rr_mps2`), in that column's unit squared; `None` for a column the
     /// sensor chain does not deliver.

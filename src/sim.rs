@@ -77,6 +77,10 @@ pub struct SimConfig {
     /// Sensor noise case; default none.
     #[serde(default)]
     pub noise: NoiseCase,
+    /// Sensor noise at this multiple of noise case 1's variances (case 2 = 4/3), instead of
+    /// `noise`; default none (use `noise`). For noise sweeps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_scale: Option<f64>,
     /// Filters of the IMU chain.
     #[serde(default)]
     pub sensors: SensorConfig,
@@ -86,6 +90,15 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
+    /// The sensor-noise variances of this config: `noise_scale` × case 1 when given, else
+    /// the `noise` case's.
+    pub fn noise_variances(&self) -> crate::sensors::NoiseVariances {
+        match self.noise_scale {
+            Some(scale) => NoiseCase::Case1.variances().scaled(scale),
+            None => self.noise.variances(),
+        }
+    }
+
     /// Read a config file, or a run sidecar (whose `config` field is a config), resolve
     /// its vehicle file and validate it.
     pub fn load(path: &Path) -> Result<SimConfig> {
@@ -149,6 +162,9 @@ impl SimConfig {
         // One run is held in memory (≈ 60 columns of f64): at most 10⁸ samples.
         crate::error::check_positive(place, "duration_s", self.duration_s, 3600.0)?;
         crate::error::check_positive(place, "sample_rate_hz", self.sample_rate_hz, 100_000.0)?;
+        if let Some(scale) = self.noise_scale {
+            crate::error::check_real(place, "noise_scale", scale, 0.0, 100.0)?;
+        }
         if self.duration_s * self.sample_rate_hz > 1e8 {
             return Err(field(
                 "duration_s",
@@ -308,7 +324,7 @@ fn run_plant(config: &SimConfig, mut plant: impl Plant) -> Result<Table> {
         &rec.truth,
         dt,
         &config.sensors,
-        config.noise.variances(),
+        config.noise_variances(),
         &mut rng,
     );
     Ok(rec.into_table(meas))

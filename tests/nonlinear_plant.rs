@@ -453,3 +453,25 @@ fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
     assert!(e_lin < 0.15, "linearised model {e_lin:.4} of the dynamic force"); // measured 0.117
     assert!(e_t2 > 1.5 * e_lin, "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}");
 }
+
+#[test]
+fn noise_scale_multiplies_the_variances_of_noise_case_1() {
+    // The noise of a delivered signal is what it adds to the truth; its variance must be
+    // scale × case 1's (sensors::NoiseCase), whatever the `noise` case says.
+    use roadsense::sensors::NoiseCase;
+    let road = RoadConfig::default().synthesize(200.0, 5).unwrap();
+    let mut c = config(linear_preset(), PlantKind::Linear, 9.0, vec![(0.0, 60.0)]);
+    c.noise = NoiseCase::Case2;
+    c.noise_scale = Some(2.0);
+    c.validate("test").unwrap();
+    let run = sim::simulate(&c, &road).unwrap();
+    let (meas, truth) = (col(&run, "meas_zs_ddot_mps2"), col(&run, "zs_ddot_mps2"));
+    let n = meas.len() as f64;
+    let var = meas.iter().zip(truth).map(|(m, t)| (m - t).powi(2)).sum::<f64>() / n;
+    let want = 2.0 * NoiseCase::Case1.variances().zs_ddot_m2ps4;
+    // 9000 samples: the sample variance is within ±5 % (4.5 standard errors).
+    assert!((var / want - 1.0).abs() < 0.05, "variance {var}, want {want}");
+    c.noise_scale = Some(-1.0);
+    let e = c.validate("s.json").unwrap_err().to_string();
+    assert!(e.contains("noise_scale"), "{e}");
+}

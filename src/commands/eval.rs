@@ -110,6 +110,10 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
         ),
         ("noise", "Robustness: sensor noise cases 1 and 2"),
         (
+            "noise-sweep",
+            "Robustness: a noise sweep, 0 … 2 × case 2 (variances × case 1's)",
+        ),
+        (
             "params",
             "Robustness: plant parameters ±15 % (estimators keep their nominal models)",
         ),

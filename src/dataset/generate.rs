@@ -138,6 +138,7 @@ fn plan_run(
         vehicle: VehicleSource::Inline(Box::new(vehicle)),
         plant: s.plant,
         noise: s.noise,
+        noise_scale: None,
         sensors: Default::default(),
         seed,
     };

@@ -63,6 +63,10 @@ pub struct Case {
     pub scenario: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise: Option<NoiseCase>,
+    /// Sensor noise at this multiple of case 1's variances (a noise sweep; overrides
+    /// `noise`). DKF-UI presets with `"r_si": "from-noise"` then take R from `noise`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_scale: Option<f64>,
     /// Plant sprung mass × this (the springs keep their design preload).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sprung_mass_scale: Option<f64>,
@@ -324,6 +328,16 @@ pub fn case_config(config: &EvalConfig, path: &Path, case: &Case, seed: u64) -> 
     }
     if let Some(n) = case.noise {
         sim.noise = n;
+    }
+    if let Some(scale) = case.noise_scale {
+        crate::error::check_real(
+            &format!("{}: case `{}`", file.display(), case.name),
+            "noise_scale",
+            scale,
+            0.0,
+            100.0,
+        )?;
+        sim.noise_scale = Some(scale);
     }
     if let crate::sim::VehicleSource::Inline(p) = &mut sim.vehicle {
         let nominal = p.sprung_mass_kg;
