@@ -96,6 +96,7 @@ impl NoiseCase {
             pitch_rate_d2ps2: 0.3 * scale,
             pitch_acc_d2ps4: 0.2 * scale,
             zu_ddot_m2ps4: 0.06 * scale,
+            speed_m2ps2: SPEED_CASE1_VARIANCE_M2PS2 * scale,
         }
     }
 }
@@ -111,6 +112,8 @@ pub struct NoiseVariances {
     pub pitch_rate_d2ps2: f64,
     pub pitch_acc_d2ps4: f64,
     pub zu_ddot_m2ps4: f64,
+    /// The bus speed signal `meas_speed_mps` ([`measure_speed`]), (m/s)².
+    pub speed_m2ps2: f64,
 }
 
 impl NoiseVariances {
@@ -125,6 +128,7 @@ impl NoiseVariances {
             pitch_rate_d2ps2: self.pitch_rate_d2ps2 * factor,
             pitch_acc_d2ps4: self.pitch_acc_d2ps4 * factor,
             zu_ddot_m2ps4: self.zu_ddot_m2ps4 * factor,
+            speed_m2ps2: self.speed_m2ps2 * factor,
         }
     }
 
@@ -140,12 +144,46 @@ impl NoiseVariances {
             "meas_roll_acc_dps2" => self.roll_acc_d2ps4,
             "meas_pitch_rate_dps" => self.pitch_rate_d2ps2,
             "meas_pitch_acc_dps2" => self.pitch_acc_d2ps4,
+            "meas_speed_mps" => self.speed_m2ps2,
             _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => {
                 self.zu_ddot_m2ps4
             }
             _ => return None,
         })
     }
+}
+
+/// Case 1's variance of the speed signal: σ = 0.02 m/s (the paper gives none; a wheel-speed
+/// average over four ABS sensors).
+pub const SPEED_CASE1_VARIANCE_M2PS2: f64 = 4e-4;
+/// Bus rate of the speed signal, Hz (held between updates).
+pub const SPEED_BUS_RATE_HZ: f64 = 100.0;
+/// Resolution of the speed signal: 0.05 km/h.
+pub const SPEED_RESOLUTION_MPS: f64 = 0.05 / 3.6;
+
+/// The vehicle speed as a car's bus delivers it (`meas_speed_mps`, CONVENTIONS.md): from
+/// the wheel speeds, updated at [`SPEED_BUS_RATE_HZ`] and held in between, with Gaussian
+/// noise of `variance_m2ps2`, quantised to [`SPEED_RESOLUTION_MPS`].
+pub fn measure_speed<R: rand::Rng>(
+    speed_mps: &[f64],
+    dt_s: f64,
+    variance_m2ps2: f64,
+    rng: &mut R,
+) -> Vec<f64> {
+    let hold = ((1.0 / SPEED_BUS_RATE_HZ) / dt_s).round().max(1.0) as usize;
+    let sd = variance_m2ps2.sqrt();
+    let mut current = 0.0;
+    speed_mps
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| {
+            if k % hold == 0 {
+                let n: f64 = StandardNormal.sample(rng);
+                current = ((v + sd * n) / SPEED_RESOLUTION_MPS).round() * SPEED_RESOLUTION_MPS;
+            }
+            current
+        })
+        .collect()
 }
 
 /// True body and wheel signals at each sample, the input of the sensor chain.
@@ -250,6 +288,29 @@ pub fn measure<R: rand::Rng>(
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn the_speed_signal_is_held_at_the_bus_rate_quantised_and_noisy() {
+        // 2 s of a ramp 10 → 12 m/s at 1 kHz: a new value every 10 ms, each a multiple of
+        // 0.05 km/h; without noise within half a step of the truth at its update.
+        let v: Vec<f64> = (0..2000).map(|k| 10.0 + k as f64 * 1e-3).collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let clean = measure_speed(&v, 1e-3, 0.0, &mut rng);
+        for (k, m) in clean.iter().enumerate() {
+            let update = k - k % 10;
+            assert!((m - v[update]).abs() <= 0.5 * SPEED_RESOLUTION_MPS + 1e-12, "k {k}");
+            let steps = m / SPEED_RESOLUTION_MPS;
+            assert!((steps - steps.round()).abs() < 1e-9);
+            assert_eq!(*m, clean[update]);
+        }
+        // With case 1's variance: the updates scatter by σ = 0.02 m/s about the ramp.
+        let noisy = measure_speed(&v, 1e-3, SPEED_CASE1_VARIANCE_M2PS2, &mut rng);
+        let errors: Vec<f64> = (0..2000).step_by(10).map(|k| noisy[k] - v[k]).collect();
+        let var = errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64;
+        // 200 updates: the sample variance within ±30 %; quantisation adds Δ²/12 ≈ 6e-5.
+        let want = SPEED_CASE1_VARIANCE_M2PS2 + SPEED_RESOLUTION_MPS.powi(2) / 12.0;
+        assert!((var / want - 1.0).abs() < 0.3, "variance {var}, want {want}");
+    }
 
     #[test]
     fn highpass_integrator_tracks_a_sine_above_its_corner() {

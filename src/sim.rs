@@ -327,7 +327,18 @@ fn run_plant(config: &SimConfig, mut plant: impl Plant) -> Result<Table> {
         config.noise_variances(),
         &mut rng,
     );
-    Ok(rec.into_table(meas))
+    // The speed signal draws from its own stream: the other signals' noise is unchanged.
+    let mut speed_rng = ChaCha8Rng::seed_from_u64(config.seed);
+    speed_rng.set_stream(4);
+    let speed = sensors::measure_speed(
+        &rec.v_mps,
+        dt,
+        config.noise_variances().speed_m2ps2,
+        &mut speed_rng,
+    );
+    let mut table = rec.into_table(meas);
+    table.push("meas_speed_mps", speed);
+    Ok(table)
 }
 
 /// Collects the true signals sample by sample.

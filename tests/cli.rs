@@ -113,6 +113,7 @@ fn simulate_writes_every_signal_deterministically_and_remakes_from_its_sidecar()
         names.push(n.into());
     }
     names.extend(per_wheel("meas_zu_ddot", "mps2"));
+    names.push("meas_speed_mps".into());
     assert_eq!(table.names(), names.as_slice());
     // The sidecar holds the full config, the seed, version and revision; it makes the run again.
     let sidecar: serde_json::Value =
