@@ -488,3 +488,53 @@ fn the_heave_balance_finds_the_sprung_mass_of_the_linear_car() {
         assert!(error < 0.02, "m_s × {scale}: estimate {estimate:.1} kg, truth {truth:.1} kg");
     }
 }
+
+#[test]
+fn the_default_filter_is_exact_on_the_linear_plant_without_its_prior_and_reports_the_payload() {
+    // The plant's own linearisation of a linear-plant run is the Table 2 car; FOH is exact
+    // there up to the discretisation (issue goal: ≤ 5 N, ≤ 0.05 mm). The warp prior is a
+    // regulariser for a nonlinear plant and costs accuracy here, so it is taken out.
+    let run = linear_run("none");
+    let mut config = DkfUiConfig::strongest();
+    config.warp_prior_m = None;
+    let mut f = DkfUi {
+        config: config.clone(),
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+        plant_is_linear: true,
+    };
+    let est = f.estimate(&run, "test run").unwrap();
+    let t = run.get("t_s").unwrap();
+    let from = t.iter().position(|v| *v >= 1.0).unwrap();
+    let mut worst = 0.0f64;
+    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
+        let truth = run.get(&format!("fz_{w}_n")).unwrap();
+        let rms = (truth[from..]
+            .iter()
+            .zip(&est.fz_n[i][from..])
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / (truth.len() - from) as f64)
+            .sqrt();
+        worst = worst.max(rms);
+    }
+    assert!(worst < 5.0, "force RMSE {worst:.2} N");
+    // The payload option reports its estimate in CONVENTIONS.md's columns, one per sample.
+    f.config.estimate_payload = true;
+    let est = f.estimate(&run, "test run").unwrap();
+    let names: Vec<&str> = est.extra.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "est_static_fz_lf_n",
+            "est_static_fz_lr_n",
+            "est_static_fz_rf_n",
+            "est_static_fz_rr_n",
+            "est_sprung_mass_kg"
+        ]
+    );
+    let mass = &est.extra[4].1;
+    assert_eq!(mass.len(), run.rows());
+    // The nominal car: the estimate stays within 2 % of its 1370 kg.
+    assert!((mass[mass.len() - 1] / 1370.0 - 1.0).abs() < 0.02, "{}", mass[mass.len() - 1]);
+}

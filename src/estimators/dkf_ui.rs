@@ -980,7 +980,28 @@ impl Estimator for DkfUi {
         } else {
             None
         };
-        self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())
+        let mut out = self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
+        if let Some(m) = payload {
+            // What the payload option believes, for a user to watch it converge.
+            let statics: Vec<_> = m
+                .iter()
+                .map(|kg| {
+                    VehicleParams {
+                        sprung_mass_kg: *kg,
+                        ..self.vehicle.clone()
+                    }
+                    .static_tire_force_n()
+                })
+                .collect();
+            for w in Wheel::ALL {
+                out.extra.push((
+                    wheel_column("est_static_fz", w, "n"),
+                    statics.iter().map(|s| s[w]).collect(),
+                ));
+            }
+            out.extra.push(("est_sprung_mass_kg".into(), m));
+        }
+        Ok(out)
     }
 }
 

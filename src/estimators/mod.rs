@@ -15,6 +15,9 @@ pub struct Estimates {
     pub fz_n: [Vec<f64>; 4],
     /// Estimated road height under each wheel, m.
     pub road_m: [Vec<f64>; 4],
+    /// Further per-sample outputs an estimator reports (CONVENTIONS.md names, e.g.
+    /// `est_sprung_mass_kg`, `est_static_fz_{w}_n`), written after the forces and roads.
+    pub extra: Vec<(String, Vec<f64>)>,
 }
 
 impl Estimates {
@@ -30,6 +33,9 @@ impl Estimates {
                 wheel_column("est_road", w, "m"),
                 self.road_m[w.index()].clone(),
             );
+        }
+        for (name, column) in &self.extra {
+            t.push(name.clone(), column.clone());
         }
         t
     }
