@@ -475,3 +475,51 @@ fn noise_scale_multiplies_the_variances_of_noise_case_1() {
     let e = c.validate("s.json").unwrap_err().to_string();
     assert!(e.contains("noise_scale"), "{e}");
 }
+
+#[test]
+fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
+    // Steady acceleration on a flat road: the plant moves m·a·h/l from the front to the rear
+    // axle (the test above); the body sensors see a pitch offset they cannot tell from the
+    // road's, so without the measured speed's a_x the filter misses it.
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+    use roadsense::sensors::NoiseCase;
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        6.0,
+        vec![(0.0, 40.0), (1.0, 40.0), (6.0, 80.0)],
+    );
+    let run = sim::simulate(&c, &flat(200.0)).unwrap();
+    let error = |load_transfer: bool| {
+        let mut config = DkfUiConfig::strongest();
+        config.load_transfer = load_transfer;
+        let mut f = DkfUi {
+            config,
+            vehicle: VehicleParams::paper_sedan(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let est = f.estimate(&run, "flat run").unwrap();
+        // Mean front-axle force error over 3 … 6 s (steady acceleration).
+        let truth = col(&run, "fz_lf_n");
+        (3000..6000).map(|k| est.fz_n[0][k] - truth[k]).sum::<f64>() / 3000.0
+    };
+    let (with, without) = (error(true), error(false));
+    // a = 2.22 m/s², m = 1530 kg, h = 0.55 m, l = 2.78 m: 336 N per front wheel.
+    assert!(without.abs() > 150.0, "without the load transfer {without:.0} N");
+    assert!(with.abs() < 0.3 * without.abs(), "with {with:.0} N, without {without:.0} N");
+    // A run without the speed signal is refused by name, not estimated.
+    let mut bare = Table::new();
+    for name in run.names().iter().filter(|n| n.as_str() != "meas_speed_mps") {
+        bare.push(name.clone(), col(&run, name).to_vec());
+    }
+    let mut f = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    let e = f.estimate(&bare, "log.csv").unwrap_err().to_string();
+    assert!(e.contains("meas_speed_mps") && e.contains("load_transfer"), "{e}");
+}

@@ -191,6 +191,12 @@ pub struct DkfUiConfig {
     /// the forces; default false (the vehicle's nominal mass).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub estimate_payload: bool,
+    /// Add the longitudinal load transfer `∓ m a_x h / (2 l)` (front −, rear +) to the forces,
+    /// `a_x` the derivative of the measured speed `meas_speed_mps` (low-passed at 1 Hz), `h`
+    /// the vehicle's `nonlinear.longitudinal.cg_height_m`: the pitch it causes is a pitch
+    /// offset the sensors cannot tell from the road's; default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub load_transfer: bool,
     /// The car the filter models (a vehicle JSON relative to this config); default the
     /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -981,6 +987,9 @@ impl Estimator for DkfUi {
             None
         };
         let mut out = self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
+        if self.config.load_transfer {
+            self.add_load_transfer(&mut out, run, source, dt)?;
+        }
         if let Some(m) = payload {
             // What the payload option believes, for a user to watch it converge.
             let statics: Vec<_> = m
@@ -1006,6 +1015,45 @@ impl Estimator for DkfUi {
 }
 
 impl DkfUi {
+    /// The quasi-static longitudinal load transfer from the measured speed (config field
+    /// `load_transfer`).
+    fn add_load_transfer(
+        &self,
+        out: &mut Estimates,
+        run: &Table,
+        source: &str,
+        dt: f64,
+    ) -> Result<()> {
+        let speed = run.get("meas_speed_mps").ok_or_else(|| {
+            Error::Invalid(format!(
+                "{source}: DKF-UI load_transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the DKF-UI config"
+            ))
+        })?;
+        super::check_measurement("meas_speed_mps", speed, source)?;
+        let h = self
+            .vehicle
+            .nonlinear
+            .as_ref()
+            .and_then(|n| n.longitudinal.as_ref())
+            .map(|l| l.cg_height_m)
+            .ok_or_else(|| {
+                Error::Invalid(
+                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m".into(),
+                )
+            })?;
+        let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, 1.0, 1.0 / dt);
+        let smooth = lp.run(speed);
+        let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
+        for k in 0..smooth.len() {
+            let ax = if k == 0 { 0.0 } else { (smooth[k] - smooth[k - 1]) / dt };
+            for w in Wheel::ALL {
+                let sign = if w.is_front() { -1.0 } else { 1.0 };
+                out.fz_n[w.index()][k] += sign * gain * ax;
+            }
+        }
+        Ok(())
+    }
+
     /// The sprung mass after each sample from the body's heave balance
     /// ([`super::payload`]), with the suspension of the model the config chooses.
     fn sprung_mass_track(&self, run: &Table, source: &str, dt: f64) -> Result<Vec<f64>> {
