@@ -145,9 +145,7 @@ impl NoiseVariances {
             "meas_pitch_rate_dps" => self.pitch_rate_d2ps2,
             "meas_pitch_acc_dps2" => self.pitch_acc_d2ps4,
             "meas_speed_mps" => self.speed_m2ps2,
-            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => {
-                self.zu_ddot_m2ps4
-            }
+            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => self.zu_ddot_m2ps4,
             _ => return None,
         })
     }
@@ -298,7 +296,10 @@ mod tests {
         let clean = measure_speed(&v, 1e-3, 0.0, &mut rng);
         for (k, m) in clean.iter().enumerate() {
             let update = k - k % 10;
-            assert!((m - v[update]).abs() <= 0.5 * SPEED_RESOLUTION_MPS + 1e-12, "k {k}");
+            assert!(
+                (m - v[update]).abs() <= 0.5 * SPEED_RESOLUTION_MPS + 1e-12,
+                "k {k}"
+            );
             let steps = m / SPEED_RESOLUTION_MPS;
             assert!((steps - steps.round()).abs() < 1e-9);
             assert_eq!(*m, clean[update]);
@@ -309,7 +310,10 @@ mod tests {
         let var = errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64;
         // 200 updates: the sample variance within ±30 %; quantisation adds Δ²/12 ≈ 6e-5.
         let want = SPEED_CASE1_VARIANCE_M2PS2 + SPEED_RESOLUTION_MPS.powi(2) / 12.0;
-        assert!((var / want - 1.0).abs() < 0.3, "variance {var}, want {want}");
+        assert!(
+            (var / want - 1.0).abs() < 0.3,
+            "variance {var}, want {want}"
+        );
     }
 
     #[test]

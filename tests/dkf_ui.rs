@@ -450,16 +450,30 @@ fn estimated_mass(scale: f64) -> (f64, f64) {
     let road = sim::road_for(&sim, None).unwrap();
     let run = sim::simulate(&sim, &road).unwrap();
     let deg = std::f64::consts::PI / 180.0;
-    let si = |name: &str, f: f64| -> Vec<f64> { run.get(name).unwrap().iter().map(|v| v * f).collect() };
+    let si =
+        |name: &str, f: f64| -> Vec<f64> { run.get(name).unwrap().iter().map(|v| v * f).collect() };
     let body = si("meas_zs_ddot_mps2", 1.0);
-    let (roll, pitch) = (si("meas_roll_rate_dps", deg), si("meas_pitch_rate_dps", deg));
+    let (roll, pitch) = (
+        si("meas_roll_rate_dps", deg),
+        si("meas_pitch_rate_dps", deg),
+    );
     let wheels: Vec<Vec<f64>> = ["lf", "lr", "rf", "rr"]
         .iter()
         .map(|w| si(&format!("meas_zu_ddot_{w}_mps2"), 1.0))
         .collect();
     let car = HeaveBalance {
-        stiffness_npm: [nominal.front.spring_stiffness_npm, nominal.rear.spring_stiffness_npm, nominal.front.spring_stiffness_npm, nominal.rear.spring_stiffness_npm],
-        damping_nspm: [nominal.front.damping_nspm, nominal.rear.damping_nspm, nominal.front.damping_nspm, nominal.rear.damping_nspm],
+        stiffness_npm: [
+            nominal.front.spring_stiffness_npm,
+            nominal.rear.spring_stiffness_npm,
+            nominal.front.spring_stiffness_npm,
+            nominal.rear.spring_stiffness_npm,
+        ],
+        damping_nspm: [
+            nominal.front.damping_nspm,
+            nominal.rear.damping_nspm,
+            nominal.front.damping_nspm,
+            nominal.rear.damping_nspm,
+        ],
         corner_x_m: [nominal.a1_m, -nominal.a2_m, nominal.a1_m, -nominal.a2_m],
         corner_y_m: [nominal.b1_m, nominal.b2_m, -nominal.b1_m, -nominal.b2_m],
         nominal_mass_kg: nominal.sprung_mass_kg,
@@ -485,7 +499,10 @@ fn the_heave_balance_finds_the_sprung_mass_of_the_linear_car() {
     for scale in [0.85, 1.0, 1.15] {
         let (estimate, truth) = estimated_mass(scale);
         let error = (estimate - truth).abs() / truth;
-        assert!(error < 0.02, "m_s × {scale}: estimate {estimate:.1} kg, truth {truth:.1} kg");
+        assert!(
+            error < 0.02,
+            "m_s × {scale}: estimate {estimate:.1} kg, truth {truth:.1} kg"
+        );
     }
 }
 
@@ -536,5 +553,9 @@ fn the_default_filter_is_exact_on_the_linear_plant_without_its_prior_and_reports
     let mass = &est.extra[4].1;
     assert_eq!(mass.len(), run.rows());
     // The nominal car: the estimate stays within 2 % of its 1370 kg.
-    assert!((mass[mass.len() - 1] / 1370.0 - 1.0).abs() < 0.02, "{}", mass[mass.len() - 1]);
+    assert!(
+        (mass[mass.len() - 1] / 1370.0 - 1.0).abs() < 0.02,
+        "{}",
+        mass[mass.len() - 1]
+    );
 }

@@ -886,9 +886,17 @@ fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume()
     let a = aug.apply(&ds, 7, Draw::Epoch(3)).unwrap();
     let b = aug.apply(&ds, 7, Draw::Epoch(3)).unwrap();
     let c = aug.apply(&ds, 7, Draw::Epoch(4)).unwrap();
-    assert_eq!(a.runs, b.runs, "the same (seed, epoch) draws the same noise");
+    assert_eq!(
+        a.runs, b.runs,
+        "the same (seed, epoch) draws the same noise"
+    );
     assert_ne!(a.runs, c.runs, "another epoch draws other noise");
-    assert!(a.runs.iter().zip(&ds.runs).all(|(x, y)| x.outputs == y.outputs));
+    assert!(
+        a.runs
+            .iter()
+            .zip(&ds.runs)
+            .all(|(x, y)| x.outputs == y.outputs)
+    );
     // Per run one level u·√scale_max·σ_case1 on every channel: the ratio of the added
     // noise's variance to case 1's is u²·scale_max ≤ scale_max, the same on every channel.
     let v = NoiseCase::Case1.variances();
@@ -938,10 +946,18 @@ fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume()
         std::fs::read(y.join("best.bpk")).unwrap()
     );
     let plain = dir.join("plain");
-    train::train(&tiny_train(&ds_dir, &plain, 2), Path::new("p.json"), false, None, &Quiet)
-        .unwrap();
+    train::train(
+        &tiny_train(&ds_dir, &plain, 2),
+        Path::new("p.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
     assert_ne!(
-        std::fs::read(x.join("last-2.bpk")).ok().or_else(|| std::fs::read(x.join("best.bpk")).ok()),
+        std::fs::read(x.join("last-2.bpk"))
+            .ok()
+            .or_else(|| std::fs::read(x.join("best.bpk")).ok()),
         std::fs::read(plain.join("best.bpk")).ok(),
         "the noise reached the training"
     );

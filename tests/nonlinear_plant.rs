@@ -360,7 +360,10 @@ fn linear_forces(
     };
     let at = |t: f64| {
         let (z, slope) = input.at(v_mps * t);
-        (SVector::<f64, 4>::from(z), SVector::<f64, 4>::from(slope) * v_mps)
+        (
+            SVector::<f64, 4>::from(z),
+            SVector::<f64, 4>::from(slope) * v_mps,
+        )
     };
     let dt = 1e-3;
     let mut x = car.settled_state(&at(0.0).0);
@@ -430,15 +433,27 @@ fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
     // of the linearisation too; without them the plant is linear about its equilibrium.
     n_params.longitudinal = None;
     let plant = simulate(&symmetric);
-    let model = linear_forces(&linearised_car(&symmetric).unwrap(), &symmetric, &road, v, n);
+    let model = linear_forces(
+        &linearised_car(&symmetric).unwrap(),
+        &symmetric,
+        &road,
+        v,
+        n,
+    );
     let table2 = linear_forces(&LinearFullCar::new(&symmetric), &symmetric, &road, v, n);
     let (e_lin, e_t2) = (
         relative_force_error(&plant, &model),
         relative_force_error(&plant, &table2),
     );
     eprintln!("symmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
-    assert!(e_lin < 0.05, "linearised model {e_lin:.4} of the dynamic force"); // measured 0.026
-    assert!(e_t2 > 5.0 * e_lin, "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}");
+    assert!(
+        e_lin < 0.05,
+        "linearised model {e_lin:.4} of the dynamic force"
+    ); // measured 0.026
+    assert!(
+        e_t2 > 5.0 * e_lin,
+        "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}"
+    );
     // The shipped car (bump 2100, rebound 3900 N·s/m): the statistical linearisation
     // (3000 N·s/m) leaves the damper's asymmetry as the difference.
     let real = VehicleParams::paper_sedan();
@@ -450,8 +465,14 @@ fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
         relative_force_error(&plant, &table2),
     );
     eprintln!("asymmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
-    assert!(e_lin < 0.15, "linearised model {e_lin:.4} of the dynamic force"); // measured 0.117
-    assert!(e_t2 > 1.5 * e_lin, "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}");
+    assert!(
+        e_lin < 0.15,
+        "linearised model {e_lin:.4} of the dynamic force"
+    ); // measured 0.117
+    assert!(
+        e_t2 > 1.5 * e_lin,
+        "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}"
+    );
 }
 
 #[test]
@@ -467,10 +488,18 @@ fn noise_scale_multiplies_the_variances_of_noise_case_1() {
     let run = sim::simulate(&c, &road).unwrap();
     let (meas, truth) = (col(&run, "meas_zs_ddot_mps2"), col(&run, "zs_ddot_mps2"));
     let n = meas.len() as f64;
-    let var = meas.iter().zip(truth).map(|(m, t)| (m - t).powi(2)).sum::<f64>() / n;
+    let var = meas
+        .iter()
+        .zip(truth)
+        .map(|(m, t)| (m - t).powi(2))
+        .sum::<f64>()
+        / n;
     let want = 2.0 * NoiseCase::Case1.variances().zs_ddot_m2ps4;
     // 9000 samples: the sample variance is within ±5 % (4.5 standard errors).
-    assert!((var / want - 1.0).abs() < 0.05, "variance {var}, want {want}");
+    assert!(
+        (var / want - 1.0).abs() < 0.05,
+        "variance {var}, want {want}"
+    );
     c.noise_scale = Some(-1.0);
     let e = c.validate("s.json").unwrap_err().to_string();
     assert!(e.contains("noise_scale"), "{e}");
@@ -507,11 +536,21 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
     };
     let (with, without) = (error(true), error(false));
     // a = 2.22 m/s², m = 1530 kg, h = 0.55 m, l = 2.78 m: 336 N per front wheel.
-    assert!(without.abs() > 150.0, "without the load transfer {without:.0} N");
-    assert!(with.abs() < 0.3 * without.abs(), "with {with:.0} N, without {without:.0} N");
+    assert!(
+        without.abs() > 150.0,
+        "without the load transfer {without:.0} N"
+    );
+    assert!(
+        with.abs() < 0.3 * without.abs(),
+        "with {with:.0} N, without {without:.0} N"
+    );
     // A run without the speed signal is refused by name, not estimated.
     let mut bare = Table::new();
-    for name in run.names().iter().filter(|n| n.as_str() != "meas_speed_mps") {
+    for name in run
+        .names()
+        .iter()
+        .filter(|n| n.as_str() != "meas_speed_mps")
+    {
         bare.push(name.clone(), col(&run, name).to_vec());
     }
     let mut f = DkfUi {
@@ -521,5 +560,8 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
         plant_is_linear: false,
     };
     let e = f.estimate(&bare, "log.csv").unwrap_err().to_string();
-    assert!(e.contains("meas_speed_mps") && e.contains("load_transfer"), "{e}");
+    assert!(
+        e.contains("meas_speed_mps") && e.contains("load_transfer"),
+        "{e}"
+    );
 }

@@ -215,10 +215,9 @@ impl DkfUiConfig {
     /// strongest preset on the tuning seeds (configs/dkfui/README.md). `infer` without
     /// `--config` and eval entries without `config` use it.
     pub fn strongest() -> DkfUiConfig {
-        let config: DkfUiConfig = serde_json::from_str(include_str!(
-            "../../configs/dkfui/default.json"
-        ))
-        .expect("the shipped default DKF-UI config parses");
+        let config: DkfUiConfig =
+            serde_json::from_str(include_str!("../../configs/dkfui/default.json"))
+                .expect("the shipped default DKF-UI config parses");
         config
     }
 
@@ -550,7 +549,8 @@ impl<const N: usize> SquareRootGdm<N> {
             None => {
                 let mut f = DMatrix::<f64>::zeros(N + 4 + N, N);
                 f.view_mut((0, 0), (N, N)).copy_from(&a_s.transpose());
-                f.view_mut((N, 0), (4, N)).copy_from(&self.b_bar.transpose());
+                f.view_mut((N, 0), (4, N))
+                    .copy_from(&self.b_bar.transpose());
                 f.view_mut((N + 4, 0), (N, N)).copy_from(&self.q_sqrt);
                 let r = f.qr().r();
                 SMatrix::<f64, N, N>::from_fn(|i, j| r[(j, i)])
@@ -820,7 +820,11 @@ impl DkfUi {
 fn warp_signs() -> [f64; 4] {
     let mut s = [0.0; 4];
     for w in Wheel::ALL {
-        s[w.index()] = if w.is_front() == w.is_left() { 1.0 } else { -1.0 };
+        s[w.index()] = if w.is_front() == w.is_left() {
+            1.0
+        } else {
+            -1.0
+        };
     }
     s
 }
@@ -986,7 +990,8 @@ impl Estimator for DkfUi {
         } else {
             None
         };
-        let mut out = self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
+        let mut out =
+            self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
         if self.config.load_transfer {
             self.add_load_transfer(&mut out, run, source, dt)?;
         }
@@ -1038,14 +1043,19 @@ impl DkfUi {
             .map(|l| l.cg_height_m)
             .ok_or_else(|| {
                 Error::Invalid(
-                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m".into(),
+                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
+                        .into(),
                 )
             })?;
         let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, 1.0, 1.0 / dt);
         let smooth = lp.run(speed);
         let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
         for k in 0..smooth.len() {
-            let ax = if k == 0 { 0.0 } else { (smooth[k] - smooth[k - 1]) / dt };
+            let ax = if k == 0 {
+                0.0
+            } else {
+                (smooth[k] - smooth[k - 1]) / dt
+            };
             for w in Wheel::ALL {
                 let sign = if w.is_front() { -1.0 } else { 1.0 };
                 out.fz_n[w.index()][k] += sign * gain * ax;
@@ -1164,9 +1174,9 @@ impl DkfUi {
             {
                 // Re-whiten only when a variance moved by more than 5 %: a settled filter
                 // keeps its steady-state gain.
-                let moved = tuned_r
-                    .as_ref()
-                    .is_none_or(|old: &Vec<f64>| r.iter().zip(old).any(|(a, b)| (a / b - 1.0).abs() > 0.05));
+                let moved = tuned_r.as_ref().is_none_or(|old: &Vec<f64>| {
+                    r.iter().zip(old).any(|(a, b)| (a / b - 1.0).abs() > 0.05)
+                });
                 if moved {
                     filter.retune(&r)?;
                     tuned_r = Some(r);
@@ -1184,8 +1194,7 @@ impl DkfUi {
                     ForceFormula::Consistent => {
                         car.static_force_n[w]
                             + car.tire_stiffness_npm[w] * (road - zu)
-                            + car.extras.tire_damping_nspm
-                                * (road_rate[i] - x[NQ + zu_index(w)])
+                            + car.extras.tire_damping_nspm * (road_rate[i] - x[NQ + zu_index(w)])
                     }
                     ForceFormula::WheelBalance => {
                         // m_u z̈_u = F_tyre − F_susp: the suspension's share of the wheel row
@@ -1248,7 +1257,10 @@ mod tests {
             let t = k as f64 * 1e-3;
             let y: Vec<f64> = sigma
                 .iter()
-                .map(|s| (std::f64::consts::TAU * 2.0 * t).sin() + Normal::new(0.0, *s).unwrap().sample(&mut rng))
+                .map(|s| {
+                    (std::f64::consts::TAU * 2.0 * t).sin()
+                        + Normal::new(0.0, *s).unwrap().sample(&mut rng)
+                })
                 .collect();
             if let Some(r) = floor.push(&y, 1e-12) {
                 last = Some((k, r));

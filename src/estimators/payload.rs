@@ -117,7 +117,8 @@ pub fn track_sprung_mass(
     let (mut saf, mut saa) = (0.0, 0.0);
     // The prior: ε in units of Σa², worth `prior_s` of a 0.3 m/s² band-passed heave.
     let eps = tracking.prior_s / dt * 0.3 * 0.3;
-    let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, tracking.lowpass_hz, 1.0 / dt);
+    let lp =
+        crate::signal::Biquad::butterworth(crate::signal::Pass::Low, tracking.lowpass_hz, 1.0 / dt);
     let (mut lpa, mut lpf) = (BiquadState::default(), BiquadState::default());
     let mut out = Vec::with_capacity(n);
     for k in 0..n {
@@ -131,7 +132,8 @@ pub fn track_sprung_mass(
         };
         let (mut gk, mut gc) = (0.0, 0.0);
         for w in 0..4 {
-            let corner = s.body_acc[k] + car.corner_y_m[w] * roll_acc - car.corner_x_m[w] * pitch_acc;
+            let corner =
+                s.body_acc[k] + car.corner_y_m[w] * roll_acc - car.corner_x_m[w] * pitch_acc;
             let travel = s.wheel_acc[w][k] - corner;
             gk += car.stiffness_npm[w] * travel;
             gc += car.damping_nspm[w] * travel;

@@ -448,8 +448,7 @@ pub fn evaluate(
             let keep = seed == config.seeds[0];
             let mut kept = Vec::new();
             for (e, (label, est)) in estimators.iter_mut().enumerate() {
-                let r =
-                    run_estimator(est, &run, &sim, config.settle_s, config.road_cutoff_hz)?;
+                let r = run_estimator(est, &run, &sim, config.settle_s, config.road_cutoff_hz)?;
                 if keep
                     && plotted.contains(&e)
                     && let Some((_, estimates)) = &r

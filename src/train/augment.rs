@@ -68,7 +68,10 @@ impl NoiseAugmentation {
         if !(self.scale_max.is_finite() && self.scale_max >= 0.0 && self.scale_max <= 100.0) {
             return Err(Error::field(
                 format!("{place}: field noise_augmentation.scale_max"),
-                format!("must lie in [0, 100] (multiples of noise case 1), got {}", self.scale_max),
+                format!(
+                    "must lie in [0, 100] (multiples of noise case 1), got {}",
+                    self.scale_max
+                ),
             ));
         }
         if !(0.0..=1.0).contains(&self.clean_fraction) {
@@ -117,7 +120,11 @@ impl NoiseAugmentation {
             let levels: Vec<f64> = sigmas
                 .iter()
                 .map(|s| {
-                    let u = if self.per_channel { rng.random() } else { run_level };
+                    let u = if self.per_channel {
+                        rng.random()
+                    } else {
+                        run_level
+                    };
                     u * amplitude * s
                 })
                 .collect();
