@@ -416,12 +416,19 @@ fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
     // where the slope (the tyre damper's input) is decided by the last bit of the position.
     let v = 61.0 / 3.6;
     let n = 6000;
-    let simulate = |p: &VehicleParams| {
-        sim::simulate(
+    // Relative force errors of the linearisation and of the Table 2 car against the plant.
+    let errors = |p: &VehicleParams| {
+        let plant = sim::simulate(
             &config(p.clone(), PlantKind::Nonlinear, 6.0, vec![(0.0, 61.0)]),
             &road,
         )
-        .unwrap()
+        .unwrap();
+        let model = linear_forces(&linearised_car(p).unwrap(), p, &road, v, n);
+        let table2 = linear_forces(&LinearFullCar::new(p), p, &road, v, n);
+        (
+            relative_force_error(&plant, &model),
+            relative_force_error(&plant, &table2),
+        )
     };
     // Symmetric dampers at the linearisation's rate: everything else in the plant is linear
     // about the static equilibrium, so the model must match it closely.
@@ -432,38 +439,20 @@ fn the_linearisation_reproduces_the_nonlinear_plant_on_a_small_road() {
     // The longitudinal dynamics (speed controller, drive-force pitch moment) are left out
     // of the linearisation too; without them the plant is linear about its equilibrium.
     n_params.longitudinal = None;
-    let plant = simulate(&symmetric);
-    let model = linear_forces(
-        &linearised_car(&symmetric).unwrap(),
-        &symmetric,
-        &road,
-        v,
-        n,
-    );
-    let table2 = linear_forces(&LinearFullCar::new(&symmetric), &symmetric, &road, v, n);
-    let (e_lin, e_t2) = (
-        relative_force_error(&plant, &model),
-        relative_force_error(&plant, &table2),
-    );
+    let (e_lin, e_t2) = errors(&symmetric);
     eprintln!("symmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
+    // measured 0.026
     assert!(
         e_lin < 0.05,
         "linearised model {e_lin:.4} of the dynamic force"
-    ); // measured 0.026
+    );
     assert!(
         e_t2 > 5.0 * e_lin,
         "Table 2 car {e_t2:.4} vs linearised {e_lin:.4}"
     );
     // The shipped car (bump 2100, rebound 3900 N·s/m): the statistical linearisation
     // (3000 N·s/m) leaves the damper's asymmetry as the difference.
-    let real = VehicleParams::paper_sedan();
-    let plant = simulate(&real);
-    let model = linear_forces(&linearised_car(&real).unwrap(), &real, &road, v, n);
-    let table2 = linear_forces(&LinearFullCar::new(&real), &real, &road, v, n);
-    let (e_lin, e_t2) = (
-        relative_force_error(&plant, &model),
-        relative_force_error(&plant, &table2),
-    );
+    let (e_lin, e_t2) = errors(&VehicleParams::paper_sedan());
     eprintln!("asymmetric dampers: linearised {e_lin:.4}, Table 2 {e_t2:.4}");
     assert!(
         e_lin < 0.15,
