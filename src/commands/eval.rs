@@ -123,7 +123,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
         ),
     ];
     let mut index = format!("# roadsense: the paper reproduced\n\nMade by `{command}`.\n\n");
-    let mut table6 = None;
+    let (mut table6, mut sweep) = (None, None);
     for (name, title) in studies {
         let cfg = format!("configs/eval/{name}.json");
         let out = args.out.join(name);
@@ -131,6 +131,8 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
         index.push_str(&format!("- [{title}]({name}/table6.md) — `{cfg}`\n"));
         if name == "table6" {
             table6 = Some(result);
+        } else if name == "noise-sweep" {
+            sweep = Some(result);
         }
     }
     index.push('\n');
@@ -143,6 +145,9 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
     write_atomic(&args.out.join("index.md"), index.as_bytes())?;
     if let Some(r) = table6 {
         println!("{}", report::terminal(&r));
+    }
+    if let Some(r) = sweep {
+        println!("{}", report::terminal_cases(&r));
     }
     println!("reports written to {}/index.md", args.out.display());
     Ok(ExitCode::SUCCESS)

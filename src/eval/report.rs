@@ -499,3 +499,44 @@ mod tests {
         );
     }
 }
+
+/// A study's cases side by side for the terminal (a noise sweep): one row per estimator, one
+/// column per case, each cell the worst wheel's force MRMSE / band-limited road MRMSE.
+pub fn terminal_cases(result: &EvalResult) -> String {
+    let mut rows: Vec<Vec<String>> = vec![
+        std::iter::once("estimator".to_string())
+            .chain(result.cases.iter().map(|c| c.name.clone()))
+            .collect(),
+    ];
+    for (e, label) in result.labels.iter().enumerate() {
+        if result.cases.iter().any(|c| c.scores[e].is_empty()) {
+            continue;
+        }
+        let mut row = vec![label.clone()];
+        for case in &result.cases {
+            let worst = |pick: &dyn Fn(&RunScores, usize) -> f64| {
+                (0..4)
+                    .map(|i| stat(&case.scores[e], |r| pick(r, i)).0)
+                    .fold(0.0, f64::max)
+            };
+            let f = worst(&|r, i| r.force_mrmse[i]);
+            let rb = worst(&|r, i| r.road_mrmse_band[i]);
+            row.push(format!("{f:.0} N / {:.2} mm", rb * 1e3));
+        }
+        rows.push(row);
+    }
+    let columns = rows[0].len();
+    let widths: Vec<usize> = (0..columns)
+        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
+        .collect();
+    let mut s = String::from("worst wheel per case — force MRMSE N / road band-limited MRMSE mm\n");
+    for r in &rows {
+        let mut line = format!("{:<w$}", r[0], w = widths[0]);
+        for c in 1..columns {
+            line.push_str(&format!("  {:>w$}", r[c], w = widths[c]));
+        }
+        s.push_str(line.trim_end());
+        s.push('\n');
+    }
+    s
+}
