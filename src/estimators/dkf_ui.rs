@@ -645,6 +645,17 @@ impl NoiseFloor {
     }
 }
 
+/// Static tyre load per kg of sprung mass at each wheel (wheel order): the extra mass at the
+/// vehicle's centre of gravity.
+fn static_load_per_kg(vehicle: &VehicleParams) -> [f64; 4] {
+    let heavier = VehicleParams {
+        sprung_mass_kg: vehicle.sprung_mass_kg + 1.0,
+        ..vehicle.clone()
+    };
+    let (a, b) = (vehicle.static_tire_force_n(), heavier.static_tire_force_n());
+    std::array::from_fn(|i| b.0[i] - a.0[i])
+}
+
 /// Number of states of the filter with the road heights as states.
 pub const NA: usize = NX + 4;
 
@@ -997,20 +1008,15 @@ impl Estimator for DkfUi {
         }
         if let Some(m) = payload {
             // What the payload option believes, for a user to watch it converge.
-            let statics: Vec<_> = m
-                .iter()
-                .map(|kg| {
-                    VehicleParams {
-                        sprung_mass_kg: *kg,
-                        ..self.vehicle.clone()
-                    }
-                    .static_tire_force_n()
-                })
-                .collect();
+            let nominal = self.vehicle.static_tire_force_n();
+            let per_kg = static_load_per_kg(&self.vehicle);
             for w in Wheel::ALL {
+                let i = w.index();
                 out.extra.push((
                     wheel_column("est_static_fz", w, "n"),
-                    statics.iter().map(|s| s[w]).collect(),
+                    m.iter()
+                        .map(|kg| nominal[w] + (kg - self.vehicle.sprung_mass_kg) * per_kg[i])
+                        .collect(),
                 ));
             }
             out.extra.push(("est_sprung_mass_kg".into(), m));
@@ -1067,12 +1073,7 @@ impl DkfUi {
     /// The sprung mass after each sample from the body's heave balance
     /// ([`super::payload`]), with the suspension of the model the config chooses.
     fn sprung_mass_track(&self, run: &Table, source: &str, dt: f64) -> Result<Vec<f64>> {
-        let params = match self.config.model {
-            ModelName::Linearised if !self.plant_is_linear => {
-                crate::vehicle::linearise(&self.vehicle)?.0
-            }
-            _ => self.vehicle.clone(),
-        };
+        let (params, _) = self.modelled(&self.vehicle)?;
         let column = |name: &str, scale: f64| -> Result<Vec<f64>> {
             let c = run.column(name, source)?;
             super::check_measurement(name, c, source)?;
@@ -1109,11 +1110,19 @@ impl DkfUi {
 
     /// The car of `vehicle` as the config models it.
     fn car_of(&self, vehicle: &VehicleParams) -> Result<LinearFullCar> {
+        let (params, extras) = self.modelled(vehicle)?;
+        Ok(LinearFullCar::with_extras(&params, extras))
+    }
+
+    /// The parameters and extras of the car the config models: the plant's linearisation,
+    /// or Table 2's car (also for a run of the linear plant).
+    fn modelled(
+        &self,
+        vehicle: &VehicleParams,
+    ) -> Result<(VehicleParams, crate::vehicle::LinearExtras)> {
         Ok(match self.config.model {
-            ModelName::Linearised if !self.plant_is_linear => {
-                crate::vehicle::linearised_car(vehicle)?
-            }
-            _ => LinearFullCar::new(vehicle),
+            ModelName::Linearised if !self.plant_is_linear => crate::vehicle::linearise(vehicle)?,
+            _ => (vehicle.clone(), Default::default()),
         })
     }
 
@@ -1132,15 +1141,7 @@ impl DkfUi {
         let system = self.system_of(&car, dt)?;
         let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         let mut out = Estimates::default();
-        // Static load per kg of sprung mass at each wheel.
-        let static_share: [f64; 4] = {
-            let heavier = VehicleParams {
-                sprung_mass_kg: vehicle.sprung_mass_kg + 1.0,
-                ..vehicle.clone()
-            };
-            let (a, b) = (vehicle.static_tire_force_n(), heavier.static_tire_force_n());
-            std::array::from_fn(|i| b.0[i] - a.0[i])
-        };
+        let static_share = static_load_per_kg(vehicle);
         // Measurements, then the pseudo-measurements (zero) of the priors.
         let mut y = DVector::<f64>::zeros(filter.measurements());
         let g = vehicle.gravity_mps2;
