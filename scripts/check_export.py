@@ -116,6 +116,32 @@ def front_end(meta, x):
     return np.concatenate([x, extra], axis=2)
 
 
+def noise_level(fir, x):
+    """The measured noise level after the last sample of one run x (steps, inputs), EXPORT.md
+    "noise-adaptive read-out"; 0 without noise levels."""
+    if len(fir.get("noise_levels", [])) < 2:
+        return 0.0
+    n = x.shape[0]
+    updates = [u for u in range(16, n + 1) if (u <= 256 and (u & (u - 1)) == 0) or (u > 256 and u % 256 == 0)]
+    if not updates:
+        return 0.0
+    u = updates[-1]
+    d4 = x[4:u] - 4 * x[3 : u - 1] + 6 * x[2 : u - 2] - 4 * x[1 : u - 3] + x[0 : u - 4]
+    q = (d4 * d4).sum(axis=0) / (70.0 * (u - 4))
+    return float(np.mean(q / np.array(fir["noise_reference"])))
+
+
+def blend(levels, level):
+    """[(level index, weight)] of the two nearest noise levels (EXPORT.md)."""
+    if len(levels) == 1 or level <= levels[0]:
+        return [(0, 1.0)]
+    if level >= levels[-1]:
+        return [(len(levels) - 1, 1.0)]
+    j = max(i for i, l in enumerate(levels) if l <= level)
+    t = (level - levels[j]) / (levels[j + 1] - levels[j])
+    return [(j, 1.0 - t), (j + 1, t)]
+
+
 def main():
     tensors, meta = read_safetensors(sys.argv[1])
     if meta.get("format_version") != 1:
@@ -129,12 +155,20 @@ def main():
     ours = forward(tensors, meta, x)
     if "fir" in meta:
         # With start-up gains (field fir.startup) the read-outs sit side by side, 8 rows per
-        # age band; the last sample's age (steps − 1, from the start) picks the band.
-        edges = meta["fir"]["startup_edges_samples"]
-        band = sum(1 for e in edges if e <= raw.shape[1] - 1)
-        w = tensors["fir.weight"][8 * band : 8 * (band + 1)]
-        b = tensors["fir.bias"][8 * band : 8 * (band + 1)]
-        ours = ours + fir_features(meta, raw, x) @ w.T + b
+        # read-out; the last sample's age (steps − 1, from the start) picks the band, and a
+        # noise-adaptive read-out blends the levels nearest the measured noise level.
+        fir = meta["fir"]
+        steps = raw.shape[1]
+        band = sum(1 for e in fir["startup_edges_samples"] if e <= steps - 1)
+        levels = fir.get("noise_levels", [0.0])
+        feats = fir_features(meta, raw, x)
+        for i in range(raw.shape[0]):
+            parts = blend(levels, noise_level(fir, raw[i]))
+            for level, weight in parts:
+                r = band * len(levels) + level
+                w = tensors["fir.weight"][8 * r : 8 * (r + 1)]
+                b = tensors["fir.bias"][8 * r : 8 * (r + 1)]
+                ours[i] = ours[i] + weight * (feats[i] @ w.T + b)
     if "--write" in sys.argv[3:]:
         # The golden file for machines without NumPy (tests/data/export, see
         # scripts/make_export_golden.sh): this implementation's own outputs.

@@ -316,7 +316,7 @@ fn roadsense_outputs(ck: &Path, inputs: &[Vec<Vec<f32>>]) -> Vec<Vec<f32>> {
             for s in seq {
                 history.step(s, &mut row[..layout.extra()]);
             }
-            layout.write_band(t - 1, &mut row[layout.extra()..]);
+            layout.write_selector(t - 1, 0.0, &mut row[layout.extra()..]);
             all.extend_from_slice(&row);
         }
         burn::Tensor::from_data(
@@ -961,4 +961,152 @@ fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume()
         std::fs::read(plain.join("best.bpk")).ok(),
         "the noise reached the training"
     );
+}
+
+/// The noise-adaptive read-out (`model.fir.noise`): one read-out per start-up band and noise
+/// level, fitted from one clean Gram matrix with the features' noise covariance added; the
+/// level measured online blends them. Checks: window, per-sample streaming and whole-run
+/// streaming agree on a noisy run (across a band edge and the meter's updates); on noise
+/// case 2 it has a smaller force error than the same read-out fitted without noise levels
+/// (the independent reference: the truth of the plant), and on clean runs it is the same
+/// read-out at level 0 (its level-0 weights equal the non-adaptive fit's).
+#[test]
+fn noise_adaptive_readout_holds_under_noise_and_streams() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("fir-noise");
+    let ds = tiny_dataset_with_stride(&dir, 4);
+    let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 1, "until_samples": 4}, {"every_samples": 4, "until_samples": 40}],
+            "blocks": {"length_samples": 20, "count": 5},
+            "startup": {"edges_samples": [40], "fit_every_samples": 1}}"#,
+    )
+    .unwrap();
+    let train_into = |name: &str, levels: Option<&[f64]>| {
+        let mut c = tiny_train(&ds, &dir.join(name), 1);
+        c.initial_learning_rate = 1e-9;
+        let mut f = fir.clone();
+        f.noise = levels.map(|l| roadsense::model::fir::NoiseLevels { levels: l.to_vec() });
+        c.model.fir = Some(f);
+        c.validate("tiny").unwrap();
+        train::train(&c, Path::new("c.json"), false, None, &Quiet).unwrap();
+        dir.join(name)
+    };
+    let (plain, adaptive) = (
+        train_into("plain", None),
+        train_into("adaptive", Some(&[0.0, 1.0, 4.0])),
+    );
+    let fir_weights = |ck: &Path| {
+        let ck = roadsense::train::checkpoint::Checkpoint::read(ck).unwrap();
+        let device = burn::prelude::Device::flex();
+        let m = ck.load_model_best(ck.model.init(&device)).unwrap();
+        let w = m.fir.as_ref().unwrap().weight.val();
+        let [rows, cols] = w.dims();
+        (w.into_data().try_to_vec::<f32>().unwrap(), rows, cols)
+    };
+    let ((wp, rows, cols_p), (wa, _, cols_a)) = (fir_weights(&plain), fir_weights(&adaptive));
+    assert_eq!(
+        (cols_p, cols_a),
+        (16, 48),
+        "2 bands × (1 | 3 levels) × 8 outputs"
+    );
+    // Read-out r's weights of row j.
+    let readout = |w: &[f32], cols: usize, r: usize| -> Vec<f32> {
+        (0..rows)
+            .flat_map(|j| w[j * cols + r * 8..j * cols + r * 8 + 8].to_vec())
+            .collect()
+    };
+    for band in 0..2 {
+        assert_eq!(
+            readout(&wa, 48, band * 3),
+            readout(&wp, 16, band),
+            "level 0 of band {band} is not the plain fit"
+        );
+        let norm = |v: Vec<f32>| v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+        let (n0, n1, n4) = (
+            norm(readout(&wa, 48, band * 3)),
+            norm(readout(&wa, 48, band * 3 + 1)),
+            norm(readout(&wa, 48, band * 3 + 2)),
+        );
+        assert!(
+            n4 < n1 && n1 < n0,
+            "band {band}: weights {n0} {n1} {n4} do not shrink with noise"
+        );
+    }
+    let sim = |noise: &str, seed: u64| {
+        let sim: roadsense::sim::SimConfig = serde_json::from_value(serde_json::json!({
+            "speed_kmh": 60, "duration_s": 0.6, "seed": seed, "noise": noise
+        }))
+        .unwrap();
+        let road = roadsense::sim::road_for(&sim, None).unwrap();
+        roadsense::sim::simulate(&sim, &road).unwrap()
+    };
+    let estimate = |ck: &Path, mode, trace: &roadsense::io::Table| {
+        LstmRunner::load(ck, Backend::Flex, mode)
+            .unwrap()
+            .estimate(trace, "run")
+            .unwrap()
+    };
+    let noisy = sim("case2", 77);
+    let w = estimate(&adaptive, LstmMode::Window, &noisy);
+    let s = estimate(&adaptive, LstmMode::Streaming, &noisy);
+    let mut stepped = LstmRunner::load(&adaptive, Backend::Flex, LstmMode::Streaming).unwrap();
+    stepped.per_sample = true;
+    let p = stepped.estimate(&noisy, "run").unwrap();
+    for k in 0..noisy.rows() {
+        for i in 0..4 {
+            let tol = 1e-3 * w.fz_n[i][k].abs();
+            assert!(
+                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < tol,
+                "k {k}: window {} run {}",
+                w.fz_n[i][k],
+                s.fz_n[i][k]
+            );
+            assert!(
+                (w.fz_n[i][k] - p.fz_n[i][k]).abs() < tol,
+                "k {k}: window {} step {}",
+                w.fz_n[i][k],
+                p.fz_n[i][k]
+            );
+        }
+    }
+    // Force RMS error after the first 0.1 s, over wheels and three noisy runs.
+    let error = |ck: &Path, noise: &str| -> f64 {
+        let mut sq = 0.0;
+        let mut n = 0.0;
+        for seed in [77, 78, 79] {
+            let trace = sim(noise, seed);
+            let e = estimate(ck, LstmMode::Streaming, &trace);
+            for (i, wheel) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
+                let truth = trace.get(&format!("fz_{wheel}_n")).unwrap();
+                for k in 100..trace.rows() {
+                    sq += (e.fz_n[i][k] - truth[k]).powi(2);
+                    n += 1.0;
+                }
+            }
+        }
+        (sq / n).sqrt()
+    };
+    let (plain_noisy, adaptive_noisy) = (error(&plain, "case2"), error(&adaptive, "case2"));
+    assert!(
+        adaptive_noisy < 0.7 * plain_noisy,
+        "case 2: adaptive {adaptive_noisy} N vs plain {plain_noisy} N"
+    );
+    let (plain_clean, adaptive_clean) = (error(&plain, "none"), error(&adaptive, "none"));
+    eprintln!(
+        "force RMS error: case 2 adaptive {adaptive_noisy:.0} N, plain {plain_noisy:.0} N; clean {adaptive_clean:.0} N, {plain_clean:.0} N"
+    );
+    assert!(
+        adaptive_clean < 1.1 * plain_clean,
+        "clean: adaptive {adaptive_clean} N vs plain {plain_clean} N"
+    );
+    // A bad level list is refused by field.
+    let mut c = tiny_train(&ds, &dir.join("x"), 1);
+    let mut f = fir.clone();
+    f.noise = Some(roadsense::model::fir::NoiseLevels {
+        levels: vec![0.5, 1.0],
+    });
+    c.model.fir = Some(f);
+    let err = c.validate("cfg.json").unwrap_err().to_string();
+    assert!(err.contains("model.fir.noise.levels"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -101,6 +101,11 @@ pub struct Normalization {
     pub memory_mean: Vec<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub memory_std: Vec<f64>,
+    /// A checkpoint with a noise-adaptive read-out (`model.fir.noise`): noise case 1's
+    /// variance of each input, in its unit² (`sensors::NoiseCase::Case1`, by column name);
+    /// empty otherwise.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub noise_reference: Vec<f64>,
 }
 
 impl Normalization {
@@ -185,6 +190,7 @@ impl Normalization {
             output_std,
             memory_mean: vec![],
             memory_std: vec![],
+            noise_reference: vec![],
         }
     }
 }

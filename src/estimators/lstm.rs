@@ -178,8 +178,10 @@ impl Estimator for LstmRunner {
             LstmMode::Window => {
                 // The FIR read-out's history features of every sample, as in training.
                 let fir = self.model.fir_layout.as_ref().map(|layout| {
-                    // Per sample: the history features, then (start-up bands) its one-hot band.
+                    // Per sample: the history features, then (more than one read-out) its
+                    // selector: the start-up band, blended over the measured noise level.
                     let mut history = crate::model::fir::FirStream::new(layout);
+                    let mut meter = layout.meter();
                     let (e, width) = (layout.extra(), layout.width());
                     let mut all = vec![0.0f32; samples * width];
                     let mut x = vec![0.0f32; layout.inputs];
@@ -187,9 +189,14 @@ impl Estimator for LstmRunner {
                         for (xi, c) in x.iter_mut().zip(&cols) {
                             *xi = c[k];
                         }
+                        let level = if layout.adaptive() {
+                            meter.step(&x)
+                        } else {
+                            0.0
+                        };
                         let row = &mut all[k * width..(k + 1) * width];
                         history.step(&x, &mut row[..e]);
-                        layout.write_band(k, &mut row[e..]);
+                        layout.write_selector(k, level, &mut row[e..]);
                     }
                     (all, width)
                 });

@@ -94,6 +94,21 @@ pub struct FirConfig {
     /// Start-up gains per age band; default none (one read-out for every age).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub startup: Option<Startup>,
+    /// The noise-adaptive read-out ([`super::noise_level`]): one read-out per noise level
+    /// (per start-up band), blended by the noise level measured online; default none (one
+    /// read-out, fitted on the data as it is).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise: Option<NoiseLevels>,
+}
+
+/// The `model.fir.noise` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseLevels {
+    /// Noise levels the read-out is fitted at, in multiples of noise case 1's variances
+    /// (case 2 = 4/3), ascending from 0; e.g. `[0, 0.25, 1, 2.667, 6]`. The measured level
+    /// blends the two nearest (beyond the last: the last).
+    pub levels: Vec<f64>,
 }
 
 /// Longest history the read-out may reach, samples (60 s at 1 kHz).
@@ -160,6 +175,22 @@ impl FirConfig {
                 ));
             }
         }
+        if let Some(noise) = &self.noise {
+            let l = &noise.levels;
+            if l.is_empty()
+                || l.len() > 12
+                || l[0] != 0.0
+                || l.windows(2).any(|w| !(w[1] > w[0]))
+                || l.iter().any(|v| !v.is_finite() || *v > 100.0)
+            {
+                return Err(bad(
+                    "noise.levels",
+                    format!(
+                        "must start at 0 and ascend (at most 12 levels, each at most 100 × case 1), got {l:?}"
+                    ),
+                ));
+            }
+        }
         if self.fit_every_windows == 0 {
             return Err(bad("fit_every_windows", "must be at least 1".into()));
         }
@@ -213,6 +244,11 @@ impl FirConfig {
                 .startup
                 .as_ref()
                 .map_or_else(Vec::new, |s| s.edges_samples.clone()),
+            levels: self
+                .noise
+                .as_ref()
+                .map_or_else(|| vec![0.0], |n| n.levels.clone()),
+            reference: Vec::new(),
         }
     }
 }
@@ -228,6 +264,12 @@ pub struct FirLayout {
     pub count: usize,
     /// Start-up band edges, samples since the start (empty: one band).
     pub edges: Vec<usize>,
+    /// Noise levels of the read-outs per band (`[0]`: not noise-adaptive).
+    pub levels: Vec<f64>,
+    /// Case 1's noise variance of each raw input in the model's normalised units, for the
+    /// noise meter (set from the checkpoint's normalisation; empty until then, and without
+    /// noise levels).
+    pub reference: Vec<f64>,
 }
 
 impl FirLayout {
@@ -246,17 +288,61 @@ impl FirLayout {
         self.edges.partition_point(|&e| e <= age)
     }
 
-    /// Values per sample the model's `forward_with` takes: the extra features and, with
-    /// start-up bands, the one-hot band after them.
-    pub fn width(&self) -> usize {
-        self.extra() + if self.bands() > 1 { self.bands() } else { 0 }
+    /// Read-outs side by side: one per start-up band and noise level (band-major: read-out
+    /// `band·levels + level`).
+    pub fn readouts(&self) -> usize {
+        self.bands() * self.levels.len()
     }
 
-    /// Write the one-hot band of `age` into `out` (`bands()` values; nothing with one band).
-    pub fn write_band(&self, age: usize, out: &mut [f32]) {
-        if self.bands() > 1 {
+    /// Is the read-out noise-adaptive (more than one level)?
+    pub fn adaptive(&self) -> bool {
+        self.levels.len() > 1
+    }
+
+    /// Values per sample the model's `forward_with` takes: the extra features and, with
+    /// more than one read-out, the selector after them.
+    pub fn width(&self) -> usize {
+        self.extra()
+            + if self.readouts() > 1 {
+                self.readouts()
+            } else {
+                0
+            }
+    }
+
+    /// The weight of each read-out at a sample `age` samples after the start with measured
+    /// noise `level`: the band of the age, the blend of the nearest levels (see
+    /// [`super::noise_level::blend`]), as `(read-out, weight)` pairs.
+    pub fn selection(&self, age: usize, level: f64) -> [(usize, f32); 2] {
+        let base = self.band(age) * self.levels.len();
+        let (j, t) = super::noise_level::blend(&self.levels, level);
+        let next = (j + 1).min(self.levels.len() - 1);
+        [(base + j, (1.0 - t) as f32), (base + next, t as f32)]
+    }
+
+    /// Write the selector of `age` and `level` into `out` (`readouts()` values: the
+    /// one-hot band, blended over the levels; nothing with one read-out).
+    pub fn write_selector(&self, age: usize, level: f64, out: &mut [f32]) {
+        if self.readouts() > 1 {
             out.fill(0.0);
-            out[self.band(age)] = 1.0;
+            for (r, w) in self.selection(age, level) {
+                out[r] += w;
+            }
+        }
+    }
+
+    /// The noise meter of this layout's raw inputs.
+    pub fn meter(&self) -> super::noise_level::NoiseMeter {
+        super::noise_level::NoiseMeter::new(&self.reference)
+    }
+
+    /// The measured level at every sample of a run (`rows`: `samples × stride`, the raw
+    /// inputs first); zeros without noise levels.
+    pub fn level_track(&self, rows: &[f32], stride: usize) -> Vec<f32> {
+        if self.adaptive() {
+            super::noise_level::level_track(&self.reference, rows, stride)
+        } else {
+            vec![0.0; rows.len() / stride.max(1)]
         }
     }
 
@@ -356,6 +442,11 @@ impl FirStream {
     /// The start-up band of the next sample.
     pub fn band(&self) -> usize {
         self.layout.band(self.seen)
+    }
+
+    /// The age of the next sample: samples taken since the start (saturating).
+    pub fn age(&self) -> usize {
+        self.seen
     }
 
     /// The layout this history follows.
@@ -567,7 +658,7 @@ mod tests {
             stream.step(&[0.5, -0.5], &mut out);
         }
         let mut one_hot = vec![9.0; 3];
-        layout.write_band(4, &mut one_hot);
+        layout.write_selector(4, 0.0, &mut one_hot);
         assert_eq!(one_hot, vec![0.0, 1.0, 0.0]);
         c.startup.as_mut().unwrap().edges_samples = vec![0, 5];
         let e = c.validate("f.json").unwrap_err().to_string();

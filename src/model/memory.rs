@@ -240,6 +240,32 @@ impl FrontEnd {
     }
 }
 
+/// Every channel's impulse response to a unit impulse on each input, over `len` samples:
+/// per input, `len × channels` row-major (the front-end's output for the impulse less its
+/// output for zeros: the channels are affine in the inputs).
+pub fn impulse_responses(
+    config: &MemoryConfig,
+    inputs: usize,
+    sample_rate_hz: f64,
+    mean: &[f64],
+    std: &[f64],
+    len: usize,
+) -> Vec<Vec<f64>> {
+    let mut fe = FrontEnd::new(config, inputs, sample_rate_hz, mean, std);
+    let rest = fe.run(&vec![0.0f32; len * inputs]);
+    (0..inputs)
+        .map(|c| {
+            let mut x = vec![0.0f32; len * inputs];
+            x[c] = 1.0;
+            fe.run(&x)
+                .iter()
+                .zip(&rest)
+                .map(|(a, b)| *a as f64 - *b as f64)
+                .collect()
+        })
+        .collect()
+}
+
 /// Mean and standard deviation of the extra channels over runs (each `samples × inputs`,
 /// normalised), for [`FrontEnd::new`]; std floored at 1e-12.
 pub fn extra_channel_stats(

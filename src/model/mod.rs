@@ -7,6 +7,7 @@
 pub mod fir;
 pub mod fused;
 pub mod memory;
+pub mod noise_level;
 pub mod stream;
 
 use burn::Tensor;
@@ -156,10 +157,11 @@ impl ModelConfig {
             skip: self
                 .linear_skip
                 .then(|| LinearConfig::new(self.lstm_inputs(), self.outputs).init(device)),
-            // One read-out per start-up band, side by side: outputs `b·outputs..` are band b's.
+            // One read-out per start-up band and noise level, side by side: outputs
+            // `r·outputs..` are read-out r's.
             fir: self.fir_features().zip(self.fir.as_ref()).map(|(f, c)| {
-                let bands = c.layout(self.inputs).bands();
-                LinearConfig::new(f, self.outputs * bands).init(device)
+                let readouts = c.layout(self.inputs).readouts();
+                LinearConfig::new(f, self.outputs * readouts).init(device)
             }),
             fir_layout: self.fir.as_ref().map(|f| f.layout(self.inputs)),
             kernel: self.kernel,
@@ -201,6 +203,33 @@ pub struct LstmEstimator {
     /// The LSTM implementation (not a parameter; not saved in the weights).
     #[module(skip)]
     pub kernel: LstmKernel,
+}
+
+impl LstmEstimator {
+    /// Give a noise-adaptive read-out (`model.fir.noise`) the case-1 noise variance of each
+    /// raw input from the normalisation it was trained with (`noise_reference`, each input's
+    /// unit², over its std²). Nothing to do without one; an error when the normalisation
+    /// has no reference for every input.
+    pub fn set_noise_reference(
+        &mut self,
+        normalization: &crate::dataset::store::Normalization,
+    ) -> crate::Result<()> {
+        let Some(layout) = self.fir_layout.as_mut().filter(|l| l.adaptive()) else {
+            return Ok(());
+        };
+        let n = layout.inputs;
+        let reference = &normalization.noise_reference;
+        if reference.len() != n || normalization.input_std.len() < n {
+            return Err(crate::Error::Invalid(format!(
+                "model.fir.noise: the normalisation has a case-1 noise variance for {} of the {n} inputs (noise_reference)",
+                reference.len()
+            )));
+        }
+        layout.reference = (0..n)
+            .map(|c| reference[c] / (normalization.input_std[c] * normalization.input_std[c]))
+            .collect();
+        Ok(())
+    }
 }
 
 /// The carried state of streaming inference: one (cell, hidden) pair per layer.
@@ -326,8 +355,8 @@ impl LstmEstimator {
     }
 
     /// Window mode with the FIR read-out's history features `[batch, width]` (see [`fir`]:
-    /// the extra features, then with start-up bands the one-hot band of the last sample's
-    /// age; the LSTM channels of the last step are taken from `x`). The read-out is held
+    /// the extra features, then with more than one read-out the selector of the last sample:
+    /// its one-hot start-up band, blended over the noise levels; the LSTM channels of the last step are taken from `x`). The read-out is held
     /// fixed: no gradient reaches its weights.
     pub fn forward_with(&self, x: Tensor<3>, fir_extra: Option<Tensor<2>>) -> Tensor<2> {
         let [batch, time, inputs] = x.dims();
@@ -342,16 +371,16 @@ impl LstmEstimator {
                     .clone()
                     .slice([0..batch, time - 1..time, 0..inputs])
                     .reshape([batch, inputs]);
-                let bands = layout.bands();
-                if bands == 1 {
+                let readouts = layout.readouts();
+                if readouts == 1 {
                     return fixed_linear(f, Tensor::cat(vec![last, extra], 1));
                 }
                 let e = layout.extra();
-                let one_hot = extra.clone().slice([0..batch, e..e + bands]);
+                let selector = extra.clone().slice([0..batch, e..e + readouts]);
                 let all =
                     fixed_linear(f, Tensor::cat(vec![last, extra.slice([0..batch, 0..e])], 1));
-                let outputs = all.dims()[1] / bands;
-                (all.reshape([batch, bands, outputs]) * one_hot.reshape([batch, bands, 1]))
+                let outputs = all.dims()[1] / readouts;
+                (all.reshape([batch, readouts, outputs]) * selector.reshape([batch, readouts, 1]))
                     .sum_dim(1)
                     .reshape([batch, outputs])
             });

@@ -5,6 +5,7 @@
 
 use super::fir::FirStream;
 use super::fused::math;
+use super::noise_level::NoiseMeter;
 use super::{LstmEstimator, f32_values as values, packed_weights};
 
 /// One layer's weights, packed as the fused kernel takes them.
@@ -22,10 +23,55 @@ struct Layer {
 #[derive(Debug, Clone)]
 struct Fir {
     history: FirStream,
-    /// Per start-up band (one without): weights `[features, outputs]` and bias.
-    bands: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Per read-out (start-up band × noise level; one without either): weights
+    /// `[features, outputs]` and bias.
+    readouts: Vec<(Vec<f32>, Vec<f32>)>,
+    /// A noise-adaptive read-out's meter ([`super::noise_level`]).
+    meter: Option<NoiseMeter>,
+    /// The blend of two read-outs in use (when the level lies between two), its weights and
+    /// bias: recomputed only when the selection changes (at the meter's updates).
+    blend: Blend,
     extra: Vec<f32>,
     out: Vec<f32>,
+}
+
+/// Two read-outs' weighted sum, kept while the selection holds.
+#[derive(Debug, Clone)]
+struct Blend {
+    selection: [(usize, f32); 2],
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Blend {
+    /// The weights and bias of `selection`: one read-out's own, or their blend (made in
+    /// place when the selection changed; no allocation).
+    fn weights<'a>(
+        &'a mut self,
+        readouts: &'a [(Vec<f32>, Vec<f32>)],
+        selection: [(usize, f32); 2],
+    ) -> (&'a [f32], &'a [f32]) {
+        let [(ra, ta), (rb, tb)] = selection;
+        if tb == 0.0 || ra == rb {
+            return (&readouts[ra].0, &readouts[ra].1);
+        }
+        if ta == 0.0 {
+            return (&readouts[rb].0, &readouts[rb].1);
+        }
+        if self.selection != selection {
+            let ((wa, ba), (wb, bb)) = (&readouts[ra], &readouts[rb]);
+            self.w.resize(wa.len(), 0.0);
+            self.b.resize(ba.len(), 0.0);
+            for ((w, a), b) in self.w.iter_mut().zip(wa).zip(wb) {
+                *w = ta * a + tb * b;
+            }
+            for ((w, a), b) in self.b.iter_mut().zip(ba).zip(bb) {
+                *w = ta * a + tb * b;
+            }
+            self.selection = selection;
+        }
+        (&self.w, &self.b)
+    }
 }
 
 /// `c (+)= a · b` for row-major `a` (`m × k`), `b` (`k × n`), `c` (`m × n`).
@@ -38,7 +84,11 @@ impl Fir {
     /// One streaming step of the read-out: adds this step's LSTM channels `x`, then the
     /// history, times the weights of the start-up band of this sample's age, to `y`.
     fn step(&mut self, x: &[f32], y: &mut [f32]) {
-        let (w, b) = &self.bands[self.history.band()];
+        let age = self.history.age();
+        let n = self.history.layout().inputs;
+        let level = self.meter.as_mut().map_or(0.0, |m| m.step(&x[..n]));
+        let selection = self.history.layout().selection(age, level);
+        let (w, b) = self.blend.weights(&self.readouts, selection);
         let outputs = b.len();
         let (w_x, w_extra) = w.split_at(x.len() * outputs);
         if let Ok(out8) = <&mut [f32; 8]>::try_from(self.out.as_mut_slice()) {
@@ -71,6 +121,9 @@ impl Fir {
             // Any other output count: the streaming steps (not a shipped shape).
             let mut fir = self.clone();
             fir.history.reset();
+            if let Some(m) = fir.meter.as_mut() {
+                m.reset();
+            }
             for (x, row) in xs.chunks_exact(n_ch).zip(y.chunks_exact_mut(outputs)) {
                 fir.step(x, row);
             }
@@ -111,14 +164,18 @@ impl Fir {
             bases.extend((0..n).map(|c| (n + c) * len + pad - block_lag(j)));
         }
         let mut out = vec![[0.0f32; 8]; blk];
+        // Runs of samples with one selection (start-up band, measured noise level).
+        let levels = layout.level_track(xs, n_ch);
+        let selection = |t: usize| layout.selection(t, levels[t] as f64);
+        let mut blend = self.blend.clone();
         let mut lo = 0;
-        for (band, (w, b)) in self.bands.iter().enumerate() {
-            let hi = layout
-                .edges
-                .get(band)
-                .copied()
-                .unwrap_or(usize::MAX)
-                .min(samples);
+        while lo < samples {
+            let here = selection(lo);
+            let mut hi = lo + 1;
+            while hi < samples && selection(hi) == here {
+                hi += 1;
+            }
+            let (w, b) = blend.weights(&self.readouts, here);
             let mut t0 = lo;
             while t0 < hi {
                 math::shifted_dot8(&sig[t0..], &bases, w, &mut out);
@@ -202,21 +259,27 @@ impl StreamingLstm {
                         Some(b) => values(b.val()),
                         None => vec![0.0; cols],
                     };
-                    // Columns b·outputs.. of the side-by-side read-outs are band b's.
+                    // Columns r·outputs.. of the side-by-side read-outs are read-out r's.
                     let w = values(f.weight.val());
-                    let outputs = cols / layout.bands();
-                    let bands = (0..layout.bands())
-                        .map(|band| {
-                            let wb = (0..rows)
-                                .flat_map(|j| &w[j * cols + band * outputs..][..outputs])
+                    let outputs = cols / layout.readouts();
+                    let readouts = (0..layout.readouts())
+                        .map(|r| {
+                            let wr = (0..rows)
+                                .flat_map(|j| &w[j * cols + r * outputs..][..outputs])
                                 .copied()
                                 .collect();
-                            (wb, b[band * outputs..][..outputs].to_vec())
+                            (wr, b[r * outputs..][..outputs].to_vec())
                         })
                         .collect();
                     Fir {
                         history: FirStream::new(layout),
-                        bands,
+                        readouts,
+                        meter: layout.adaptive().then(|| layout.meter()),
+                        blend: Blend {
+                            selection: [(usize::MAX, 0.0); 2],
+                            w: vec![0.0; rows * outputs],
+                            b: vec![0.0; outputs],
+                        },
                         extra: vec![0.0; layout.extra()],
                         out: vec![0.0; outputs],
                     }
@@ -245,6 +308,9 @@ impl StreamingLstm {
         }
         if let Some(f) = self.fir.as_mut() {
             f.history.reset();
+            if let Some(m) = f.meter.as_mut() {
+                m.reset();
+            }
         }
     }
 

@@ -310,9 +310,13 @@ impl Checkpoint {
     fn load(&self, model: LstmEstimator, file: &str) -> Result<LstmEstimator> {
         let path = self.dir.join(file);
         self.verify_file(&path)?;
-        model
+        let mut model = model
             .try_load_file(&path)
-            .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))
+            .map_err(|e| Error::Invalid(format!("{}: {e:?}", path.display())))?;
+        model
+            .set_noise_reference(&self.normalization)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", self.dir.display())))?;
+        Ok(model)
     }
 
     /// Check a file of this checkpoint against the sum state.json records for it.

@@ -17,6 +17,12 @@ pub struct FirSpec {
     pub blocks: Option<crate::model::fir::Blocks>,
     /// Start-up band edges, samples since the start of the run (empty: one band).
     pub startup_edges_samples: Vec<usize>,
+    /// A noise-adaptive read-out's levels (multiples of noise case 1) and case 1's variance
+    /// of each normalised input (EXPORT.md, "noise-adaptive read-out").
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub noise_levels: Vec<f64>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub noise_reference: Vec<f64>,
 }
 
 /// What goes beside the weights: how to feed the model and read its outputs. Every field
@@ -112,15 +118,26 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
         memory_mean: n.memory_mean.clone(),
         memory_std: n.memory_std.clone(),
         linear_skip: m.model.linear_skip,
-        fir: m.model.fir.as_ref().map(|f| FirSpec {
-            taps: f.taps.clone(),
-            blocks: f.blocks.clone(),
-            startup_edges_samples: f
-                .startup
-                .as_ref()
-                .map(|s| s.edges_samples.clone())
-                .unwrap_or_default(),
-        }),
+        fir: m
+            .model
+            .fir
+            .as_ref()
+            .zip(model.fir_layout.as_ref())
+            .map(|(f, layout)| FirSpec {
+                noise_levels: if layout.adaptive() {
+                    layout.levels.clone()
+                } else {
+                    Vec::new()
+                },
+                noise_reference: layout.reference.clone(),
+                taps: f.taps.clone(),
+                blocks: f.blocks.clone(),
+                startup_edges_samples: f
+                    .startup
+                    .as_ref()
+                    .map(|s| s.edges_samples.clone())
+                    .unwrap_or_default(),
+            }),
         usage: if m.model.memory.is_empty() {
             "PyTorch: nn.LSTM(inputs, hidden, layers, batch_first=True) + nn.Linear(hidden, 8) on the last step".to_string()
         } else {

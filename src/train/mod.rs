@@ -346,20 +346,30 @@ pub fn batch_tensors(ds: &Dataset, windows: &[Window], device: &Device) -> (Tens
 pub struct FirInputs {
     layout: crate::model::fir::FirLayout,
     sums: Vec<Vec<f64>>,
+    /// The measured noise level at every sample of every run (zeros unless the read-out
+    /// is noise-adaptive).
+    levels: Vec<Vec<f32>>,
 }
 
 impl FirInputs {
-    /// For a dataset as the LSTM sees it (after the memory front-end).
+    /// For a dataset as the LSTM sees it (after the memory front-end); a noise-adaptive
+    /// layout must carry its noise reference (`LstmEstimator::set_noise_reference`).
     pub fn new(ds: &Dataset, layout: &crate::model::fir::FirLayout) -> FirInputs {
         use rayon::prelude::*;
-        let sums = ds
+        let (sums, levels) = ds
             .runs
             .par_iter()
-            .map(|r| layout.prefix_sums(&r.inputs, r.n_inputs))
-            .collect();
+            .map(|r| {
+                (
+                    layout.prefix_sums(&r.inputs, r.n_inputs),
+                    layout.level_track(&r.inputs, r.n_inputs),
+                )
+            })
+            .unzip();
         FirInputs {
             layout: layout.clone(),
             sums,
+            levels,
         }
     }
 
@@ -382,12 +392,14 @@ impl FirInputs {
     }
 
     /// What the model's `forward_with` takes for a window: its history features and, with
-    /// start-up bands, the one-hot band of its last sample (`width()` values).
+    /// more than one read-out, the selector of its last sample (`width()` values).
     pub fn window_row(&self, ds: &Dataset, w: Window, out: &mut Vec<f32>) {
         self.window_features(ds, w, out);
         let e = self.layout.extra();
         out.resize(self.layout.width(), 0.0);
-        self.layout.write_band(w.end as usize, &mut out[e..]);
+        let level = self.levels[w.run as usize][w.end as usize] as f64;
+        self.layout
+            .write_selector(w.end as usize, level, &mut out[e..]);
     }
 
     /// The feature layout.
@@ -574,6 +586,25 @@ pub fn evaluate_loss(
     total / windows.len() as f64
 }
 
+/// Noise case 1's variance of each input column (a noise-adaptive read-out's reference), by
+/// its CONVENTIONS.md name.
+fn noise_reference(names: &[String], config_path: &Path) -> Result<Vec<f64>> {
+    let case1 = crate::sensors::NoiseCase::Case1.variances();
+    names
+        .iter()
+        .map(|name| {
+            case1.of_column(name).ok_or_else(|| {
+                Error::field(
+                    format!("{}: field model.fir.noise", config_path.display()),
+                    format!(
+                        "input {name} has no noise case 1 variance (the noise-adaptive read-out needs one for every input; CONVENTIONS.md lists the measured columns)"
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
 /// A run's inputs normalised with the dataset's statistics, `samples × inputs`.
 fn normalised_run_inputs(ds: &Dataset, run: usize) -> Vec<f32> {
     let (r, n) = (&ds.runs[run], &ds.manifest.normalization);
@@ -645,6 +676,7 @@ fn fit_fir(
     fir: &FirInputs,
     windows: &[Window],
     config: &TrainConfig,
+    normalization: &Normalization,
     observer: &dyn TrainObserver,
 ) -> Result<()> {
     let dir = Path::new(&config.checkpoint);
@@ -658,13 +690,35 @@ fn fit_fir(
         observer.fit(done, total);
         !observer.should_stop()
     };
-    let (w, b, choices) = skip_init::fit_fir(ds, fir, windows, &validation, fc, &progress)
-        .map_err(|e| match observer.should_stop() {
-            true => Error::Invalid(format!(
-                "{e} (interrupted; nothing was saved, the next run fits again)"
-            )),
-            false => e,
-        })?;
+    // A noise-adaptive read-out: its features' noise covariance at case 1 (the memory
+    // front-end's channels by their impulse responses over 20 s).
+    let noise = fir.layout().adaptive().then(|| {
+        let layout = fir.layout();
+        let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
+        let responses = crate::model::memory::impulse_responses(
+            memory,
+            layout.inputs,
+            rate,
+            &normalization.memory_mean,
+            &normalization.memory_std,
+            (20.0 * rate) as usize,
+        );
+        crate::model::noise_level::noise_covariance(
+            layout,
+            ds.manifest.input_names.len(),
+            &responses,
+            &layout.reference,
+        )
+    });
+    let (w, b, choices) =
+        skip_init::fit_fir(ds, fir, windows, &validation, fc, noise.as_ref(), &progress).map_err(
+            |e| match observer.should_stop() {
+                true => Error::Invalid(format!(
+                    "{e} (interrupted; nothing was saved, the next run fits again)"
+                )),
+                false => e,
+            },
+        )?;
     if !choices.is_empty() {
         // The ridge chosen on the validation runs, and every candidate's score: a record
         // of the fit, beside the checkpoint it made.
@@ -818,6 +872,11 @@ pub fn train(
         normalization.memory_mean = mean;
         normalization.memory_std = std;
     }
+    let adaptive = model.fir_layout.as_ref().is_some_and(|l| l.adaptive());
+    if adaptive && normalization.noise_reference.is_empty() {
+        normalization.noise_reference = noise_reference(&input_names, config_path)?;
+    }
+    model.set_noise_reference(&normalization)?;
     // The dataset as the LSTM sees it (through the memory front-end, when there is one).
     let seen = |d: Dataset| {
         if config.model.memory.is_empty() {
@@ -839,7 +898,9 @@ pub fn train(
     let validation_ds = noisy(augment::Draw::Validation)?;
     let validation_ds = validation_ds.as_ref().unwrap_or(&ds);
     let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
-    let fit_ds = if fresh || config.refit_fir_on_init_from {
+    // A noise-adaptive read-out is fitted on the clean runs (the noise enters its normal
+    // equations in expectation); anything else on the fit's draw of noise.
+    let fit_ds = if (fresh || config.refit_fir_on_init_from) && !adaptive {
         noisy(augment::Draw::Fit)?
     } else {
         None
@@ -853,13 +914,26 @@ pub fn train(
         set_linear(skip, w, b);
     }
     let fir = FirInputs::of_model(&ds, &model);
+    // The read-out's history of the validation runs as validation sees them (noisy with
+    // noise augmentation).
+    let validation_fir = (!std::ptr::eq(validation_ds, &ds))
+        .then(|| FirInputs::of_model(validation_ds, &model))
+        .flatten();
     let refit = init_from.is_some()
         && !(resume && checkpoint::exists(&dir))
         && config.refit_fir_on_init_from;
     if (fresh || refit)
         && let Some(f) = &fir
     {
-        fit_fir(&mut model, fit_ds, f, &train_windows, config, observer)?;
+        fit_fir(
+            &mut model,
+            fit_ds,
+            f,
+            &train_windows,
+            config,
+            &normalization,
+            observer,
+        )?;
     }
     let weights = loss_weights(config, &device);
     let mut logs = state.logs.clone();
@@ -878,6 +952,11 @@ pub fn train(
         );
         let epoch_ds = noisy(augment::Draw::Epoch(epoch))?;
         let train_ds = epoch_ds.as_ref().unwrap_or(&ds);
+        // The read-out's history of this epoch's (noisy) inputs.
+        let epoch_fir = epoch_ds
+            .as_ref()
+            .and_then(|d| FirInputs::of_model(d, &model));
+        let train_fir = epoch_fir.as_ref().or(fir.as_ref());
         let (train_loss, examples, validation_loss) = match config.training_mode {
             TrainingMode::Window => {
                 let mut order = train_windows.clone();
@@ -889,7 +968,7 @@ pub fn train(
                 let mut train_loss = 0.0;
                 for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
                     let (x, y) = batch_tensors(train_ds, chunk, &device);
-                    let extra = fir.as_ref().map(|f| f.batch(train_ds, chunk, &device));
+                    let extra = train_fir.map(|f| f.batch(train_ds, chunk, &device));
                     let loss = weighted_mse(model.forward_with(x, extra), y, weights.clone());
                     let value = loss.clone().into_scalar::<f32>() as f64;
                     if !value.is_finite() {
@@ -906,7 +985,7 @@ pub fn train(
                 let validation_loss = evaluate_loss(
                     &model.valid(),
                     validation_ds,
-                    fir.as_ref(),
+                    validation_fir.as_ref().or(fir.as_ref()),
                     Split::Validation,
                     config,
                     &plain,

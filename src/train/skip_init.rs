@@ -42,55 +42,120 @@ pub fn fit(ds: &Dataset, windows: &[Window]) -> Result<(Vec<f32>, Vec<f32>)> {
 /// `config.ridge`, or with `config.ridge_candidates` the candidate of least error per band and
 /// output on the same rows of the `validation` runs (then also returned, per band). Returns
 /// `W` as `[inputs, bands·outputs]` row-major (band b's outputs at columns `b·outputs..`), `b`.
+///
+/// Features that are zero on every row of a start-up band (taps and blocks older than the
+/// band's oldest age) are left out of that band's fit (their weights are 0): the normal
+/// equations of the early bands are a fraction of the full size. With noise levels
+/// (`config.noise`) each band is fitted once per level from the same sums, with
+/// `count·level·noise` added to `AᵀA` (`noise`: the features' noise covariance at case 1,
+/// [`crate::model::noise_level::noise_covariance`]); read-out `band·levels + level`.
 pub fn fit_fir(
     ds: &Dataset,
     fir: &super::FirInputs,
     windows: &[Window],
     validation: &[Window],
     config: &crate::model::fir::FirConfig,
+    noise: Option<&DMatrix<f64>>,
     progress: &dyn Fn(usize, usize) -> bool,
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
     let n_ch = ds.manifest.input_names.len();
     let n_out = ds.manifest.output_names.len();
     let layout = fir.layout();
     let n_in = n_ch + layout.extra();
+    let levels = &layout.levels;
+    if layout.adaptive() && noise.is_none_or(|s| s.nrows() != n_in) {
+        return Err(Error::Invalid(
+            "model.fir.noise: the fit needs the features' noise covariance".into(),
+        ));
+    }
+    // The features that are not zero on every row of a band whose ages end before `hi`.
+    let active = |hi: Option<usize>| -> Vec<usize> {
+        let hi = hi.unwrap_or(usize::MAX);
+        let n = layout.inputs;
+        let mut keep: Vec<usize> = (0..n_ch).collect();
+        let mut o = n_ch;
+        for &l in &layout.lags {
+            if l < hi {
+                keep.extend(o..o + n);
+            }
+            o += n;
+        }
+        for j in 0..layout.count {
+            if j * layout.block < hi {
+                keep.extend(o..o + n);
+            }
+            o += n;
+        }
+        keep
+    };
     // Rows summed so far, of `total` (set once every band's rows are listed).
     let (done, total) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
     let tick = |rows: usize| {
         done.set(done.get() + rows);
         progress(done.get(), total.get())
     };
-    let gram = |rows: &[Window]| {
+    let gram = |rows: &[Window], keep: &[usize]| {
         Gram::of_rows(
-            n_in,
+            keep.len(),
             n_out,
             rows.len(),
             |r, x, y| {
                 let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
                 ds.last_inputs(rows[r], &mut last);
                 fir.window_features(ds, rows[r], &mut extra);
-                x[..n_ch].copy_from_slice(&last);
-                x[n_ch..].copy_from_slice(&extra);
+                for (xi, &f) in x.iter_mut().zip(keep) {
+                    *xi = if f < n_ch { last[f] } else { extra[f - n_ch] };
+                }
                 ds.window_targets(rows[r], y);
             },
             &tick,
         )
     };
     let candidates = &config.ridge_candidates;
-    let fit = |rows: &[Window], held: &[Window], lo: usize| {
-        let train = gram(rows)?;
-        if candidates.is_empty() {
-            let coef = train.solve(&vec![config.ridge; n_out])?;
-            return Ok((train.split(&coef), None));
+    // One band's read-outs, one per noise level: (W over every feature, b) and the ridge
+    // choices.
+    type Fitted = Vec<((Vec<f32>, Vec<f32>), Option<RidgeChoice>)>;
+    let fit = |rows: &[Window], held: &[Window], lo: usize, keep: &[usize]| -> Result<Fitted> {
+        let train = gram(rows, keep)?;
+        let validation = if candidates.is_empty() {
+            None
+        } else {
+            let v = gram(held, keep)?;
+            if v.count == 0 {
+                return Err(Error::Invalid(
+                    "ridge_candidates: the validation split has no rows to choose the ridge on"
+                        .into(),
+                ));
+            }
+            Some(v)
+        };
+        let spread = |(w, b): (Vec<f32>, Vec<f32>)| {
+            let mut full = vec![0.0f32; n_in * n_out];
+            for (i, &f) in keep.iter().enumerate() {
+                full[f * n_out..][..n_out].copy_from_slice(&w[i * n_out..][..n_out]);
+            }
+            (full, b)
+        };
+        let mut out = Vec::with_capacity(levels.len());
+        for &level in levels {
+            let load = |g: &Gram| match noise {
+                Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
+                _ => g.clone(),
+            };
+            let train = load(&train);
+            match &validation {
+                None => {
+                    let coef = train.solve(&vec![config.ridge; n_out])?;
+                    out.push((spread(train.split(&coef)), None));
+                }
+                Some(v) => {
+                    let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
+                    choice.noise_level = level;
+                    out.push((spread(wb), Some(choice)));
+                }
+            }
         }
-        let validation = gram(held)?;
-        if validation.count == 0 {
-            return Err(Error::Invalid(
-                "ridge_candidates: the validation split has no rows to choose the ridge on".into(),
-            ));
-        }
-        let (wb, choice) = fit_validated(&train, &validation, candidates, lo)?;
-        Ok((wb, Some(choice)))
+        Ok(out)
     };
     let edges = &layout.edges;
     let band_error = |lo: usize, hi: Option<usize>, e: Error| {
@@ -151,21 +216,23 @@ pub fn fit_fir(
             .map(|(r, h, _, _)| r.len() + if held_used { h.len() } else { 0 })
             .sum(),
     );
-    let mut fits = Vec::with_capacity(bands_rows.len());
+    let mut fits = Vec::with_capacity(bands_rows.len() * levels.len());
     let mut choices = Vec::new();
     for (rows, held, lo, hi) in &bands_rows {
-        let (wb, choice) = fit(rows, held, *lo).map_err(|e| band_error(*lo, *hi, e))?;
-        fits.push(wb);
-        choices.extend(choice);
-    }
-    let bands = fits.len();
-    let mut w = vec![0.0f32; n_in * bands * n_out];
-    let mut bias = vec![0.0f32; bands * n_out];
-    for (b, (wb, bb)) in fits.iter().enumerate() {
-        for j in 0..n_in {
-            w[(j * bands + b) * n_out..][..n_out].copy_from_slice(&wb[j * n_out..][..n_out]);
+        let band = fit(rows, held, *lo, &active(*hi)).map_err(|e| band_error(*lo, *hi, e))?;
+        for (wb, choice) in band {
+            fits.push(wb);
+            choices.extend(choice);
         }
-        bias[b * n_out..][..n_out].copy_from_slice(bb);
+    }
+    let readouts = fits.len();
+    let mut w = vec![0.0f32; n_in * readouts * n_out];
+    let mut bias = vec![0.0f32; readouts * n_out];
+    for (r, (wr, br)) in fits.iter().enumerate() {
+        for j in 0..n_in {
+            w[(j * readouts + r) * n_out..][..n_out].copy_from_slice(&wr[j * n_out..][..n_out]);
+        }
+        bias[r * n_out..][..n_out].copy_from_slice(br);
     }
     Ok((w, bias, choices))
 }
@@ -192,6 +259,7 @@ fn fit_rows(
 
 /// The normal equations of a set of rows: `AᵀA`, `AᵀY` and `Σ y²` per output, where `A`
 /// holds the inputs and a 1 for the bias.
+#[derive(Clone)]
 struct Gram {
     n_in: usize,
     n_out: usize,
@@ -310,6 +378,21 @@ impl Gram {
         })
     }
 
+    /// The normal equations of the same rows with white sensor noise of `level` × case 1 on
+    /// the inputs, in expectation: `AᵀA + count·level·Σ` (`sigma`: the noise covariance of
+    /// every feature at case 1; `keep[i]`: the feature of this Gram's input `i`). The noise
+    /// is independent of the targets: `AᵀY` and `Σ y²` stay.
+    fn with_noise(&self, sigma: &DMatrix<f64>, keep: &[usize], level: f64) -> Gram {
+        let mut g = self.clone();
+        let s = self.count as f64 * level;
+        for (i, &fi) in keep.iter().enumerate() {
+            for (j, &fj) in keep.iter().enumerate() {
+                g.ata[(i, j)] += s * sigma[(fi, fj)];
+            }
+        }
+        g
+    }
+
     /// The coefficients (`p × n_out`, the bias last) with shrinkage `ridge[o]·count` for
     /// output `o`; one Cholesky factor per distinct ridge.
     fn solve(&self, ridge: &[f64]) -> Result<DMatrix<f64>> {
@@ -384,6 +467,8 @@ impl Gram {
 pub struct RidgeChoice {
     /// The band's first age, samples.
     pub from_age_samples: usize,
+    /// The noise level of the read-out (multiples of case 1; 0 without `model.fir.noise`).
+    pub noise_level: f64,
     /// Its rows: training, validation.
     pub training_rows: usize,
     pub validation_rows: usize,
@@ -424,6 +509,7 @@ fn fit_validated(
     }
     let choice = RidgeChoice {
         from_age_samples: from_age,
+        noise_level: 0.0,
         training_rows: train.count,
         validation_rows: validation.count,
         candidates: candidates.to_vec(),
