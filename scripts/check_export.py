@@ -122,9 +122,9 @@ def noise_level(fir, x):
     if len(fir.get("noise_levels", [])) < 2:
         return 0.0
     n = x.shape[0]
-    updates = [u for u in range(16, n + 1) if (u <= 256 and (u & (u - 1)) == 0) or (u > 256 and u % 256 == 0)]
+    updates = [u for u in range(8, n + 1) if (u <= 256 and (u & (u - 1)) == 0) or (u > 256 and u % 256 == 0)]
     if not updates:
-        return 0.0
+        return fir["noise_levels"][-1]
     u = updates[-1]
     d4 = x[4:u] - 4 * x[3 : u - 1] + 6 * x[2 : u - 2] - 4 * x[1 : u - 3] + x[0 : u - 4]
     q = (d4 * d4).sum(axis=0) / (70.0 * (u - 4))

@@ -228,18 +228,20 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The five export cases: (linear skip, memory front-end, FIR read-out, start-up gains).
-const EXPORT_CASES: [(bool, bool, bool, bool); 5] = [
-    (false, false, false, false),
-    (true, false, false, false),
-    (true, true, false, false),
-    (false, true, true, false),
-    (false, false, true, true),
+/// The six export cases: (linear skip, memory front-end, FIR read-out, start-up gains,
+/// noise levels).
+const EXPORT_CASES: [(bool, bool, bool, bool, bool); 6] = [
+    (false, false, false, false, false),
+    (true, false, false, false, false),
+    (true, true, false, false, false),
+    (false, true, true, false, false),
+    (false, false, true, true, false),
+    (false, false, true, true, true),
 ];
 
 /// The tiny train config of export case `case_no`.
 fn export_case_config(case_no: usize, ds: &Path, ck: &Path) -> TrainConfig {
-    let (linear_skip, memory, fir, startup) = EXPORT_CASES[case_no];
+    let (linear_skip, memory, fir, startup, noise) = EXPORT_CASES[case_no];
     let mut config = tiny_train(ds, ck, 1);
     config.model.linear_skip = linear_skip;
     if memory {
@@ -263,6 +265,13 @@ fn export_case_config(case_no: usize, ds: &Path, ck: &Path) -> TrainConfig {
                 serde_json::from_str(r#"{"edges_samples": [12, 40], "fit_every_samples": 1}"#)
                     .unwrap(),
             );
+        }
+        // Noise levels: the sequences' measured level (after their 16 samples) falls
+        // between two of them, so the check must blend.
+        if noise {
+            f.noise = Some(roadsense::model::fir::NoiseLevels {
+                levels: vec![0.0, 1000.0, 10000.0],
+            });
         }
         config.model.fir = Some(f);
     }
@@ -312,11 +321,22 @@ fn roadsense_outputs(ck: &Path, inputs: &[Vec<Vec<f32>>]) -> Vec<Vec<f32>> {
         let mut all = Vec::new();
         for seq in inputs {
             let mut history = roadsense::model::fir::FirStream::new(layout);
+            let mut meter = layout.meter();
             let mut row = vec![0.0f32; layout.width()];
+            let mut level = 0.0;
             for s in seq {
                 history.step(s, &mut row[..layout.extra()]);
+                if layout.adaptive() {
+                    level = meter.step(s);
+                }
             }
-            layout.write_selector(t - 1, 0.0, &mut row[layout.extra()..]);
+            if layout.adaptive() {
+                assert!(
+                    level > 1000.0 && level < 10000.0,
+                    "level {level}: no blend to check"
+                );
+            }
+            layout.write_selector(t - 1, level, &mut row[layout.extra()..]);
             all.extend_from_slice(&row);
         }
         burn::Tensor::from_data(
@@ -366,8 +386,8 @@ fn golden_dir() -> PathBuf {
 }
 
 /// `export` checked live by an independent NumPy implementation (scripts/check_export.py):
-/// plain, with the linear skip path, with the memory front-end, with the FIR read-out and
-/// with start-up gains. Where NumPy is missing this test says so and passes; the committed
+/// plain, with the linear skip path, with the memory front-end, with the FIR read-out, with
+/// start-up gains and with noise levels. Where NumPy is missing this test says so and passes; the committed
 /// golden files (next test) check the export there. `scripts/make_export_golden.sh` runs
 /// this test with ROADSENSE_WRITE_EXPORT_GOLDEN=1 to write those files anew.
 #[test]
@@ -1108,5 +1128,67 @@ fn noise_adaptive_readout_holds_under_noise_and_streams() {
     c.model.fir = Some(f);
     let err = c.validate("cfg.json").unwrap_err().to_string();
     assert!(err.contains("model.fir.noise.levels"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The read-out's fit from the lag structure of its features (`train/lag_gram.rs`) is the
+/// fit from the normal equations summed row by row (the direct reference), to 1e-6
+/// relative, with start-up bands, windows every 2nd sample, block means, validation-chosen
+/// ridges and noise levels.
+#[test]
+fn the_lag_structured_fit_is_the_direct_fit() {
+    use roadsense::train::skip_init::{GramMethod, fit_fir};
+    let dir = scratch("lag-fit");
+    let ds_dir = tiny_dataset_with_stride(&dir, 2);
+    let ds = roadsense::dataset::Dataset::load(&ds_dir).unwrap();
+    let mut config: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 1, "until_samples": 3}, {"every_samples": 5, "until_samples": 40}],
+            "blocks": {"length_samples": 7, "count": 6},
+            "ridge_candidates": [1e-6, 1e-3],
+            "startup": {"edges_samples": [30, 90], "fit_every_samples": 1},
+            "noise": {"levels": [0, 2]}}"#,
+    )
+    .unwrap();
+    config.validate("t").unwrap();
+    let mut layout = config.layout(5);
+    layout.reference = vec![0.3, 0.5, 0.2, 0.1, 0.4];
+    let fir = roadsense::train::FirInputs::new(&ds, &layout);
+    let n = layout.inputs + layout.extra();
+    // Any symmetric positive semi-definite noise covariance serves the comparison.
+    let sigma = nalgebra::DMatrix::<f64>::from_fn(n, n, |i, j| {
+        if i == j {
+            0.05
+        } else {
+            0.01 / (1.0 + (i as f64 - j as f64).abs())
+        }
+    });
+    let train = ds.windows(roadsense::dataset::Split::Train);
+    let validation = ds.windows(roadsense::dataset::Split::Validation);
+    let fit = |method| {
+        fit_fir(
+            &ds,
+            &fir,
+            &train,
+            &validation,
+            &config,
+            Some(&sigma),
+            method,
+            &|_, _| true,
+        )
+        .unwrap()
+    };
+    let ((wl, bl, cl), (wr, br, cr)) = (fit(GramMethod::Lags), fit(GramMethod::Rows));
+    assert_eq!(wl.len(), n * 3 * 2 * 8, "3 bands × 2 levels × 8 outputs");
+    let scale = wr.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
+    for (a, b) in wl.iter().zip(&wr).chain(bl.iter().zip(&br)) {
+        assert!(
+            (a - b).abs() <= 1e-6 * scale.max(1.0),
+            "{a} vs {b} (scale {scale})"
+        );
+    }
+    let chosen = |c: &[roadsense::train::skip_init::RidgeChoice]| -> Vec<Vec<f64>> {
+        c.iter().map(|r| r.chosen.clone()).collect()
+    };
+    assert_eq!(chosen(&cl), chosen(&cr), "the same ridges chosen");
     std::fs::remove_dir_all(&dir).unwrap();
 }

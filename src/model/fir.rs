@@ -181,12 +181,12 @@ impl FirConfig {
                 || l.len() > 12
                 || l[0] != 0.0
                 || l.windows(2).any(|w| !(w[1] > w[0]))
-                || l.iter().any(|v| !v.is_finite() || *v > 100.0)
+                || l.iter().any(|v| !v.is_finite() || *v > 1e4)
             {
                 return Err(bad(
                     "noise.levels",
                     format!(
-                        "must start at 0 and ascend (at most 12 levels, each at most 100 × case 1), got {l:?}"
+                        "must start at 0 and ascend (at most 12 levels, each at most 10⁴ × case 1), got {l:?}"
                     ),
                 ));
             }
@@ -331,16 +331,22 @@ impl FirLayout {
         }
     }
 
-    /// The noise meter of this layout's raw inputs.
+    /// The noise meter of this layout's raw inputs (at the largest level until it has
+    /// measured).
     pub fn meter(&self) -> super::noise_level::NoiseMeter {
-        super::noise_level::NoiseMeter::new(&self.reference)
+        super::noise_level::NoiseMeter::new(&self.reference, self.prior_level())
+    }
+
+    /// The level before the meter's first update: the largest.
+    pub fn prior_level(&self) -> f64 {
+        self.levels.last().copied().unwrap_or(0.0)
     }
 
     /// The measured level at every sample of a run (`rows`: `samples × stride`, the raw
     /// inputs first); zeros without noise levels.
     pub fn level_track(&self, rows: &[f32], stride: usize) -> Vec<f32> {
         if self.adaptive() {
-            super::noise_level::level_track(&self.reference, rows, stride)
+            super::noise_level::level_track(&self.reference, self.prior_level(), rows, stride)
         } else {
             vec![0.0; rows.len() / stride.max(1)]
         }

@@ -17,15 +17,19 @@
 //! white noise of variance σ² has variance (1 + 16 + 36 + 16 + 1)σ²; the body signals are
 //! band-limited far below the 500 Hz Nyquist frequency, so their own fourth difference at
 //! 1 kHz is small), divided by that input's case-1 variance. The run's level is the mean over
-//! the inputs. It is updated after 16, 32, 64, 128 and 256 samples and then every 256 samples,
-//! so window inference, the streaming step and the whole-run path see the same value, and the
-//! streaming step re-blends its weights only then.
+//! the inputs. It is updated after 8, 16, 32, 64, 128 and 256 samples and then every 256
+//! samples, so window inference, the streaming step and the whole-run path see the same value,
+//! and the streaming step re-blends its weights only then. Before the first update the level
+//! is the prior the meter is given — the read-out's largest level: the most cautious read-out
+//! until the noise is known (the paper's MRMSE, the mean of the running RMSE from the first
+//! sample, keeps any start-up error for the whole run: the clean read-out on noisy inputs for
+//! the first 16 samples alone cost 1 kN of it at case 1).
 
 use nalgebra::DMatrix;
 
 /// Samples of the first update of the level (then at every doubling up to
 /// [`UPDATE_EVERY`], then every [`UPDATE_EVERY`]).
-const FIRST_UPDATE: usize = 16;
+const FIRST_UPDATE: usize = 8;
 /// Samples between updates of the level once it has settled.
 pub const UPDATE_EVERY: usize = 256;
 /// Variance of the fourth difference of unit white noise: 1 + 16 + 36 + 16 + 1.
@@ -55,18 +59,22 @@ pub struct NoiseMeter {
     terms: usize,
     taken: usize,
     level: f64,
+    /// The level before the first update.
+    prior: f64,
 }
 
 impl NoiseMeter {
-    /// A meter for inputs of case-1 variances `reference` (each > 0).
-    pub fn new(reference: &[f64]) -> NoiseMeter {
+    /// A meter for inputs of case-1 variances `reference` (each > 0), at level `prior`
+    /// until its first update.
+    pub fn new(reference: &[f64], prior: f64) -> NoiseMeter {
         NoiseMeter {
             reference: reference.to_vec(),
             past: vec![[0.0; 4]; reference.len()],
             sum: vec![0.0; reference.len()],
             terms: 0,
             taken: 0,
-            level: 0.0,
+            level: prior,
+            prior,
         }
     }
 
@@ -76,12 +84,12 @@ impl NoiseMeter {
         self.sum.fill(0.0);
         self.terms = 0;
         self.taken = 0;
-        self.level = 0.0;
+        self.level = self.prior;
     }
 
     /// Take one sample (its first `reference.len()` values are the raw inputs) and return
-    /// the level in force from this sample on, in multiples of case 1 (0 until the first
-    /// update).
+    /// the level in force from this sample on, in multiples of case 1 (the prior until the
+    /// first update).
     pub fn step(&mut self, x: &[f32]) -> f64 {
         let full = self.taken >= 4;
         for ((p, s), &v) in self.past.iter_mut().zip(&mut self.sum).zip(x) {
@@ -117,8 +125,8 @@ impl NoiseMeter {
 
 /// The level in force at every sample of a run (`rows`: `samples × stride`, the raw inputs
 /// first), as [`NoiseMeter::step`] gives it sample by sample.
-pub fn level_track(reference: &[f64], rows: &[f32], stride: usize) -> Vec<f32> {
-    let mut meter = NoiseMeter::new(reference);
+pub fn level_track(reference: &[f64], prior: f64, rows: &[f32], stride: usize) -> Vec<f32> {
+    let mut meter = NoiseMeter::new(reference, prior);
     rows.chunks_exact(stride)
         .map(|r| meter.step(r) as f32)
         .collect()
@@ -266,11 +274,12 @@ mod tests {
                 [(slow + sd0 * a) as f32, (3.0 * slow + sd1 * b) as f32]
             })
             .collect();
-        let track = level_track(&reference, &rows, 2);
+        let track = level_track(&reference, 7.0, &rows, 2);
         // Input 0 at 1.44 × its reference, input 1 at 0.36 ×: the mean is 0.9.
         let last = *track.last().unwrap() as f64;
         assert!((last - 0.9).abs() < 0.05, "level {last}");
-        assert_eq!(track[14], 0.0, "no level before the first update");
+        assert_eq!(track[6], 7.0, "the prior before the first update");
+        assert_ne!(track[7], 7.0);
         assert_eq!(track[15], track[30], "held between updates");
         assert_ne!(track[31], track[30]);
         let clean: Vec<f32> = (0..4096)
@@ -279,7 +288,7 @@ mod tests {
                 [s, 3.0 * s]
             })
             .collect();
-        let quiet = *level_track(&reference, &clean, 2).last().unwrap();
+        let quiet = *level_track(&reference, 7.0, &clean, 2).last().unwrap();
         assert!(quiet < 1e-6, "a 5 Hz sine reads {quiet}");
     }
 

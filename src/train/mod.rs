@@ -5,6 +5,7 @@
 pub mod augment;
 pub mod checkpoint;
 pub mod export;
+pub mod lag_gram;
 pub mod search;
 pub mod skip_init;
 
@@ -407,6 +408,33 @@ impl FirInputs {
         &self.layout
     }
 
+    /// A run's history signals, every sample: the raw inputs `x_c`, then the 1-block means
+    /// `b_c` (block j at sample i is `b_c[i − jB]`), in the f32 values
+    /// [`crate::model::fir::FirLayout::features_at`] gives them.
+    pub fn history_signals(&self, ds: &Dataset, run: usize) -> Vec<Vec<f64>> {
+        let (r, sums) = (&ds.runs[run], &self.sums[run]);
+        let n = self.layout.inputs;
+        let b = self.layout.block;
+        let inv = 1.0 / b as f64;
+        let mut out: Vec<Vec<f64>> = (0..n)
+            .map(|c| {
+                (0..r.samples)
+                    .map(|k| r.inputs[k * r.n_inputs + c] as f64)
+                    .collect()
+            })
+            .collect();
+        out.extend((0..n).map(|c| {
+            (0..r.samples)
+                .map(|k| {
+                    let lo = (k + 1).saturating_sub(b);
+                    let s_lo = if lo == 0 { 0.0 } else { sums[lo * n + c] };
+                    ((sums[(k + 1) * n + c] - s_lo) * inv) as f32 as f64
+                })
+                .collect()
+        }));
+        out
+    }
+
     /// The model's read-out rows of a batch of windows, `[windows, width]`.
     pub fn batch(&self, ds: &Dataset, windows: &[Window], device: &Device) -> Tensor<2> {
         let e = self.layout.width();
@@ -710,15 +738,22 @@ fn fit_fir(
             &layout.reference,
         )
     });
-    let (w, b, choices) =
-        skip_init::fit_fir(ds, fir, windows, &validation, fc, noise.as_ref(), &progress).map_err(
-            |e| match observer.should_stop() {
-                true => Error::Invalid(format!(
-                    "{e} (interrupted; nothing was saved, the next run fits again)"
-                )),
-                false => e,
-            },
-        )?;
+    let (w, b, choices) = skip_init::fit_fir(
+        ds,
+        fir,
+        windows,
+        &validation,
+        fc,
+        noise.as_ref(),
+        skip_init::GramMethod::Lags,
+        &progress,
+    )
+    .map_err(|e| match observer.should_stop() {
+        true => Error::Invalid(format!(
+            "{e} (interrupted; nothing was saved, the next run fits again)"
+        )),
+        false => e,
+    })?;
     if !choices.is_empty() {
         // The ridge chosen on the validation runs, and every candidate's score: a record
         // of the fit, beside the checkpoint it made.

@@ -56,6 +56,7 @@ pub fn fit_fir(
     validation: &[Window],
     config: &crate::model::fir::FirConfig,
     noise: Option<&DMatrix<f64>>,
+    method: GramMethod,
     progress: &dyn Fn(usize, usize) -> bool,
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
     let n_ch = ds.manifest.input_names.len();
@@ -94,7 +95,56 @@ pub fn fit_fir(
         done.set(done.get() + rows);
         progress(done.get(), total.get())
     };
+    // The lag-structured sums (`lag_gram`) when the rows are a stride per run, else row by row.
+    let lag_gram = |rows: &[Window], keep: &[usize]| -> Option<Result<Gram>> {
+        let listed: Vec<(usize, usize)> = rows
+            .iter()
+            .map(|w| (w.run as usize, w.end as usize))
+            .collect();
+        let (stride, runs) = super::lag_gram::progressions(&listed)?;
+        let n = layout.inputs;
+        let taps = layout.lags.len() * n;
+        let history: Vec<super::lag_gram::LagFeature> = keep[n_ch..]
+            .iter()
+            .map(|&f| {
+                let e = f - n_ch;
+                if e < taps {
+                    super::lag_gram::LagFeature {
+                        signal: e % n,
+                        lag: layout.lags[e / n],
+                    }
+                } else {
+                    super::lag_gram::LagFeature {
+                        signal: n + (e - taps) % n,
+                        lag: (e - taps) / n * layout.block,
+                    }
+                }
+            })
+            .collect();
+        let source = FirLagSource { ds, fir };
+        let sums =
+            super::lag_gram::normal_equations(&source, n_ch, n_out, &history, stride, &runs, &tick);
+        Some(match sums {
+            None => Err(Error::Invalid(
+                "stopped during the read-out's least-squares fit".into(),
+            )),
+            Some((ata, aty, yty, count)) => Ok(Gram {
+                n_in: keep.len(),
+                n_out,
+                count,
+                ata,
+                aty,
+                yty,
+            }),
+        })
+    };
     let gram = |rows: &[Window], keep: &[usize]| {
+        if method == GramMethod::Lags
+            && keep[..n_ch.min(keep.len())].iter().copied().eq(0..n_ch)
+            && let Some(g) = lag_gram(rows, keep)
+        {
+            return g;
+        }
         Gram::of_rows(
             keep.len(),
             n_out,
@@ -235,6 +285,42 @@ pub fn fit_fir(
         bias[r * n_out..][..n_out].copy_from_slice(br);
     }
     Ok((w, bias, choices))
+}
+
+/// How the read-out's normal equations are summed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GramMethod {
+    /// From the features' lag structure ([`super::lag_gram`]) wherever a band's rows are
+    /// one stride per run (the training windows and start-up rows are); row by row otherwise.
+    Lags,
+    /// Row by row, `Σ a aᵀ` (the reference the lag method is tested against).
+    Rows,
+}
+
+/// The read-out's features for the lag-structured sums: the history signals of a run and
+/// the LSTM channels and targets of a row.
+struct FirLagSource<'a> {
+    ds: &'a Dataset,
+    fir: &'a super::FirInputs,
+}
+
+impl super::lag_gram::LagSource for FirLagSource<'_> {
+    fn signals(&self, run: usize) -> Vec<Vec<f64>> {
+        self.fir.history_signals(self.ds, run)
+    }
+
+    fn now(&self, run: usize, end: usize, out: &mut [f64]) {
+        let w = Window {
+            run: run as u32,
+            end: end as u32,
+        };
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        self.ds.last_inputs(w, &mut x);
+        self.ds.window_targets(w, &mut y);
+        for (o, v) in out.iter_mut().zip(x.iter().chain(&y)) {
+            *o = *v as f64;
+        }
+    }
 }
 
 /// Rows per block of the normal equations, and blocks computed side by side (a fixed

@@ -1,0 +1,381 @@
+//! The FIR read-out's normal equations from the **lag structure** of its features, not row
+//! by row.
+//!
+//! Every history feature is a signal at a lag: raw input `c` at tap lag `L`, or the 1-block
+//! mean `b_c` (`b_c[k]` = the mean of input c over samples k − B + 1 ..= k) at lag `jB`
+//! (block j). A band's rows in one run are every `s`-th sample `a, a + s, …, a + (n − 1)s`.
+//! Write a lag as `L = q·s + ρ` (0 ≤ ρ < s): the feature at row t is `u[a − ρ + (t − q)s]`,
+//! the decimated signal `u^ρ[t] = u[a − ρ + t·s]` at lag q. Two such features' product
+//! summed over the rows, `G(q1, q2) = Σ_t u^ρ1[t − q1] w^ρ2[t − q2]`, then obeys
+//!
+//! `G(q1 + 1, q2 + 1) = G(q1, q2) + u^ρ1[−1 − q1] w^ρ2[−1 − q2] − u^ρ1[n − 1 − q1] w^ρ2[n − 1 − q2]`
+//!
+//! (the rows shifted by one: one row enters at the head, one leaves at the tail). Summed over
+//! the runs, the two edge terms are the entries of `HᵀH − TᵀT` for the runs' head and tail
+//! vectors. So the whole history block of `AᵀA` costs the row pass of the lag-0 entries
+//! (rows × signal phases × virtual lags), two products over the runs (runs × virtual lags²)
+//! and one pass along the diagonals — against rows × features² directly. The virtual lags
+//! are every q from 0 to the largest a phase needs (the recursion walks through all of
+//! them). The LSTM channels of the current sample, the bias and the targets are lag 0 only
+//! and are summed row by row with the history features.
+//!
+//! The same sums as the direct normal equations over the same f32 feature values, in
+//! another order (test: `the_lag_gram_is_the_direct_gram`).
+
+use nalgebra::DMatrix;
+
+/// One run's rows: every `stride`-th sample from `first`, `count` of them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunRows {
+    pub run: usize,
+    pub first: usize,
+    pub count: usize,
+}
+
+/// The rows of a band as arithmetic progressions per run with one stride, if they are
+/// (rows listed run by run, ascending within a run); `None` otherwise.
+pub fn progressions(rows: &[(usize, usize)]) -> Option<(usize, Vec<RunRows>)> {
+    let mut runs: Vec<RunRows> = Vec::new();
+    let mut stride: Option<usize> = None;
+    for &(run, end) in rows {
+        match runs.last_mut() {
+            Some(r) if r.run == run => {
+                let step = end.checked_sub(r.first + (r.count - 1) * stride.unwrap_or(0))?;
+                match stride {
+                    None if r.count == 1 && step > 0 => stride = Some(step),
+                    Some(s) if step == s => {}
+                    _ => return None,
+                }
+                r.count += 1;
+            }
+            Some(r) if r.run > run => return None,
+            _ => runs.push(RunRows {
+                run,
+                first: end,
+                count: 1,
+            }),
+        }
+    }
+    if runs
+        .iter()
+        .map(|r| r.run)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len()
+        != runs.len()
+    {
+        return None;
+    }
+    Some((stride.unwrap_or(1), runs))
+}
+
+/// What the sums need of one run: its history signals (`signals[u][k]`, sample k; zero
+/// before the start) and, per row, the lag-0 values (LSTM channels, then the targets).
+pub trait LagSource: Sync {
+    /// History signals per run (the same count for every run).
+    fn signals(&self, run: usize) -> Vec<Vec<f64>>;
+    /// The lag-0 values at sample `end` of `run`: `now` channels then `targets` into `out`.
+    fn now(&self, run: usize, end: usize, out: &mut [f64]);
+}
+
+/// A history feature: signal `u` at lag `lag`.
+#[derive(Debug, Clone, Copy)]
+pub struct LagFeature {
+    pub signal: usize,
+    pub lag: usize,
+}
+
+/// The normal equations `(AᵀA, AᵀY, Σy², rows)` of the features `[now channels (n_now),
+/// history features, bias]` over the rows, targets `n_out`; `AᵀA` is `(n_now + h + 1)²`.
+///
+/// `progress(rows)` is told each group of runs summed and stops the sums (`None`) by
+/// returning false.
+pub fn normal_equations(
+    source: &dyn LagSource,
+    n_now: usize,
+    n_out: usize,
+    history: &[LagFeature],
+    stride: usize,
+    runs: &[RunRows],
+    progress: &dyn Fn(usize) -> bool,
+) -> Option<(DMatrix<f64>, DMatrix<f64>, Vec<f64>, usize)> {
+    use rayon::prelude::*;
+    let s = stride.max(1);
+    // Virtual columns: per (signal, phase) group, every q from 0 to the largest needed.
+    let mut group_of = std::collections::BTreeMap::<(usize, usize), usize>::new();
+    let mut max_q: Vec<usize> = Vec::new();
+    let mut groups: Vec<(usize, usize)> = Vec::new();
+    for f in history {
+        let key = (f.signal, f.lag % s);
+        let g = *group_of.entry(key).or_insert_with(|| {
+            groups.push(key);
+            max_q.push(0);
+            groups.len() - 1
+        });
+        max_q[g] = max_q[g].max(f.lag / s);
+    }
+    let mut offset = Vec::with_capacity(groups.len());
+    let mut nv = 0;
+    for &q in &max_q {
+        offset.push(nv);
+        nv += q + 1;
+    }
+    let column = |f: &LagFeature| offset[group_of[&(f.signal, f.lag % s)]] + f.lag / s;
+    let hist_cols: Vec<usize> = history.iter().map(column).collect();
+    let ng = groups.len();
+    let n_lag0 = n_now + n_out + 1; // now channels, targets, the constant 1
+    let value = |sig: &[Vec<f64>], g: usize, pos: isize| -> f64 {
+        let (u, _) = groups[g];
+        if pos < 0 {
+            0.0
+        } else {
+            sig[u].get(pos as usize).copied().unwrap_or(0.0)
+        }
+    };
+    // Per run: the row pass (lag-0 groups × virtual columns, lag-0 values × everything) and
+    // the head and tail vectors.
+    struct Part {
+        first: DMatrix<f64>, // ng × nv: Σ_t u^ρ[t] · v(t) for each virtual column v
+        now: DMatrix<f64>,   // n_lag0 × (n_lag0 + nv)
+        head: Vec<f64>,      // nv
+        tail: Vec<f64>,      // nv
+    }
+    let part = |r: &RunRows| -> Part {
+        let sig = source.signals(r.run);
+        let n = r.count;
+        let mut av = DMatrix::<f64>::zeros(n, nv);
+        let mut z = DMatrix::<f64>::zeros(n, n_lag0);
+        let mut now = vec![0.0; n_now + n_out];
+        for t in 0..n {
+            let end = r.first + t * s;
+            for g in 0..ng {
+                let rho = groups[g].1 as isize;
+                for q in 0..=max_q[g] {
+                    let pos = end as isize - rho - (q * s) as isize;
+                    av[(t, offset[g] + q)] = value(&sig, g, pos);
+                }
+            }
+            source.now(r.run, end, &mut now);
+            for (j, v) in now.iter().enumerate() {
+                z[(t, j)] = *v;
+            }
+            z[(t, n_now + n_out)] = 1.0;
+        }
+        let lag0: Vec<usize> = offset.clone();
+        let mut a0 = DMatrix::<f64>::zeros(n, ng);
+        for (g, &c) in lag0.iter().enumerate() {
+            a0.set_column(g, &av.column(c));
+        }
+        let first = a0.transpose() * &av;
+        let mut zall = DMatrix::<f64>::zeros(n, n_lag0 + nv);
+        zall.columns_mut(0, n_lag0).copy_from(&z);
+        zall.columns_mut(n_lag0, nv).copy_from(&av);
+        let now_m = z.transpose() * &zall;
+        let mut head = vec![0.0; nv];
+        let mut tail = vec![0.0; nv];
+        for g in 0..ng {
+            let rho = groups[g].1 as isize;
+            for q in 0..=max_q[g] {
+                // t = −1 and t = n − 1 of u^ρ at lag q.
+                let base = r.first as isize - rho - (q * s) as isize;
+                head[offset[g] + q] = value(&sig, g, base - s as isize);
+                tail[offset[g] + q] = value(&sig, g, base + ((n - 1) * s) as isize);
+            }
+        }
+        Part {
+            first,
+            now: now_m,
+            head,
+            tail,
+        }
+    };
+    // Runs in fixed groups, summed in order: deterministic on any thread count.
+    let mut first = DMatrix::<f64>::zeros(ng, nv);
+    let mut now = DMatrix::<f64>::zeros(n_lag0, n_lag0 + nv);
+    let mut heads = DMatrix::<f64>::zeros(runs.len(), nv);
+    let mut tails = DMatrix::<f64>::zeros(runs.len(), nv);
+    for (c, chunk) in runs.chunks(8).enumerate() {
+        let parts: Vec<Part> = chunk.par_iter().map(part).collect();
+        for (k, p) in parts.into_iter().enumerate() {
+            first += p.first;
+            now += p.now;
+            let i = c * 8 + k;
+            for v in 0..nv {
+                heads[(i, v)] = p.head[v];
+                tails[(i, v)] = p.tail[v];
+            }
+        }
+        if !progress(chunk.iter().map(|r| r.count).sum()) {
+            return None;
+        }
+    }
+    // D = HᵀH − TᵀT, then G along the diagonals from its lag-0 row and column (column by
+    // column: nalgebra stores columns contiguously).
+    let d = gram_of_columns(&heads) - gram_of_columns(&tails);
+    let mut gm = DMatrix::<f64>::zeros(nv, nv);
+    for g1 in 0..ng {
+        for g2 in 0..ng {
+            let (o1, o2) = (offset[g1], offset[g2]);
+            for q2 in 0..=max_q[g2] {
+                gm[(o1, o2 + q2)] = first[(g1, o2 + q2)];
+            }
+            for q1 in 0..=max_q[g1] {
+                gm[(o1 + q1, o2)] = first[(g2, o1 + q1)];
+            }
+            for q2 in 1..=max_q[g2] {
+                for q1 in 1..=max_q[g1] {
+                    gm[(o1 + q1, o2 + q2)] =
+                        gm[(o1 + q1 - 1, o2 + q2 - 1)] + d[(o1 + q1 - 1, o2 + q2 - 1)];
+                }
+            }
+        }
+    }
+    // Assemble [now channels, history, bias] × [same] and × targets.
+    let h = history.len();
+    let p = n_now + h + 1;
+    // Where each input of the result sits among the lag-0 values or the virtual columns.
+    #[derive(Clone, Copy)]
+    enum At {
+        Lag0(usize),
+        Virtual(usize),
+    }
+    let at: Vec<At> = (0..n_now)
+        .map(At::Lag0)
+        .chain(hist_cols.iter().map(|&c| At::Virtual(c)))
+        .chain([At::Lag0(n_now + n_out)])
+        .collect();
+    let entry = |a: At, b: At| -> f64 {
+        match (a, b) {
+            (At::Lag0(i), At::Lag0(j)) => now[(i, j)],
+            (At::Lag0(i), At::Virtual(v)) | (At::Virtual(v), At::Lag0(i)) => now[(i, n_lag0 + v)],
+            (At::Virtual(u), At::Virtual(v)) => gm[(u, v)],
+        }
+    };
+    let mut ata = DMatrix::<f64>::zeros(p, p);
+    for i in 0..p {
+        for j in 0..p {
+            ata[(i, j)] = entry(at[i], at[j]);
+        }
+    }
+    let mut aty = DMatrix::<f64>::zeros(p, n_out);
+    for i in 0..p {
+        for o in 0..n_out {
+            aty[(i, o)] = entry(at[i], At::Lag0(n_now + o));
+        }
+    }
+    let yty = (0..n_out).map(|o| now[(n_now + o, n_now + o)]).collect();
+    let count = runs.iter().map(|r| r.count).sum();
+    Some((ata, aty, yty, count))
+}
+
+/// `XᵀX`, its column blocks computed side by side (each block by one product, no sum across
+/// threads: the same bits on any thread count).
+fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
+    use rayon::prelude::*;
+    let n = x.ncols();
+    let block = n.div_ceil(8).max(1);
+    let parts: Vec<(usize, DMatrix<f64>)> = (0..n)
+        .step_by(block)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|c0| {
+            let w = block.min(n - c0);
+            (c0, x.columns(c0, w).tr_mul(x))
+        })
+        .collect();
+    let mut out = DMatrix::<f64>::zeros(n, n);
+    for (c0, p) in parts {
+        out.rows_mut(c0, p.nrows()).copy_from(&p);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Toy {
+        sig: Vec<Vec<Vec<f64>>>,
+    }
+    impl LagSource for Toy {
+        fn signals(&self, run: usize) -> Vec<Vec<f64>> {
+            self.sig[run].clone()
+        }
+        fn now(&self, run: usize, end: usize, out: &mut [f64]) {
+            // Two now channels and one target, functions of the signals at `end`.
+            let s = &self.sig[run];
+            out[0] = s[0][end];
+            out[1] = s[1][end] * 0.5 - 0.25;
+            out[2] = s[0][end] - 2.0 * s[1][end.saturating_sub(3)];
+        }
+    }
+
+    /// The lag-structured sums equal the direct ones, `Σ_rows a aᵀ` with every feature
+    /// evaluated at every row by definition (the independent reference), for a stride that
+    /// does not divide the lags, runs of different lengths and first rows, and lags that
+    /// reach before the start.
+    #[test]
+    fn the_lag_gram_is_the_direct_gram() {
+        let toy = Toy {
+            sig: (0..3)
+                .map(|r| {
+                    (0..2)
+                        .map(|u| {
+                            (0..60 + 7 * r)
+                                .map(|k| (((k * 31 + u * 17 + r * 5) % 23) as f64 - 11.0) / 7.0)
+                                .collect()
+                        })
+                        .collect()
+                })
+                .collect(),
+        };
+        let history: Vec<LagFeature> = [(0, 1), (0, 2), (0, 5), (1, 4), (1, 12), (0, 13), (1, 0)]
+            .iter()
+            .map(|&(signal, lag)| LagFeature { signal, lag })
+            .collect();
+        let stride = 3;
+        let rows: Vec<(usize, usize)> = [(0usize, 10usize, 12usize), (1, 4, 15), (2, 20, 10)]
+            .iter()
+            .flat_map(|&(run, first, count)| (0..count).map(move |t| (run, first + t * stride)))
+            .collect();
+        let (s, runs) = progressions(&rows).unwrap();
+        assert_eq!(s, stride);
+        let (ata, aty, yty, count) =
+            normal_equations(&toy, 2, 1, &history, s, &runs, &|_| true).unwrap();
+        assert_eq!(count, rows.len());
+        let p = 2 + history.len() + 1;
+        let mut want = DMatrix::<f64>::zeros(p, p);
+        let mut want_y = DMatrix::<f64>::zeros(p, 1);
+        let mut want_yy = 0.0;
+        for &(run, end) in &rows {
+            let mut now = [0.0; 3];
+            toy.now(run, end, &mut now);
+            let mut a = vec![now[0], now[1]];
+            for f in &history {
+                a.push(if end >= f.lag {
+                    toy.sig[run][f.signal][end - f.lag]
+                } else {
+                    0.0
+                });
+            }
+            a.push(1.0);
+            let a = nalgebra::DVector::from_vec(a);
+            want += &a * a.transpose();
+            want_y += &a * now[2];
+            want_yy += now[2] * now[2];
+        }
+        assert!((&ata - &want).amax() < 1e-9 * want.amax(), "AᵀA differs");
+        assert!(
+            (&aty - &want_y).amax() < 1e-9 * want_y.amax(),
+            "Aᵀy differs"
+        );
+        assert!((yty[0] - want_yy).abs() < 1e-9 * want_yy);
+        assert!(
+            progressions(&[(0, 1), (0, 3), (0, 4)]).is_none(),
+            "uneven steps"
+        );
+        assert!(
+            progressions(&[(0, 1), (0, 3), (1, 2), (1, 5)]).is_none(),
+            "two strides"
+        );
+    }
+}
