@@ -554,3 +554,24 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
         "{e}"
     );
 }
+
+/// The plant settles where solving every coordinate and the wheel spins at once stalled
+/// (road seed 18229309501368589413 of class C at 110 km/h: the iterate reached the rear
+/// wheels in the air and stopped at residual 6.2 m/s²): the run starts in equilibrium — the
+/// body's heave acceleration at t = 0 is zero (the independent check: Newton's second law at
+/// rest on the road).
+#[test]
+fn the_plant_settles_on_a_road_where_one_newton_stage_stalled() {
+    let mut c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        0.05,
+        vec![(0.0, 110.0)],
+    );
+    c.seed = 18229309501368589413;
+    c.road = serde_json::from_str(r#"{"segments": [{"class": "C"}], "dx_m": 0.05}"#).unwrap();
+    let road = sim::road_for(&c, None).unwrap();
+    let t = sim::simulate(&c, &road).unwrap();
+    let acc = col(&t, "zs_ddot_mps2")[0];
+    assert!(acc.abs() < 1e-6, "heave acceleration at rest {acc}");
+}

@@ -15,6 +15,24 @@ pub enum InputSet {
     /// The five plus the four wheel accelerometers.
     #[serde(rename = "body+wheels")]
     BodyWheels,
+    /// The paper's five and the measured speed `meas_speed_mps`.
+    #[serde(rename = "paper+speed")]
+    PaperSpeed,
+    /// `body+wheels` and the measured speed.
+    #[serde(rename = "body+wheels+speed")]
+    BodyWheelsSpeed,
+}
+
+impl InputSet {
+    /// Does the set include the wheel accelerometers?
+    pub fn has_wheels(self) -> bool {
+        matches!(self, InputSet::BodyWheels | InputSet::BodyWheelsSpeed)
+    }
+
+    /// Does the set include the measured speed?
+    pub fn has_speed(self) -> bool {
+        matches!(self, InputSet::PaperSpeed | InputSet::BodyWheelsSpeed)
+    }
 }
 
 /// How windows are split into train / validation / test.
@@ -108,7 +126,7 @@ fn default_sample_rate() -> f64 {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
-    /// Input set: `paper` or `body+wheels`.
+    /// Input set: `paper`, `body+wheels`, `paper+speed` or `body+wheels+speed`.
     pub input_set: InputSet,
     /// Samples per window (at the window's rate); default 120 (Table 5).
     #[serde(default = "default_window")]

@@ -22,8 +22,11 @@ pub fn input_names(set: InputSet) -> Vec<String> {
     ]
     .map(String::from)
     .to_vec();
-    if set == InputSet::BodyWheels {
+    if set.has_wheels() {
         names.extend(Wheel::ALL.map(|w| wheel_column("meas_zu_ddot", w, "mps2")));
+    }
+    if set.has_speed() {
+        names.push("meas_speed_mps".to_string());
     }
     names
 }

@@ -417,9 +417,35 @@ impl<'a> NonlinearPlant<'a> {
                 s[OMEGA + w.index()] = v0 / self.tire.effective_rolling_radius_m(fz);
             }
         }
-        let unknowns: Vec<usize> = (0..NQ)
+        let all: Vec<usize> = (0..NQ)
             .chain(if long { OMEGA..OMEGA + 4 } else { 0..0 })
             .collect();
+        let start = s;
+        let mut residual = self.newton(&all, &mut s)?;
+        if residual.amax() > 1e-6 && long {
+            // Solving both at once from the linear model's guess can walk, at high speed,
+            // into an iterate with the rear wheels in the air (a singular Jacobian) and stall
+            // there (a class C road at 100 km/h did): then the body and wheels first with the
+            // wheel spins held, and everything from there. (Only then: every run that settled
+            // before keeps its bits.)
+            s = start;
+            self.newton(&(0..NQ).collect::<Vec<_>>(), &mut s)?;
+            residual = self.newton(&all, &mut s)?;
+        }
+        if residual.amax() > 1e-6 {
+            return Err(Error::Invalid(format!(
+                "static equilibrium not found (residual {:.3e}); check the vehicle parameters",
+                residual.amax()
+            )));
+        }
+        self.s = s;
+        Ok(())
+    }
+
+    /// Newton's method (damped, Levenberg–Marquardt where the Jacobian is singular) on the
+    /// accelerations of `unknowns` (q̈ for a coordinate below NQ, ω̇ for a wheel spin) at
+    /// t = 0, from `s`; returns the final residual.
+    fn newton(&self, unknowns: &[usize], s: &mut SVector<f64, NS>) -> Result<DVector<f64>> {
         let residual_of = |plant: &Self, s: &SVector<f64, NS>| -> DVector<f64> {
             let d = plant.evaluate(0.0, s).derivative;
             DVector::from_iterator(
@@ -429,7 +455,7 @@ impl<'a> NonlinearPlant<'a> {
                     .map(|&u| if u < NQ { d[NQ + u] } else { d[u] }),
             )
         };
-        let mut residual = residual_of(self, &s);
+        let mut residual = residual_of(self, s);
         for _ in 0..60 {
             if residual.amax() < 1e-11 {
                 break;
@@ -437,9 +463,9 @@ impl<'a> NonlinearPlant<'a> {
             let mut jacobian = DMatrix::<f64>::zeros(unknowns.len(), unknowns.len());
             for (j, &u) in unknowns.iter().enumerate() {
                 let h = if u < NQ { 1e-7 } else { 1e-4 };
-                let mut plus = s;
+                let mut plus = *s;
                 plus[u] += h;
-                let mut minus = s;
+                let mut minus = *s;
                 minus[u] -= h;
                 let column = (residual_of(self, &plus) - residual_of(self, &minus)) / (2.0 * h);
                 jacobian.set_column(j, &column);
@@ -469,27 +495,20 @@ impl<'a> NonlinearPlant<'a> {
             let norm = residual.norm();
             let mut alpha = 1.0;
             loop {
-                let mut trial = s;
+                let mut trial = *s;
                 for (j, &u) in unknowns.iter().enumerate() {
                     trial[u] -= alpha * step[j];
                 }
                 let r = residual_of(self, &trial);
                 if r.norm() < norm || alpha < 1e-3 {
-                    s = trial;
+                    *s = trial;
                     residual = r;
                     break;
                 }
                 alpha *= 0.5;
             }
         }
-        if residual.amax() > 1e-6 {
-            return Err(Error::Invalid(format!(
-                "static equilibrium not found (residual {:.3e}); check the vehicle parameters",
-                residual.amax()
-            )));
-        }
-        self.s = s;
-        Ok(())
+        Ok(residual)
     }
 }
 
