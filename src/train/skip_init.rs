@@ -495,18 +495,24 @@ impl Gram {
             if done[o] {
                 continue;
             }
-            let mut ata = self.ata.clone();
             let lambda = ridge[o] * self.count as f64;
-            for j in 0..self.n_in {
-                ata[(j, j)] += lambda; // the bias column is not shrunk
-            }
-            let chol = ata.cholesky().ok_or_else(|| {
+            // The bias column is not shrunk. Cholesky by faer (blocked, on both cores:
+            // ≈ 6× nalgebra's at the read-out's 3700 unknowns).
+            let ata = faer::Mat::<f64>::from_fn(p, p, |i, j| {
+                self.ata[(i, j)] + if i == j && i < self.n_in { lambda } else { 0.0 }
+            });
+            let chol = ata.llt(faer::Side::Lower).map_err(|_| {
                 Error::Invalid(
                     "least-squares fit: the normal equations are not positive definite (non-finite inputs?)"
                         .into(),
                 )
             })?;
-            let solved = chol.solve(&self.aty); // p × n_out
+            let rhs = faer::Mat::<f64>::from_fn(p, self.n_out, |i, j| self.aty[(i, j)]);
+            let solved = {
+                use faer::linalg::solvers::Solve;
+                let x = chol.solve(&rhs);
+                DMatrix::<f64>::from_fn(p, self.n_out, |i, j| x[(i, j)])
+            }; // p × n_out
             for q in o..self.n_out {
                 if !done[q] && ridge[q] == ridge[o] {
                     coef.set_column(q, &solved.column(q));
