@@ -147,6 +147,16 @@ pub fn blend(levels: &[f64], level: f64) -> (usize, f64) {
     (j, (level - levels[j]) / (levels[j + 1] - levels[j]))
 }
 
+/// The read-out's history features (as the FIR read-out's layout gives them): `inputs` raw
+/// inputs at every tap lag, then `count` block means of `block` samples.
+#[derive(Debug, Clone, Copy)]
+pub struct History<'a> {
+    pub inputs: usize,
+    pub lags: &'a [usize],
+    pub block: usize,
+    pub count: usize,
+}
+
 /// One read-out feature, as a filter of the raw (normalised) inputs.
 #[derive(Debug, Clone, Copy)]
 enum Feature {
@@ -167,18 +177,18 @@ enum Feature {
 /// the closed forms of a delta (a tap) and a box of height 1/B (a block mean); a channel's
 /// response is truncated at `len` samples.
 pub fn noise_covariance(
-    layout: &super::fir::FirLayout,
+    history: &History,
     n_ch: usize,
     responses: &[Vec<f64>],
     variance: &[f64],
 ) -> DMatrix<f64> {
-    let n = layout.inputs;
-    let b = layout.block;
+    let n = history.inputs;
+    let b = history.block;
     let mut features: Vec<Feature> = (0..n_ch).map(Feature::Channel).collect();
-    for &l in &layout.lags {
+    for &l in history.lags {
         features.extend((0..n).map(|c| Feature::Lag(l, c)));
     }
-    for j in 0..layout.count {
+    for j in 0..history.count {
         features.extend((0..n).map(|c| Feature::Block(j, c)));
     }
     let len = responses.first().map_or(0, |r| r.len() / n_ch.max(1));
@@ -254,7 +264,6 @@ pub fn noise_covariance(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::fir::FirConfig;
     use rand::SeedableRng;
     use rand_distr::{Distribution, StandardNormal};
 
@@ -303,18 +312,21 @@ mod tests {
         assert_eq!(blend(&[0.0], 3.0), (0, 0.0));
     }
 
-    /// The closed form equals the sample covariance of the features computed by the
-    /// read-out's own code (`FirLayout::features_at`) on long runs of white noise (the
-    /// independent reference), within the Monte-Carlo scatter; a channel that is a filter of
+    /// The closed form equals the sample covariance of the features (computed from their
+    /// definition) on long runs of white noise (the independent reference), within the
+    /// Monte-Carlo scatter; a channel that is a filter of
     /// its input (a one-pole low-pass) checks the measured-response path.
     #[test]
     fn the_feature_noise_covariance_matches_white_noise_runs() {
-        let config: FirConfig = serde_json::from_str(
-            r#"{"taps": [{"every_samples": 1, "until_samples": 3}, {"every_samples": 2, "until_samples": 7}],
-                "blocks": {"length_samples": 4, "count": 3}}"#,
-        )
-        .unwrap();
-        let layout = config.layout(2);
+        // Taps 1, 2, 3, 5, 7 and three blocks of 4 samples of two inputs.
+        let lags = [1, 2, 3, 5, 7];
+        let history = History {
+            inputs: 2,
+            lags: &lags,
+            block: 4,
+            count: 3,
+        };
+        let extra = 2 * (lags.len() + 3);
         let variance = [0.7, 1.6];
         // LSTM channels: the two inputs, then input 0 through y[k] = 0.8·y[k−1] + 0.5·x[k].
         let n_ch = 3;
@@ -331,8 +343,8 @@ mod tests {
                 r
             })
             .collect();
-        let sigma = noise_covariance(&layout, n_ch, &responses, &variance);
-        let p = n_ch + layout.extra();
+        let sigma = noise_covariance(&history, n_ch, &responses, &variance);
+        let p = n_ch + extra;
         assert_eq!(sigma.shape(), (p, p));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let samples = 200_000;
@@ -346,18 +358,28 @@ mod tests {
             y = 0.8 * y + 0.5 * rows[k * n_ch] as f64;
             rows[k * n_ch + 2] = y as f32;
         }
-        let sums = layout.prefix_sums(&rows, n_ch);
+        // The features by their definition: taps x[i − L], then block means of x over
+        // i − (j+1)·4 + 1 ..= i − j·4.
         let mut acc = DMatrix::<f64>::zeros(p, p);
-        let mut f = vec![0.0f32; layout.extra()];
         let mut row = vec![0.0f64; p];
         let mut count = 0.0;
+        let x = |k: usize, c: usize| rows[k * n_ch + c] as f64;
         for i in (100..samples).step_by(3) {
-            layout.features_at(&rows, n_ch, &sums, i, &mut f);
             for m in 0..n_ch {
                 row[m] = rows[i * n_ch + m] as f64;
             }
-            for (r, v) in row[n_ch..].iter_mut().zip(&f) {
-                *r = *v as f64;
+            let mut o = n_ch;
+            for &l in &lags {
+                for c in 0..2 {
+                    row[o + c] = x(i - l, c);
+                }
+                o += 2;
+            }
+            for j in 0..3 {
+                for c in 0..2 {
+                    row[o + c] = (0..4).map(|m| x(i - j * 4 - m, c)).sum::<f64>() / 4.0;
+                }
+                o += 2;
             }
             let v = nalgebra::DVector::from_column_slice(&row);
             acc += &v * v.transpose();

@@ -732,7 +732,12 @@ fn fit_fir(
             (20.0 * rate) as usize,
         );
         crate::model::noise_level::noise_covariance(
-            layout,
+            &crate::model::noise_level::History {
+                inputs: layout.inputs,
+                lags: &layout.lags,
+                block: layout.block,
+                count: layout.count,
+            },
             ds.manifest.input_names.len(),
             &responses,
             &layout.reference,
