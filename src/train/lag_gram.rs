@@ -145,15 +145,20 @@ pub fn normal_equations(
         let mut av = DMatrix::<f64>::zeros(n, nv);
         let mut z = DMatrix::<f64>::zeros(n, n_lag0);
         let mut now = vec![0.0; n_now + n_out];
-        for t in 0..n {
-            let end = r.first + t * s;
-            for g in 0..ng {
-                let rho = groups[g].1 as isize;
-                for q in 0..=max_q[g] {
-                    let pos = end as isize - rho - (q * s) as isize;
-                    av[(t, offset[g] + q)] = value(&sig, g, pos);
+        // Column by column (nalgebra stores columns contiguously; row by row, every write
+        // was a cache miss and the fill took most of the fit).
+        for g in 0..ng {
+            let rho = groups[g].1 as isize;
+            for q in 0..=max_q[g] {
+                let base = r.first as isize - rho - (q * s) as isize;
+                let col = av.column_mut(offset[g] + q);
+                for (t, v) in col.into_iter().enumerate() {
+                    *v = value(&sig, g, base + (t * s) as isize);
                 }
             }
+        }
+        for t in 0..n {
+            let end = r.first + t * s;
             source.now(r.run, end, &mut now);
             for (j, v) in now.iter().enumerate() {
                 z[(t, j)] = *v;
