@@ -272,24 +272,47 @@ pub fn normal_equations(
     Some((ata, aty, yty, count))
 }
 
-/// `XᵀX`, its column blocks computed side by side (each block by one product, no sum across
-/// threads: the same bits on any thread count).
+/// `XᵀX` by matrixmultiply's GEMM, its column blocks computed side by side (each block by
+/// one product, no sum across threads: the same bits on any thread count). nalgebra's
+/// `tr_mul` takes a dot product per entry and was most of the fit.
 fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
     use rayon::prelude::*;
-    let n = x.ncols();
+    let (k, n) = x.shape();
     let block = n.div_ceil(8).max(1);
-    let parts: Vec<(usize, DMatrix<f64>)> = (0..n)
+    let data = x.as_slice(); // column-major: (r, v) at v·k + r
+    let parts: Vec<(usize, Vec<f64>)> = (0..n)
         .step_by(block)
         .collect::<Vec<_>>()
         .into_par_iter()
         .map(|c0| {
             let w = block.min(n - c0);
-            (c0, x.columns(c0, w).tr_mul(x))
+            let mut c = vec![0.0f64; n * w]; // n × w, column-major
+            // SAFETY: `data` holds k × n values with the strides given; `c` holds n × w.
+            unsafe {
+                matrixmultiply::dgemm(
+                    n,
+                    k,
+                    w,
+                    1.0,
+                    data.as_ptr(),
+                    k as isize,
+                    1,
+                    data.as_ptr().add(c0 * k),
+                    1,
+                    k as isize,
+                    0.0,
+                    c.as_mut_ptr(),
+                    1,
+                    n as isize,
+                );
+            }
+            (c0, c)
         })
         .collect();
     let mut out = DMatrix::<f64>::zeros(n, n);
-    for (c0, p) in parts {
-        out.rows_mut(c0, p.nrows()).copy_from(&p);
+    for (c0, c) in parts {
+        let w = c.len() / n.max(1);
+        out.columns_mut(c0, w).copy_from_slice(&c);
     }
     out
 }
