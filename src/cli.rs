@@ -375,7 +375,7 @@ pub struct ReproduceArgs {
     /// Output folder.
     #[arg(long, default_value = "reports/paper")]
     pub out: PathBuf,
-    /// Regenerate the training data (the dataset configs/train/paper.json names, from configs/data/ of the same name) and retrain checkpoints/paper first (hours).
+    /// Regenerate the training data (the dataset configs/train/paper.json names, from configs/data/ of the same name) and retrain checkpoints/paper first (about 20 minutes on 2 cores; BENCHMARKS.md "Time to model").
     #[arg(long)]
     pub retrain: bool,
 }
