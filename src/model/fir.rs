@@ -366,6 +366,16 @@ impl FirLayout {
         s
     }
 
+    /// The 1-block mean of raw input `c` ending at sample `k` (`k ≥ 0`), from the run's
+    /// prefix sums: `(S[k + 1] − S[k + 1 − B])/B`, samples before the start counted as 0.
+    /// Block `j` at sample `i` is this at `k = i − jB`.
+    pub fn block_mean_at(&self, sums: &[f64], k: usize, c: usize) -> f32 {
+        let n = self.inputs;
+        let lo = (k + 1).saturating_sub(self.block);
+        let s_lo = if lo == 0 { 0.0 } else { sums[lo * n + c] };
+        ((sums[(k + 1) * n + c] - s_lo) * (1.0 / self.block as f64)) as f32
+    }
+
     /// The extra features at sample `i` of a run, from its rows and prefix sums, into `out`
     /// (`extra()` values).
     pub fn features_at(

@@ -142,16 +142,13 @@ impl Fir {
         // Signals: raw inputs 0..n, 1-block means n..2n, LSTM channels 2n..2n + n_ch.
         let mut sig = vec![0.0f32; (2 * n + n_ch) * len];
         let sums = layout.prefix_sums(xs, n_ch);
-        let inv = 1.0 / layout.block as f64;
         for k in 0..samples {
             for c in 0..n_ch {
                 sig[(2 * n + c) * len + pad + k] = xs[k * n_ch + c];
             }
             for c in 0..n {
                 sig[c * len + pad + k] = xs[k * n_ch + c];
-                let lo = (k + 1).saturating_sub(layout.block);
-                let s_lo = if lo == 0 { 0.0 } else { sums[lo * n + c] };
-                sig[(n + c) * len + pad + k] = ((sums[(k + 1) * n + c] - s_lo) * inv) as f32;
+                sig[(n + c) * len + pad + k] = layout.block_mean_at(&sums, k, c);
             }
         }
         // Each feature's offset in `sig` at sample 0, in the weights' row order.
