@@ -36,6 +36,9 @@ pub struct LstmRunner {
     /// Streaming mode: step sample by sample as a car does, instead of the whole logged run
     /// at once (`StreamingLstm::run`, the same function to float rounding); default false.
     pub per_sample: bool,
+    /// The streaming form of the model, copied out of the tensors once at load (a
+    /// noise-adaptive read-out holds 60 read-outs: copying them per run cost ≈ 20 ms).
+    stream: StreamingLstm,
 }
 
 impl LstmRunner {
@@ -55,6 +58,7 @@ impl LstmRunner {
         let model = checkpoint
             .load_model_best(checkpoint.model.init(&device))?
             .valid();
+        let stream = StreamingLstm::new(&model);
         Ok(LstmRunner {
             checkpoint,
             model,
@@ -62,6 +66,7 @@ impl LstmRunner {
             mode,
             batch: 512,
             per_sample: false,
+            stream,
         })
     }
 
@@ -145,7 +150,9 @@ impl Estimator for LstmRunner {
             LstmMode::Streaming => {
                 // The allocation-free deployment path; a model trained on decimated data
                 // steps every `decimation` samples and holds its estimate in between.
-                let mut stream = StreamingLstm::new(&self.model);
+                // From the zero state (`run` starts there; the steps from a reset copy).
+                let mut stream = self.stream.clone();
+                stream.reset();
                 let dec = self.checkpoint.meta.decimation.max(1);
                 if dec == 1 && !self.per_sample {
                     // A logged run: all samples at once (`StreamingLstm::run`, the same
