@@ -150,11 +150,9 @@ impl Estimator for LstmRunner {
             LstmMode::Streaming => {
                 // The allocation-free deployment path; a model trained on decimated data
                 // steps every `decimation` samples and holds its estimate in between.
-                // From the zero state (`run` starts there; the steps from a reset copy).
-                let mut stream = self.stream.clone();
-                stream.reset();
                 let dec = self.checkpoint.meta.decimation.max(1);
                 if dec == 1 && !self.per_sample {
+                    let stream = &self.stream; // `run` starts from the zero state itself
                     // A logged run: all samples at once (`StreamingLstm::run`, the same
                     // function as the per-sample steps to float rounding, and faster).
                     let mut xs = vec![0.0f32; samples * n_in];
@@ -168,6 +166,9 @@ impl Estimator for LstmRunner {
                     self.denormalise(&rows, &mut out);
                     return Ok(out);
                 }
+                // Step by step from the zero state: a reset copy.
+                let mut stream = self.stream.clone();
+                stream.reset();
                 let mut x = vec![0.0f32; n_in];
                 let mut y = vec![0.0f32; stream.outputs()];
                 let mut rows = Vec::with_capacity(samples * y.len());

@@ -935,8 +935,8 @@ pub fn train(
         }
     };
     let ds = seen(ds);
-    let validation_ds = noisy(augment::Draw::Validation)?;
-    let validation_ds = validation_ds.as_ref().unwrap_or(&ds);
+    let validation_noisy = noisy(augment::Draw::Validation)?;
+    let validation_ds = validation_noisy.as_ref().unwrap_or(&ds);
     let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
     // A noise-adaptive read-out is fitted on the clean runs (the noise enters its normal
     // equations in expectation); anything else on the fit's draw of noise.
@@ -956,9 +956,9 @@ pub fn train(
     let fir = FirInputs::of_model(&ds, &model);
     // The read-out's history of the validation runs as validation sees them (noisy with
     // noise augmentation).
-    let validation_fir = (!std::ptr::eq(validation_ds, &ds))
-        .then(|| FirInputs::of_model(validation_ds, &model))
-        .flatten();
+    let validation_fir = validation_noisy
+        .as_ref()
+        .and_then(|d| FirInputs::of_model(d, &model));
     let refit = init_from.is_some()
         && !(resume && checkpoint::exists(&dir))
         && config.refit_fir_on_init_from;
