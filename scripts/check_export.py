@@ -91,11 +91,15 @@ def front_end(meta, x):
     mem = meta["memory"]
     rate = meta["sample_rate_hz"]
     batch, steps, n = x.shape
+    names = meta["input_names"]
+    warm = np.array([name in mem.get("warm_start", []) for name in names])
     chans = [x]
     for d in mem.get("delays_s", []):
         lag = max(1, int(round(d * rate)))
         delayed = np.zeros_like(x)
         delayed[:, lag:, :] = x[:, : steps - lag, :]
+        # warm-started inputs: as if the first sample had been their value forever
+        delayed[:, :lag, warm] = x[:, :1, warm]
         chans.append(delayed)
     for bank in mem.get("laguerre", []):
         a = np.exp(-1.0 / (rate * bank["time_constant_s"]))
@@ -103,6 +107,8 @@ def front_end(meta, x):
         order = bank["order"]
         y = np.zeros((batch, steps, n, order))
         prev = np.zeros((batch, n, order))
+        # steady state of a constant input: every function at L0's DC gain g/(1 − a)
+        prev[:, warm, :] = (g / (1.0 - a) * x[:, 0, warm])[:, :, None]
         for k in range(steps):
             cur = np.zeros((batch, n, order))
             cur[..., 0] = a * prev[..., 0] + g * x[:, k, :]

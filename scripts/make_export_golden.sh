@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Write tests/data/export anew: the export test trains its five tiny models, exports them and
+# Write tests/data/export anew: the export test trains its tiny models (one per export case), exports them and
 # stores each checkpoint, model.safetensors, the inputs and the outputs of the independent
 # NumPy implementation (scripts/check_export.py --write). Needs python3 with NumPy. Run it
 # after a deliberate change of the export format or of the model's equations, and commit the

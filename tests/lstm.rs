@@ -228,20 +228,21 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The six export cases: (linear skip, memory front-end, FIR read-out, start-up gains,
-/// noise levels).
-const EXPORT_CASES: [(bool, bool, bool, bool, bool); 6] = [
-    (false, false, false, false, false),
-    (true, false, false, false, false),
-    (true, true, false, false, false),
-    (false, true, true, false, false),
-    (false, false, true, true, false),
-    (false, false, true, true, true),
+/// The seven export cases: (linear skip, memory front-end, FIR read-out, start-up gains,
+/// noise levels, a warm-started front-end input).
+const EXPORT_CASES: [(bool, bool, bool, bool, bool, bool); 7] = [
+    (false, false, false, false, false, false),
+    (true, false, false, false, false, false),
+    (true, true, false, false, false, false),
+    (false, true, true, false, false, false),
+    (false, false, true, true, false, false),
+    (false, false, true, true, true, false),
+    (true, true, false, false, false, true),
 ];
 
 /// The tiny train config of export case `case_no`.
 fn export_case_config(case_no: usize, ds: &Path, ck: &Path) -> TrainConfig {
-    let (linear_skip, memory, fir, startup, noise) = EXPORT_CASES[case_no];
+    let (linear_skip, memory, fir, startup, noise, warm) = EXPORT_CASES[case_no];
     let mut config = tiny_train(ds, ck, 1);
     config.model.linear_skip = linear_skip;
     if memory {
@@ -250,6 +251,9 @@ fn export_case_config(case_no: usize, ds: &Path, ck: &Path) -> TrainConfig {
                 {"time_constant_s": 0.01, "order": 3}]}"#,
         )
         .unwrap();
+        if warm {
+            config.model.memory.warm_start = vec!["meas_zs_dot_mps".to_string()];
+        }
     }
     if fir {
         // History reaching past the start of the 16-sample sequences (zeros there).
@@ -313,6 +317,7 @@ fn roadsense_outputs(ck: &Path, inputs: &[Vec<Vec<f32>>]) -> Vec<Vec<f32>> {
                 &m.normalization.memory_mean,
                 &m.normalization.memory_std,
             )
+            .warm_started(m.model.memory.warm_mask(&m.input_names, "test").unwrap())
             .run(&flat)
         })
         .collect();

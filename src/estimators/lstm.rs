@@ -101,11 +101,15 @@ impl LstmRunner {
     /// The channels the LSTM sees: the normalised inputs, and with a memory front-end
     /// (`model.memory`) its delayed and filtered channels, computed over the whole run at
     /// the full sample rate as in training.
-    fn lstm_channels(&self, cols: Vec<Vec<f32>>) -> Vec<Vec<f32>> {
+    fn lstm_channels(&self, cols: Vec<Vec<f32>>) -> Result<Vec<Vec<f32>>> {
         let m = &self.checkpoint.meta;
         if m.model.memory.is_empty() {
-            return cols;
+            return Ok(cols);
         }
+        let warm = m
+            .model
+            .memory
+            .warm_mask(&m.input_names, &self.checkpoint.dir.display().to_string())?;
         let (n, samples) = (cols.len(), cols.first().map_or(0, Vec::len));
         let mut rows = Vec::with_capacity(n * samples);
         for k in 0..samples {
@@ -117,12 +121,13 @@ impl LstmRunner {
             m.sample_rate_hz,
             &m.normalization.memory_mean,
             &m.normalization.memory_std,
-        );
+        )
+        .warm_started(warm);
         let c = fe.channels();
         let out = fe.run(&rows);
-        (0..c)
+        Ok((0..c)
             .map(|j| (0..samples).map(|k| out[k * c + j]).collect())
-            .collect()
+            .collect())
     }
 
     fn denormalise(&self, rows: &[f32], out: &mut Estimates) {
@@ -142,7 +147,7 @@ impl Estimator for LstmRunner {
     }
 
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
-        let cols = self.lstm_channels(self.normalised_inputs(run, source)?);
+        let cols = self.lstm_channels(self.normalised_inputs(run, source)?)?;
         let n_in = cols.len();
         let samples = run.rows();
         let mut out = Estimates::default();

@@ -37,6 +37,13 @@ pub struct MemoryConfig {
     /// Laguerre filter banks applied to every input.
     #[serde(default)]
     pub laguerre: Vec<LaguerreBank>,
+    /// Inputs (by column name) whose delays and filters start in the steady state of the
+    /// run's first sample instead of at rest: for level signals such as the measured speed
+    /// `meas_speed_mps`, which before the run was what it is at its start, not its training
+    /// mean. (At rest is right for the zero-mean accelerations and rates: a Laguerre bank's
+    /// steady state is √((1 + a)/(1 − a)) ≈ 45 times its input at τ = 1 s.)
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warm_start: Vec<String>,
 }
 
 impl MemoryConfig {
@@ -48,6 +55,22 @@ impl MemoryConfig {
     /// Channels the LSTM sees per input channel (1 = the input itself).
     pub fn channels_per_input(&self) -> usize {
         1 + self.delays_s.len() + self.laguerre.iter().map(|b| b.order).sum::<usize>()
+    }
+
+    /// Which inputs start warm ([`MemoryConfig::warm_start`]), one flag per input name;
+    /// a name that is not an input is an error naming the field.
+    pub fn warm_mask(&self, inputs: &[String], place: &str) -> crate::Result<Vec<bool>> {
+        let mut mask = vec![false; inputs.len()];
+        for (i, name) in self.warm_start.iter().enumerate() {
+            let Some(j) = inputs.iter().position(|n| n == name) else {
+                return Err(crate::Error::field(
+                    format!("{place}: field model.memory.warm_start[{i}]"),
+                    format!("{name:?} is not an input (inputs: {})", inputs.join(", ")),
+                ));
+            };
+            mask[j] = true;
+        }
+        Ok(mask)
     }
 
     /// Check the values; `place` names the config file.
@@ -119,6 +142,10 @@ pub struct FrontEnd {
     /// Per-channel affine map of the extra channels: (value − mean) / std.
     mean: Vec<f64>,
     std: Vec<f64>,
+    /// Per input: start in the steady state of the first sample ([`FrontEnd::warm_started`]).
+    warm: Vec<bool>,
+    /// No sample taken since the last reset.
+    fresh: bool,
 }
 
 impl FrontEnd {
@@ -168,6 +195,35 @@ impl FrontEnd {
             } else {
                 std.to_vec()
             },
+            warm: vec![false; inputs],
+            fresh: true,
+        }
+    }
+
+    /// Start the flagged inputs' delays and filters in the steady state of the first sample
+    /// after each reset (`mask` from [`MemoryConfig::warm_mask`]; all false = at rest).
+    pub fn warm_started(mut self, mask: Vec<bool>) -> FrontEnd {
+        assert_eq!(mask.len(), self.inputs, "one warm-start flag per input");
+        self.warm = mask;
+        self
+    }
+
+    /// The flagged inputs' history as if `x` had been their value forever: every delayed
+    /// copy is `x`, and every Laguerre function of a bank holds its DC gain times `x` —
+    /// `L0(1) = √(1 − a²)/(1 − a)`, and each all-pass `(z⁻¹ − a)/(1 − a z⁻¹)` has gain 1 at z = 1.
+    fn warm_up(&mut self, x: &[f32]) {
+        let n = self.inputs;
+        for (i, &xi) in x.iter().enumerate().filter(|(i, _)| self.warm[*i]) {
+            for row in 0..self.ring_len {
+                self.ring[row * n + i] = xi;
+            }
+            let mut s = 0;
+            for &(a, g, order) in &self.banks {
+                let level = g / (1.0 - a) * xi as f64;
+                let at = s + i * order;
+                self.state[at..at + order].fill(level);
+                s += order * n;
+            }
         }
     }
 
@@ -181,6 +237,7 @@ impl FrontEnd {
         self.ring.fill(0.0);
         self.state.fill(0.0);
         self.head = 0;
+        self.fresh = true;
     }
 
     /// Take one sample `x` (`inputs` values) and write the channels into `out`.
@@ -188,6 +245,12 @@ impl FrontEnd {
         let n = self.inputs;
         debug_assert_eq!(x.len(), n);
         debug_assert_eq!(out.len(), self.channels());
+        if self.fresh {
+            self.fresh = false;
+            if self.warm.iter().any(|w| *w) {
+                self.warm_up(x);
+            }
+        }
         out[..n].copy_from_slice(x);
         let row = self.head;
         self.ring[row * n..(row + 1) * n].copy_from_slice(x);
@@ -242,7 +305,8 @@ impl FrontEnd {
 
 /// Every channel's impulse response to a unit impulse on each input, over `len` samples:
 /// per input, `len × channels` row-major (the front-end's output for the impulse less its
-/// output for zeros: the channels are affine in the inputs).
+/// output for zeros: the channels are affine in the inputs). From rest, also for
+/// warm-started inputs: after the first sample they respond to a change as from rest.
 pub fn impulse_responses(
     config: &MemoryConfig,
     inputs: usize,
@@ -267,14 +331,17 @@ pub fn impulse_responses(
 }
 
 /// Mean and standard deviation of the extra channels over runs (each `samples × inputs`,
-/// normalised), for [`FrontEnd::new`]; std floored at 1e-12.
+/// normalised; `warm` flags the warm-started inputs, one per input), for [`FrontEnd::new`];
+/// std floored at 1e-12.
 pub fn extra_channel_stats(
     config: &MemoryConfig,
-    inputs: usize,
+    warm: &[bool],
     sample_rate_hz: f64,
     runs: &[Vec<f32>],
 ) -> (Vec<f64>, Vec<f64>) {
-    let mut fe = FrontEnd::new(config, inputs, sample_rate_hz, &[], &[]);
+    let inputs = warm.len();
+    let mut fe =
+        FrontEnd::new(config, inputs, sample_rate_hz, &[], &[]).warm_started(warm.to_vec());
     let c = fe.channels();
     let extra = c - inputs;
     let (mut sum, mut sq, mut count) = (vec![0.0f64; extra], vec![0.0f64; extra], 0usize);
@@ -309,6 +376,7 @@ mod tests {
                 time_constant_s: 0.01,
                 order: 4,
             }],
+            warm_start: vec![],
         }
     }
 
@@ -334,6 +402,7 @@ mod tests {
                 time_constant_s: 0.02,
                 order: 5,
             }],
+            warm_start: vec![],
         };
         let mut x = vec![0.0f32; 2000];
         x[0] = 1.0;
@@ -361,7 +430,7 @@ mod tests {
                     .collect()
             })
             .collect();
-        let (mean, std) = extra_channel_stats(&cfg, 1, 1000.0, &runs);
+        let (mean, std) = extra_channel_stats(&cfg, &[false], 1000.0, &runs);
         let mut fe = FrontEnd::new(&cfg, 1, 1000.0, &mean, &std);
         let c = fe.channels();
         let all: Vec<f32> = runs.iter().flat_map(|r| fe.run(r)).collect();
@@ -378,6 +447,66 @@ mod tests {
             );
         }
         assert_eq!(all[0], runs[0][0]);
+    }
+
+    /// A warm-started input held constant gives, from its first sample, the outputs the
+    /// front-end at rest settles to after 40 time constants of the same constant (the
+    /// steady state computed by running the recursion, not by the DC-gain formula that
+    /// `warm_up` uses); an input left at rest still starts from zero history.
+    #[test]
+    fn warm_start_begins_in_the_steady_state_of_the_first_sample() {
+        let cfg = MemoryConfig {
+            delays_s: vec![0.005],
+            laguerre: vec![
+                LaguerreBank {
+                    time_constant_s: 0.01,
+                    order: 4,
+                },
+                LaguerreBank {
+                    time_constant_s: 0.003,
+                    order: 2,
+                },
+            ],
+            warm_start: vec!["v".into()],
+        };
+        let names = ["a".to_string(), "v".to_string()];
+        let mask = cfg.warm_mask(&names, "x.json").unwrap();
+        assert_eq!(mask, vec![false, true]);
+        let x: Vec<f32> = (0..30)
+            .flat_map(|k| [(k as f32 * 0.7).sin(), 2.5])
+            .collect();
+        let mut warm = FrontEnd::new(&cfg, 2, 1000.0, &[], &[]).warm_started(mask);
+        let out = warm.run(&x);
+        let settled = FrontEnd::new(&cfg, 2, 1000.0, &[], &[]).run(&[0.0f32, 2.5].repeat(400));
+        let cold = FrontEnd::new(&cfg, 2, 1000.0, &[], &[]).run(&x);
+        let c = warm.channels();
+        let last = &settled[399 * c..];
+        // Channel layout: a, v, a@delay, v@delay, then bank 1 (a × 4, v × 4), bank 2 (a × 2, v × 2).
+        let v_channels = [1, 3, 8, 9, 10, 11, 14, 15];
+        for k in 0..30 {
+            for j in 0..c {
+                let got = out[k * c + j];
+                if v_channels.contains(&j) {
+                    let want = last[j];
+                    assert!(
+                        (got - want).abs() < 1e-4 * want.abs().max(1.0),
+                        "sample {k} channel {j}: {got} vs {want}"
+                    );
+                } else {
+                    assert_eq!(got, cold[k * c + j], "sample {k} channel {j}");
+                }
+            }
+        }
+        // A reset starts warm again from the next run's first sample.
+        assert_eq!(warm.run(&x), out);
+        let e = cfg
+            .warm_mask(&["a".to_string()], "x.json")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("x.json") && e.contains("model.memory.warm_start[0]") && e.contains("\"v\""),
+            "{e}"
+        );
     }
 
     #[test]

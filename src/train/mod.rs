@@ -645,15 +645,20 @@ fn normalised_run_inputs(ds: &Dataset, run: usize) -> Vec<f32> {
 }
 
 /// Statistics of the memory front-end's extra channels over the training runs.
-fn memory_stats(ds: &Dataset, memory: &MemoryConfig) -> (Vec<f64>, Vec<f64>) {
+fn memory_stats(ds: &Dataset, memory: &MemoryConfig) -> Result<(Vec<f64>, Vec<f64>)> {
     use rayon::prelude::*;
     let train: Vec<Vec<f32>> = (0..ds.runs.len())
         .into_par_iter()
         .filter(|&i| ds.manifest.runs[i].split == Split::Train)
         .map(|i| normalised_run_inputs(ds, i))
         .collect();
-    let inputs = ds.manifest.input_names.len();
-    crate::model::memory::extra_channel_stats(memory, inputs, ds.manifest.sample_rate_hz, &train)
+    let warm = memory.warm_mask(&ds.manifest.input_names, "model")?;
+    Ok(crate::model::memory::extra_channel_stats(
+        memory,
+        &warm,
+        ds.manifest.sample_rate_hz,
+        &train,
+    ))
 }
 
 /// The dataset as the LSTM sees it through the memory front-end: each run's inputs
@@ -663,9 +668,10 @@ pub(crate) fn through_memory(
     ds: Dataset,
     memory: &MemoryConfig,
     normalization: &Normalization,
-) -> Dataset {
+) -> Result<Dataset> {
     use rayon::prelude::*;
     let inputs = ds.manifest.input_names.len();
+    let warm = memory.warm_mask(&ds.manifest.input_names, "model")?;
     let rate = ds.manifest.sample_rate_hz;
     let runs: Vec<RunData> = (0..ds.runs.len())
         .into_par_iter()
@@ -676,7 +682,8 @@ pub(crate) fn through_memory(
                 rate,
                 &normalization.memory_mean,
                 &normalization.memory_std,
-            );
+            )
+            .warm_started(warm.clone());
             let x = fe.run(&normalised_run_inputs(&ds, i));
             RunData {
                 samples: ds.runs[i].samples,
@@ -692,7 +699,7 @@ pub(crate) fn through_memory(
     manifest.normalization.input_mean = vec![0.0; names.len()];
     manifest.normalization.input_std = vec![1.0; names.len()];
     manifest.input_names = names;
-    Dataset { manifest, runs }
+    Ok(Dataset { manifest, runs })
 }
 
 /// Fit the FIR read-out (`model.fir`) by ridge regression of the normalised targets on its
@@ -832,6 +839,10 @@ pub fn train(
             ),
         ));
     }
+    config
+        .model
+        .memory
+        .warm_mask(&ds.manifest.input_names, &config_path.display().to_string())?;
     if config.model.fir.is_some() && ds.manifest.config.decimation > 1 {
         return Err(Error::field(
             format!("{}: field model.fir", config_path.display()),
@@ -908,7 +919,7 @@ pub fn train(
     let input_names = ds.manifest.input_names.clone();
     let fingerprint = ds.fingerprint();
     if !config.model.memory.is_empty() && normalization.memory_mean.is_empty() {
-        let (mean, std) = memory_stats(&ds, &config.model.memory);
+        let (mean, std) = memory_stats(&ds, &config.model.memory)?;
         normalization.memory_mean = mean;
         normalization.memory_std = std;
     }
@@ -918,9 +929,9 @@ pub fn train(
     }
     model.set_noise_reference(&normalization)?;
     // The dataset as the LSTM sees it (through the memory front-end, when there is one).
-    let seen = |d: Dataset| {
+    let seen = |d: Dataset| -> Result<Dataset> {
         if config.model.memory.is_empty() {
-            d
+            Ok(d)
         } else {
             through_memory(d, &config.model.memory, &normalization)
         }
@@ -930,11 +941,11 @@ pub fn train(
     let raw = config.noise_augmentation.as_ref().map(|_| ds.clone());
     let noisy = |draw: augment::Draw| -> Result<Option<Dataset>> {
         match (&config.noise_augmentation, &raw) {
-            (Some(a), Some(r)) => Ok(Some(seen(a.apply(r, config.seed, draw)?))),
+            (Some(a), Some(r)) => Ok(Some(seen(a.apply(r, config.seed, draw)?)?)),
             _ => Ok(None),
         }
     };
-    let ds = seen(ds);
+    let ds = seen(ds)?;
     let validation_noisy = noisy(augment::Draw::Validation)?;
     let validation_ds = validation_noisy.as_ref().unwrap_or(&ds);
     let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();

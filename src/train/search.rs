@@ -552,7 +552,7 @@ fn split_scores(config: &TrainConfig, split: Split) -> Result<SplitScores> {
     }
     ds.manifest.normalization = ck.normalization.clone();
     if !ck.model.memory.is_empty() {
-        ds = super::through_memory(ds, &ck.model.memory, &ck.normalization);
+        ds = super::through_memory(ds, &ck.model.memory, &ck.normalization)?;
     }
     let mut windows = ds.windows(split);
     windows.sort_by_key(|w| (w.run, w.end));
