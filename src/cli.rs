@@ -280,7 +280,8 @@ pub struct InferArgs {
     /// Which estimator: dkf-ui or lstm.
     #[arg(long, value_enum)]
     pub estimator: EstimatorArg,
-    /// DKF-UI config (default: the paper's Table 4 tuning with consistent forces).
+    /// DKF-UI config (default: configs/dkfui/default.json, compiled in: the plant's own
+    /// linearisation, the strongest preset on the tuning seeds).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// LSTM checkpoint folder.

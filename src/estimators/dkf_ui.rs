@@ -71,6 +71,21 @@ pub enum InitialState {
     FromRun,
 }
 
+/// How the filter's covariance evolves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum CovarianceMode {
+    /// From P0 by the square-root recursion until the gain settles, then the settled gain
+    /// (and again after each re-whitening with R from the data).
+    #[default]
+    Recursive,
+    /// The steady state from the first step: the prior covariance is the stabilising
+    /// solution of the filter's Riccati equation (structure-preserving doubling, solved
+    /// again at each re-whitening), P0 unused. The same filter once the recursive one has
+    /// settled; without its start-up transient.
+    SteadyState,
+}
+
 /// Measurement-noise covariance R.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -84,6 +99,10 @@ pub enum NoiseSpec {
     /// none there), floored at `r_floor_si`; the filter is re-whitened when an estimate (after
     /// 50, 100, 200, … samples, then once a second) has moved by more than 5 %.
     Named(String),
+}
+
+fn is_recursive(m: &CovarianceMode) -> bool {
+    *m == CovarianceMode::Recursive
 }
 
 fn default_p0() -> f64 {
@@ -156,6 +175,10 @@ pub struct DkfUiConfig {
     /// P0 = p0·I, SI²; default 1 (Table 4).
     #[serde(default = "default_p0")]
     pub p0_si: f64,
+    /// `recursive` (default: from P0) or `steady-state` (the Riccati equation's solution
+    /// from the first step, [`CovarianceMode`]).
+    #[serde(default, skip_serializing_if = "is_recursive")]
+    pub covariance: CovarianceMode,
     /// Process noise on the displacement states (z_s, φ, θ, z_u), SI² per step; default 1e-14.
     #[serde(default = "default_q")]
     pub q_displacement_si: f64,
@@ -479,6 +502,70 @@ impl<const N: usize> SquareRootGdm<N> {
     /// Number of measurements the filter takes.
     pub fn measurements(&self) -> usize {
         self.w1.ncols()
+    }
+
+    /// Jump to the steady state: the prior covariance becomes the stabilising solution P of
+    /// the filter's Riccati equation
+    ///
+    /// `P = Ā P Āᵀ − Ā P C2ᵀ (C2 P C2ᵀ + I)⁻¹ C2 P Āᵀ + B̄B̄ᵀ + Q`
+    ///
+    /// (the fixed point of [`Self::step`]'s recursion: d-free measurements whitened), and the
+    /// gain is frozen at `K = P C2ᵀ (C2 P C2ᵀ + I)⁻¹`. Solved by the structure-preserving
+    /// doubling algorithm (Chu, Fan & Lin 2005, "A structure-preserving doubling algorithm
+    /// for discrete-time algebraic Riccati equations", Linear Algebra Appl. 396) applied to
+    /// the dual (control) form `A = Āᵀ, G = C2ᵀC2, H = B̄B̄ᵀ + Q`: `A ← A(I + GH)⁻¹A`,
+    /// `G ← G + A(I + GH)⁻¹GAᵀ`, `H ← H + AᵀH(I + GH)⁻¹A`, H → P quadratically. Returns
+    /// false (and leaves the filter as it was) if the doubling does not converge.
+    pub fn settle(&mut self) -> bool {
+        let Some(p) = self.riccati_solution() else {
+            return false;
+        };
+        let Some(chol) = p.cholesky() else {
+            return false;
+        };
+        let m = self.c2_rows.len();
+        let c2 = DMatrix::from_fn(m, N, |j, i| self.c2_rows[j][i]);
+        let pc = DMatrix::from_fn(N, N, |i, j| p[(i, j)]) * c2.transpose();
+        let innovation_cov = &c2 * &pc + DMatrix::<f64>::identity(m, m);
+        let Some(inv) = innovation_cov.cholesky().map(|c| c.inverse()) else {
+            return false;
+        };
+        self.s = chol.l();
+        self.steady_gain = Some(pc * inv);
+        true
+    }
+
+    /// The stabilising solution of the prior covariance's Riccati equation ([`Self::settle`]).
+    pub fn riccati_solution(&self) -> Option<SMatrix<f64, N, N>> {
+        // The sensors cannot see a roll or pitch offset of body and road together (nor,
+        // without its prior, the warp): a marginally stable mode that is unobservable, along
+        // which P grows without bound (by q per step) and the doubling diverges. Discounting
+        // Ā by ρ = 1 − 1e-5 holds that growth at q/(2·1e-5) — what a run of 5·10⁴ steps
+        // accumulates — and changes the observable modes by 1e-5 of themselves.
+        let mut a = self.a_bar.transpose() * (1.0 - 1e-5);
+        let mut g = SMatrix::<f64, N, N>::zeros();
+        for c in &self.c2_rows {
+            g += c * c.transpose();
+        }
+        let mut h = self.b_bar_outer + self.q;
+        let eye = SMatrix::<f64, N, N>::identity();
+        for _ in 0..100 {
+            let w = (eye + g * h).try_inverse()?;
+            let wa = w * a;
+            let h_next = h + a.transpose() * h * wa;
+            let g_next = g + a * w * g * a.transpose();
+            a = a * wa;
+            let change = (h_next - h).amax();
+            h = (h_next + h_next.transpose()) * 0.5;
+            g = (g_next + g_next.transpose()) * 0.5;
+            if !h.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            if change <= 1e-12 * h.amax() {
+                return Some(h);
+            }
+        }
+        None
     }
 
     /// Skip computing the error covariances of each step (they are reported as zero):
@@ -924,6 +1011,14 @@ impl Filter {
         }
     }
 
+    /// Jump to the steady state ([`SquareRootGdm::settle`]); false if it could not.
+    fn settle(&mut self) -> bool {
+        match self {
+            Filter::Heights { gdm, .. } => gdm.settle(),
+            Filter::PreviousInput { gdm, .. } => gdm.settle(),
+        }
+    }
+
     fn measurements(&self) -> usize {
         match self {
             Filter::Heights { gdm, .. } => gdm.measurements(),
@@ -1140,6 +1235,11 @@ impl DkfUi {
         let car = self.car_of(vehicle)?;
         let system = self.system_of(&car, dt)?;
         let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
+        let steady = self.config.covariance == CovarianceMode::SteadyState;
+        // A system whose Riccati equation has no stabilising solution keeps the recursion.
+        if steady {
+            filter.settle();
+        }
         let mut out = Estimates::default();
         let static_share = static_load_per_kg(vehicle);
         // Measurements, then the pseudo-measurements (zero) of the priors.
@@ -1180,6 +1280,9 @@ impl DkfUi {
                 });
                 if moved {
                     filter.retune(&r)?;
+                    if steady {
+                        filter.settle();
+                    }
                     tuned_r = Some(r);
                 }
             }
@@ -1279,6 +1382,69 @@ mod tests {
             .filter(|k| early.push(&[*k as f64 * 1e-3], 1e-12).is_some())
             .collect();
         assert_eq!(due, vec![49, 99, 199, 399, 799, 999]);
+    }
+
+    /// The doubling's steady state against two independent references: it satisfies the
+    /// (discounted) Riccati equation it solves, and its gain is the gain the square-root
+    /// recursion settles to from P0 (the filter of `"covariance": "recursive"`), on the
+    /// shipped default's system (the plant's linearisation, 18 states, 9 measurements).
+    #[test]
+    fn the_steady_state_is_the_riccati_solution_and_the_recursions_limit() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/dkfui/default.json");
+        let (config, vehicle) = DkfUiConfig::load(&path).unwrap();
+        let dkf = DkfUi {
+            config,
+            vehicle,
+            noise: NoiseCase::Case1,
+            plant_is_linear: false,
+        };
+        let FilterSystem::PreviousInput { mut sys, .. } = dkf.system(1e-3).unwrap() else {
+            panic!("the default models tyre damping");
+        };
+        // R as the online estimate gives it on a case-1 run: each measurement's case-1 variance.
+        for (i, m) in dkf.config.measurements.iter().enumerate() {
+            sys.r[i] = noise_variance_si(m, NoiseCase::Case1).max(dkf.config.r_floor_si);
+        }
+        let mut settled = SquareRootGdm::new(&sys, SVector::zeros(), 1e-6).unwrap();
+        assert!(settled.settle(), "the doubling converges");
+        let p = settled.riccati_solution().unwrap();
+        // Residual of P = ρ²Ā(P − PC2ᵀ(C2PC2ᵀ + I)⁻¹C2P)Āᵀ + B̄B̄ᵀ + Q.
+        let m = settled.c2_rows.len();
+        let n = p.nrows();
+        let c2 = DMatrix::from_fn(m, n, |j, i| settled.c2_rows[j][i]);
+        let pd = DMatrix::from_fn(n, n, |i, j| p[(i, j)]);
+        let s_inv = (&c2 * &pd * c2.transpose() + DMatrix::identity(m, m))
+            .try_inverse()
+            .unwrap();
+        let posterior = &pd - &pd * c2.transpose() * s_inv * &c2 * &pd;
+        let a = DMatrix::from_fn(n, n, |i, j| settled.a_bar[(i, j)] * (1.0 - 1e-5));
+        let w = DMatrix::from_fn(n, n, |i, j| settled.b_bar_outer[(i, j)] + settled.q[(i, j)]);
+        let residual = &a * posterior * a.transpose() + w - &pd;
+        assert!(
+            residual.amax() <= 1e-9 * pd.amax(),
+            "Riccati residual {:e} of |P| {:e}",
+            residual.amax(),
+            pd.amax()
+        );
+        // The recursion (measurements play no part in the covariance) until its gain settles.
+        let mut recursive = SquareRootGdm::new(&sys, SVector::zeros(), 1e-6)
+            .unwrap()
+            .without_covariances()
+            .with_steady_state();
+        let y = DVector::zeros(recursive.measurements());
+        let mut steps = 0;
+        while recursive.steady_gain.is_none() && steps < 50_000 {
+            recursive.step(&y);
+            steps += 1;
+        }
+        let (k_rec, k_sda) = (recursive.steady_gain.unwrap(), settled.steady_gain.unwrap());
+        let diff = (&k_rec - &k_sda).amax();
+        assert!(
+            diff <= 1e-2 * k_sda.amax(),
+            "gains differ by {diff:e} of {:e} (recursion settled after {steps} steps)",
+            k_sda.amax()
+        );
     }
 
     #[test]
