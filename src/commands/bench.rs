@@ -92,10 +92,16 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     let table = sim::simulate(&config, &road)?;
     if wanted("dkf-ui") {
-        for (label, file) in [
-            ("paper (Table 4)", "configs/dkfui/paper.json"),
-            ("tuned", "configs/dkfui/tuned.json"),
-            ("default (linearised, FOH)", "configs/dkfui/default.json"),
+        // Targets: 20 ms for the presets (the paper's 6.32 s on its machine, with margin);
+        // 10 ms for the default (#20).
+        for (label, file, target_s) in [
+            ("paper (Table 4)", "configs/dkfui/paper.json", 0.020),
+            ("tuned", "configs/dkfui/tuned.json", 0.020),
+            (
+                "default (linearised, FOH, steady state)",
+                "configs/dkfui/default.json",
+                0.010,
+            ),
         ] {
             let (dkf_config, vehicle) =
                 roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
@@ -109,7 +115,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
                 warmup,
                 repeats.min(21),
-                Some(0.020),
+                Some(target_s),
                 || {
                     use roadsense::estimators::Estimator;
                     filter.estimate(&table, "bench run").expect("valid run")

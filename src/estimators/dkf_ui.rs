@@ -403,11 +403,48 @@ pub struct SquareRootGdm<const N: usize = NX> {
     covariances: bool,
     /// Freeze the gain once the covariance has converged ([`Self::with_steady_state`]).
     steady_state: bool,
-    /// The frozen measurement-update gain `K = P C2ᵀ (C2 P C2ᵀ + I)⁻¹` (whitened z2).
-    steady_gain: Option<DMatrix<f64>>,
+    /// The frozen measurement update once the gain has settled ([`Steady`]).
+    steady_gain: Option<Steady<N>>,
     /// The prior square root at the last convergence test, and the steps taken.
     last_prior: Option<SMatrix<f64, N, N>>,
     steps: usize,
+}
+
+/// The settled filter's measurement update, folded into two maps of the prior state and
+/// the measurements: `x̂ = (I − K C2) x⁻ + K W2 y` with the frozen gain
+/// `K = P C2ᵀ (C2 P C2ᵀ + I)⁻¹` (whitened z2 = W2 y), and `z1 = W1 y`, so that a step is three
+/// matrix–vector products into buffers that are allocated once.
+#[derive(Debug, Clone)]
+struct Steady<const N: usize> {
+    /// K itself (the tests compare it with the recursion's).
+    #[cfg_attr(not(test), allow(dead_code))]
+    gain: DMatrix<f64>,
+    /// `I − K C2`.
+    state_map: SMatrix<f64, N, N>,
+    /// `K W2` (N × measurements).
+    measurement_map: DMatrix<f64>,
+    buffer_x: DVector<f64>,
+    buffer_z1: DVector<f64>,
+}
+
+impl<const N: usize> Steady<N> {
+    fn new(gain: DMatrix<f64>, c2_rows: &[SVector<f64, N>], w2: &DMatrix<f64>) -> Self {
+        let mut state_map = SMatrix::<f64, N, N>::identity();
+        for (j, c) in c2_rows.iter().enumerate() {
+            for r in 0..N {
+                for col in 0..N {
+                    state_map[(r, col)] -= gain[(r, j)] * c[col];
+                }
+            }
+        }
+        Steady {
+            measurement_map: &gain * w2,
+            gain,
+            state_map,
+            buffer_x: DVector::zeros(N),
+            buffer_z1: DVector::zeros(4),
+        }
+    }
 }
 
 /// One step's estimates with their error covariances.
@@ -531,7 +568,7 @@ impl<const N: usize> SquareRootGdm<N> {
             return false;
         };
         self.s = chol.l();
-        self.steady_gain = Some(pc * inv);
+        self.steady_gain = Some(Steady::new(pc * inv, &self.c2_rows, &self.w2));
         true
     }
 
@@ -577,17 +614,15 @@ impl<const N: usize> SquareRootGdm<N> {
 
     /// Process measurement `y` (SI); returns the estimates and advances to the next prior.
     pub fn step(&mut self, y: &DVector<f64>) -> GdmStep<N> {
-        let z1 = &self.w1 * y;
-        let z2 = &self.w2 * y;
-        if let Some(k) = &self.steady_gain {
-            let innovation = DVector::from_fn(self.c2_rows.len(), |j, _| {
-                z2[j] - self.c2_rows[j].dot(&self.x)
-            });
-            let dx = k * innovation;
+        if let Some(st) = &mut self.steady_gain {
+            st.buffer_x.gemv(1.0, &st.measurement_map, y, 0.0);
+            st.buffer_z1.gemv(1.0, &self.w1, y, 0.0);
+            let mut x = st.state_map * self.x;
             for i in 0..N {
-                self.x[i] += dx[i];
+                x[i] += st.buffer_x[i];
             }
-            let z1v = SVector::<f64, 4>::from_fn(|i, _| z1[i]);
+            self.x = x;
+            let z1v = SVector::<f64, 4>::from_fn(|i, _| st.buffer_z1[i]);
             let d = self.t_inv * (z1v - self.c1 * self.x);
             let out = GdmStep {
                 x: self.x,
@@ -598,6 +633,8 @@ impl<const N: usize> SquareRootGdm<N> {
             self.x = self.a_bar * self.x + self.g_t_inv * z1v;
             return out;
         }
+        let z1 = &self.w1 * y;
+        let z2 = &self.w2 * y;
         // Potter's square-root update with each d-free, whitened scalar measurement.
         for j in 0..self.c2_rows.len() {
             let c = self.c2_rows[j];
@@ -660,7 +697,7 @@ impl<const N: usize> SquareRootGdm<N> {
             let pc = DMatrix::from_fn(N, N, |i, j| p[(i, j)]) * c2.transpose();
             let innovation_cov = &c2 * &pc + DMatrix::<f64>::identity(m, m);
             if let Some(inv) = innovation_cov.cholesky().map(|c| c.inverse()) {
-                self.steady_gain = Some(pc * inv);
+                self.steady_gain = Some(Steady::new(pc * inv, &self.c2_rows, &self.w2));
             }
         }
         out
@@ -1438,7 +1475,10 @@ mod tests {
             recursive.step(&y);
             steps += 1;
         }
-        let (k_rec, k_sda) = (recursive.steady_gain.unwrap(), settled.steady_gain.unwrap());
+        let (k_rec, k_sda) = (
+            recursive.steady_gain.unwrap().gain,
+            settled.steady_gain.unwrap().gain,
+        );
         let diff = (&k_rec - &k_sda).amax();
         assert!(
             diff <= 1e-2 * k_sda.amax(),
