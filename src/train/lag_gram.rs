@@ -121,6 +121,17 @@ pub fn normal_equations(
     }
     let column = |f: &LagFeature| offset[group_of[&(f.signal, f.lag % s)]] + f.lag / s;
     let hist_cols: Vec<usize> = history.iter().map(column).collect();
+    // The virtual columns that are features: the lag-0 values meet only these (the others
+    // exist for the recursion along the diagonals), so their products are taken with these
+    // alone — with the start-up bands' small strides, a fraction of the virtual columns.
+    let mut feature_cols = hist_cols.clone();
+    feature_cols.sort_unstable();
+    feature_cols.dedup();
+    let mut compact = vec![usize::MAX; nv];
+    for (i, &c) in feature_cols.iter().enumerate() {
+        compact[c] = i;
+    }
+    let nf = feature_cols.len();
     let ng = groups.len();
     let n_lag0 = n_now + n_out + 1; // now channels, targets, the constant 1
     let value = |sig: &[Vec<f64>], g: usize, pos: isize| -> f64 {
@@ -135,7 +146,7 @@ pub fn normal_equations(
     // the head and tail vectors.
     struct Part {
         first: DMatrix<f64>, // ng × nv: Σ_t u^ρ[t] · v(t) for each virtual column v
-        now: DMatrix<f64>,   // n_lag0 × (n_lag0 + nv)
+        now: DMatrix<f64>,   // n_lag0 × (n_lag0 + nf): lag-0 values × [lag-0 values, features]
         head: Vec<f64>,      // nv
         tail: Vec<f64>,      // nv
     }
@@ -171,9 +182,11 @@ pub fn normal_equations(
             a0.set_column(g, &av.column(c));
         }
         let first = a0.transpose() * &av;
-        let mut zall = DMatrix::<f64>::zeros(n, n_lag0 + nv);
+        let mut zall = DMatrix::<f64>::zeros(n, n_lag0 + nf);
         zall.columns_mut(0, n_lag0).copy_from(&z);
-        zall.columns_mut(n_lag0, nv).copy_from(&av);
+        for (i, &c) in feature_cols.iter().enumerate() {
+            zall.set_column(n_lag0 + i, &av.column(c));
+        }
         let now_m = z.transpose() * &zall;
         let mut head = vec![0.0; nv];
         let mut tail = vec![0.0; nv];
@@ -195,7 +208,7 @@ pub fn normal_equations(
     };
     // Runs in fixed groups, summed in order: deterministic on any thread count.
     let mut first = DMatrix::<f64>::zeros(ng, nv);
-    let mut now = DMatrix::<f64>::zeros(n_lag0, n_lag0 + nv);
+    let mut now = DMatrix::<f64>::zeros(n_lag0, n_lag0 + nf);
     let mut heads = DMatrix::<f64>::zeros(runs.len(), nv);
     let mut tails = DMatrix::<f64>::zeros(runs.len(), nv);
     for (c, chunk) in runs.chunks(8).enumerate() {
@@ -251,7 +264,9 @@ pub fn normal_equations(
     let entry = |a: At, b: At| -> f64 {
         match (a, b) {
             (At::Lag0(i), At::Lag0(j)) => now[(i, j)],
-            (At::Lag0(i), At::Virtual(v)) | (At::Virtual(v), At::Lag0(i)) => now[(i, n_lag0 + v)],
+            (At::Lag0(i), At::Virtual(v)) | (At::Virtual(v), At::Lag0(i)) => {
+                now[(i, n_lag0 + compact[v])]
+            }
             (At::Virtual(u), At::Virtual(v)) => gm[(u, v)],
         }
     };
@@ -273,12 +288,13 @@ pub fn normal_equations(
 }
 
 /// `XᵀX` by matrixmultiply's GEMM, its column blocks computed side by side (each block by
-/// one product, no sum across threads: the same bits on any thread count). nalgebra's
+/// one product, no sum across threads: the same bits on any thread count), each block only
+/// down to its diagonal and the lower triangle mirrored from the upper. nalgebra's
 /// `tr_mul` takes a dot product per entry and was most of the fit.
 fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
     use rayon::prelude::*;
     let (k, n) = x.shape();
-    let block = n.div_ceil(8).max(1);
+    let block = n.div_ceil(16).max(1);
     let data = x.as_slice(); // column-major: (r, v) at v·k + r
     let parts: Vec<(usize, Vec<f64>)> = (0..n)
         .step_by(block)
@@ -286,11 +302,12 @@ fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
         .into_par_iter()
         .map(|c0| {
             let w = block.min(n - c0);
-            let mut c = vec![0.0f64; n * w]; // n × w, column-major
-            // SAFETY: `data` holds k × n values with the strides given; `c` holds n × w.
+            let m = c0 + w; // rows 0 .. c0 + w: the block's part on and above the diagonal
+            let mut c = vec![0.0f64; m * w]; // m × w, column-major
+            // SAFETY: `data` holds k × n values with the strides given; `c` holds m × w.
             unsafe {
                 matrixmultiply::dgemm(
-                    n,
+                    m,
                     k,
                     w,
                     1.0,
@@ -303,7 +320,7 @@ fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
                     0.0,
                     c.as_mut_ptr(),
                     1,
-                    n as isize,
+                    m as isize,
                 );
             }
             (c0, c)
@@ -311,8 +328,20 @@ fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
         .collect();
     let mut out = DMatrix::<f64>::zeros(n, n);
     for (c0, c) in parts {
-        let w = c.len() / n.max(1);
-        out.columns_mut(c0, w).copy_from_slice(&c);
+        let w = block.min(n - c0);
+        let m = c0 + w;
+        for j in 0..w {
+            for r in 0..m {
+                out[(r, c0 + j)] = c[j * m + r];
+            }
+        }
+    }
+    // The lower triangle from the upper (outside the diagonal blocks, which hold both).
+    for j in 0..n {
+        let c0 = j / block * block;
+        for r in 0..c0 {
+            out[(j, r)] = out[(r, j)];
+        }
     }
     out
 }
@@ -335,6 +364,20 @@ mod tests {
             out[1] = s[1][end] * 0.5 - 0.25;
             out[2] = s[0][end] - 2.0 * s[1][end.saturating_sub(3)];
         }
+    }
+
+    /// The blocked, mirrored `XᵀX` is nalgebra's `XᵀX` (a dot product per entry), for a
+    /// width that the 16 column blocks do not divide.
+    #[test]
+    fn the_blocked_gram_is_x_transpose_x() {
+        let x = DMatrix::<f64>::from_fn(7, 37, |r, c| (((r * 13 + c * 7) % 19) as f64 - 9.0) / 5.0);
+        let want = x.transpose() * &x;
+        let got = gram_of_columns(&x);
+        assert!(
+            (&got - &want).amax() < 1e-12 * want.amax(),
+            "{got} vs {want}"
+        );
+        assert_eq!(got, got.transpose(), "symmetric");
     }
 
     /// The lag-structured sums equal the direct ones, `Σ_rows a aᵀ` with every feature
