@@ -299,6 +299,11 @@ pub struct InferArgs {
     /// burn CPU backend.
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: BackendArg,
+    /// LSTM with wheel accelerometers: estimate the sprung mass online from the run's heave
+    /// balance (the Table 2 car's suspension) and carry its static load in the forces; adds
+    /// est_static_fz_*_n and est_sprung_mass_kg. (DKF-UI: configs/dkfui/payload.json.)
+    #[arg(long)]
+    pub payload: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1146,7 +1146,7 @@ fn the_lag_structured_fit_is_the_direct_fit() {
     let dir = scratch("lag-fit");
     let ds_dir = tiny_dataset_with_stride(&dir, 2);
     let ds = roadsense::dataset::Dataset::load(&ds_dir).unwrap();
-    let mut config: roadsense::model::fir::FirConfig = serde_json::from_str(
+    let config: roadsense::model::fir::FirConfig = serde_json::from_str(
         r#"{"taps": [{"every_samples": 1, "until_samples": 3}, {"every_samples": 5, "until_samples": 40}],
             "blocks": {"length_samples": 7, "count": 6},
             "ridge_candidates": [1e-6, 1e-3],
@@ -1196,4 +1196,70 @@ fn the_lag_structured_fit_is_the_direct_fit() {
     };
     assert_eq!(chosen(&cl), chosen(&cr), "the same ridges chosen");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The LSTM payload option (`infer --payload`, eval `"payload": true`): on the shipped
+/// `wheels` over a car 15 % heavier (nonlinear plant, 9 s), the forces move by exactly the
+/// static load of the tracked mass, the tracked mass and static loads are written, and the
+/// mass moves from the nominal toward the true one (the heave balance's accuracy itself is
+/// tested on the linear car in tests/dkf_ui.rs). A checkpoint without wheel accelerometers
+/// (`paper`) is refused by name.
+#[test]
+fn the_lstm_payload_option_carries_the_tracked_static_load() {
+    use roadsense::sim::{self, SimConfig, VehicleSource};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+    config.seed = 31;
+    let nominal = roadsense::vehicle::VehicleParams::paper_sedan();
+    if let VehicleSource::Inline(p) = &mut config.vehicle {
+        p.sprung_mass_kg *= 1.15;
+    }
+    let road = sim::road_for(&config, None).unwrap();
+    let run = sim::simulate(&config, &road).unwrap();
+    let ck = root.join("checkpoints/wheels");
+    let mut plain = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    let base = plain.estimate(&run, "heavy run").unwrap();
+    assert!(base.extra.is_empty());
+    let mut heavy = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    heavy.enable_payload(nominal.clone()).unwrap();
+    let out = heavy.estimate(&run, "heavy run").unwrap();
+    let column = |name: &str| -> &Vec<f64> {
+        &out.extra
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("{name}"))
+            .1
+    };
+    let mass = column("est_sprung_mass_kg");
+    let statics = nominal.static_tire_force_n();
+    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
+        let st = column(&format!("est_static_fz_{w}_n"));
+        for k in (0..run.rows()).step_by(97) {
+            // The force moved by the change of the static load the option believes.
+            let moved = out.fz_n[i][k] - base.fz_n[i][k];
+            let believed = st[k] - statics.0[i];
+            assert!(
+                (moved - believed).abs() < 1e-6,
+                "{w} sample {k}: {moved} vs {believed}"
+            );
+        }
+    }
+    let last = *mass.last().unwrap();
+    assert!(
+        last > nominal.sprung_mass_kg * 1.05 && last < nominal.sprung_mass_kg * 1.25,
+        "tracked {last} kg, nominal {} kg, true {} kg",
+        nominal.sprung_mass_kg,
+        nominal.sprung_mass_kg * 1.15
+    );
+    let mut paper = LstmRunner::load(
+        &root.join("checkpoints/paper"),
+        Backend::Flex,
+        LstmMode::Streaming,
+    )
+    .unwrap();
+    let e = paper.enable_payload(nominal).unwrap_err().to_string();
+    assert!(
+        e.contains("wheel accelerometers") && e.contains("meas_zu_ddot_lf_mps2"),
+        "{e}"
+    );
 }

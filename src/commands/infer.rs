@@ -20,6 +20,9 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         };
         let (mode, backend): (LstmMode, Backend) = (args.mode.into(), args.backend.into());
         let mut runner = LstmRunner::load(dir, backend, mode)?;
+        if args.payload {
+            runner.enable_payload(VehicleParams::paper_sedan())?;
+        }
         let source = args.input.display().to_string();
         let run = Table::read_csv(&args.input)?;
         let estimates = runner.estimate(&run, &source)?;
@@ -27,6 +30,11 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         write_atomic(&args.out, &table.to_csv_bytes())
             .with_context(|| format!("writing {}", args.out.display()))?;
         return Ok(ExitCode::SUCCESS);
+    }
+    if args.payload {
+        anyhow::bail!(
+            "--payload: for dkf-ui, use a config with \"estimate_payload\": true (--config configs/dkfui/payload.json)"
+        );
     }
     let (config, vehicle) = match &args.config {
         Some(path) => DkfUiConfig::load(path)?,

@@ -21,8 +21,12 @@
 //! 2. update the state with `z2` by Potter's square-root scalar updates (each divides only
 //!    by a scalar ≥ 1);
 //! 3. estimate the input from `z1` and the updated state, `d̂ = T⁻¹(z1 − C1 x̂)`;
-//! 4. propagate the covariance square root by a QR factorisation of
-//!    `[(Φ − G T⁻¹C1) S | −G T⁻¹ | Q^½]ᵀ`.
+//! 4. propagate the covariance square root: the Cholesky factor of
+//!    `(ĀS)(ĀS)ᵀ + B̄B̄ᵀ + Q` with `Ā = Φ − G T⁻¹C1`, `B̄ = −G T⁻¹` (a QR factorisation of
+//!    `[ĀS | B̄ | Q^½]ᵀ` should rounding ever defeat it);
+//! 5. once the gain has settled — or from the first step with `"covariance":
+//!    "steady-state"`, the Riccati equation solved by doubling — keep the gain and skip the
+//!    covariance (the system is time-invariant).
 //!
 //! When H has full column rank this gives the same estimates as the recursion of Gillijns
 //! & De Moor (a test checks it against a textbook implementation).
@@ -1139,22 +1143,57 @@ impl Estimator for DkfUi {
             self.add_load_transfer(&mut out, run, source, dt)?;
         }
         if let Some(m) = payload {
-            // What the payload option believes, for a user to watch it converge.
-            let nominal = self.vehicle.static_tire_force_n();
-            let per_kg = static_load_per_kg(&self.vehicle);
-            for w in Wheel::ALL {
-                let i = w.index();
-                out.extra.push((
-                    wheel_column("est_static_fz", w, "n"),
-                    m.iter()
-                        .map(|kg| nominal[w] + (kg - self.vehicle.sprung_mass_kg) * per_kg[i])
-                        .collect(),
-                ));
-            }
-            out.extra.push(("est_sprung_mass_kg".into(), m));
+            push_payload_columns(&self.vehicle, m, &mut out);
         }
         Ok(out)
     }
+}
+
+/// What a payload estimate believes, for a user to watch it converge: `est_static_fz_{w}_n`
+/// (the static load per wheel of the sprung mass `m`) and `est_sprung_mass_kg`.
+fn push_payload_columns(vehicle: &VehicleParams, m: Vec<f64>, out: &mut Estimates) {
+    let nominal = vehicle.static_tire_force_n();
+    let per_kg = static_load_per_kg(vehicle);
+    for w in Wheel::ALL {
+        let i = w.index();
+        out.extra.push((
+            wheel_column("est_static_fz", w, "n"),
+            m.iter()
+                .map(|kg| nominal[w] + (kg - vehicle.sprung_mass_kg) * per_kg[i])
+                .collect(),
+        ));
+    }
+    out.extra.push(("est_sprung_mass_kg".into(), m));
+}
+
+/// The payload option for any estimator that assumes the nominal car's static load (the
+/// LSTMs): the sprung mass tracked online from the run's measured heave balance exactly as
+/// the DKF-UI's `estimate_payload` does (the suspension of `vehicle` as its linearisation
+/// models it, [`super::payload`]), its static load change `(m̂ − m_s)·∂F_static/∂m_s` added
+/// to the estimated forces, and the estimate written as `est_static_fz_{w}_n` and
+/// `est_sprung_mass_kg`. Needs the body and wheel accelerometers and both gyros.
+pub fn add_payload_estimate(
+    vehicle: &VehicleParams,
+    run: &Table,
+    source: &str,
+    out: &mut Estimates,
+) -> Result<()> {
+    let dt = sample_time_s(run, source)?;
+    let dkf = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: vehicle.clone(),
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    let m = dkf.sprung_mass_track(run, source, dt)?;
+    let per_kg = static_load_per_kg(vehicle);
+    for (i, fz) in out.fz_n.iter_mut().enumerate() {
+        for (f, kg) in fz.iter_mut().zip(&m) {
+            *f += (kg - vehicle.sprung_mass_kg) * per_kg[i];
+        }
+    }
+    push_payload_columns(vehicle, m, out);
+    Ok(())
 }
 
 impl DkfUi {

@@ -39,9 +39,37 @@ pub struct LstmRunner {
     /// The streaming form of the model, copied out of the tensors once at load (a
     /// noise-adaptive read-out holds 60 read-outs: copying them per run cost ≈ 20 ms).
     stream: StreamingLstm,
+    /// The payload option: the car whose heave balance gives the sprung mass online, its
+    /// static load carried in the forces ([`super::dkf_ui::add_payload_estimate`]); default
+    /// none (the nominal load the checkpoint was trained on).
+    pub payload: Option<crate::vehicle::VehicleParams>,
 }
 
 impl LstmRunner {
+    /// Turn on the payload option ([`LstmRunner::payload`]) with the car `vehicle`. The heave
+    /// balance needs the wheel accelerometers: a checkpoint without them among its inputs
+    /// (the `paper` set) is refused, so the option never adds a sensor the model does not have.
+    /// (It takes the roll and pitch gyro rates, from which the IMU chain derives the
+    /// accelerations the model sees.)
+    pub fn enable_payload(&mut self, vehicle: crate::vehicle::VehicleParams) -> Result<()> {
+        let names = &self.checkpoint.meta.input_names;
+        let missing: Vec<String> = crate::wheel::Wheel::ALL
+            .iter()
+            .map(|w| crate::wheel::wheel_column("meas_zu_ddot", *w, "mps2"))
+            .filter(|c| !names.contains(c))
+            .collect();
+        if !missing.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{}: the payload option needs the wheel accelerometers among the checkpoint's inputs (input set body+wheels); it has {} and lacks {}",
+                self.checkpoint.dir.display(),
+                names.join(", "),
+                missing.join(", ")
+            )));
+        }
+        self.payload = Some(vehicle);
+        Ok(())
+    }
+
     /// Load the best weights of a checkpoint on `backend`.
     pub fn load(dir: &Path, backend: Backend, mode: LstmMode) -> Result<LstmRunner> {
         let checkpoint = Checkpoint::read(dir)?;
@@ -67,6 +95,7 @@ impl LstmRunner {
             batch: 512,
             per_sample: false,
             stream,
+            payload: None,
         })
     }
 
@@ -139,14 +168,9 @@ impl LstmRunner {
             }
         }
     }
-}
 
-impl Estimator for LstmRunner {
-    fn label(&self) -> String {
-        format!("LSTM ({})", self.checkpoint.meta.input_names.len())
-    }
-
-    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+    /// The estimates at the nominal static load the checkpoint was trained on.
+    fn estimate_nominal(&mut self, run: &Table, source: &str) -> Result<Estimates> {
         let cols = self.lstm_channels(self.normalised_inputs(run, source)?)?;
         let n_in = cols.len();
         let samples = run.rows();
@@ -267,6 +291,20 @@ impl Estimator for LstmRunner {
                     k += b;
                 }
             }
+        }
+        Ok(out)
+    }
+}
+
+impl Estimator for LstmRunner {
+    fn label(&self) -> String {
+        format!("LSTM ({})", self.checkpoint.meta.input_names.len())
+    }
+
+    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+        let mut out = self.estimate_nominal(run, source)?;
+        if let Some(vehicle) = &self.payload {
+            super::dkf_ui::add_payload_estimate(vehicle, run, source, &mut out)?;
         }
         Ok(out)
     }

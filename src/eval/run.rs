@@ -40,6 +40,12 @@ pub struct EstimatorSpec {
     /// are in the tables). When no estimator is marked, the first three are shown.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub plot: bool,
+    /// LSTM: the payload option — the sprung mass tracked online from the measured heave
+    /// balance (the Table 2 car's suspension, as the DKF-UI's `estimate_payload`), its static
+    /// load carried in the forces and written as `est_static_fz_*_n`, `est_sprung_mass_kg`;
+    /// default false. (A DKF-UI takes it from its own config's `estimate_payload`.)
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub payload: bool,
 }
 
 /// One case of a study: changes to the nominal scenario (plant only; estimators keep
@@ -221,6 +227,15 @@ impl EvalConfig {
                     format!("`{}`: mode must be window or streaming, got `{m}`", e.label),
                 ));
             }
+            if e.payload && e.kind == EstimatorKind::DkfUi {
+                return Err(Error::field(
+                    format!("{place}: field estimators"),
+                    format!(
+                        "`{}`: `payload` is for LSTMs; a DKF-UI estimates the payload with \"estimate_payload\": true in its own config (configs/dkfui/payload.json)",
+                        e.label
+                    ),
+                ));
+            }
         }
         if c.estimators.iter().filter(|e| e.plot).count() > 4 {
             return Err(Error::field(
@@ -287,7 +302,11 @@ pub fn load_estimators(
                         } else {
                             LstmMode::Window
                         };
-                        Loaded::Lstm(Box::new(LstmRunner::load(&dir, Backend::Flex, mode)?))
+                        let mut runner = LstmRunner::load(&dir, Backend::Flex, mode)?;
+                        if e.payload {
+                            runner.enable_payload(crate::vehicle::VehicleParams::paper_sedan())?;
+                        }
+                        Loaded::Lstm(Box::new(runner))
                     }
                 }
             };
