@@ -46,6 +46,8 @@ impl From<NoiseArg> for NoiseCase {
 pub enum EstimatorArg {
     DkfUi,
     Lstm,
+    /// An LSTM and a DKF-UI combined by a fusion config (`--config configs/fusion/*.json`).
+    Fusion,
 }
 
 /// `--mode`: LSTM inference mode.
@@ -277,11 +279,12 @@ pub struct TireArgs {
 
 #[derive(Debug, Args)]
 pub struct InferArgs {
-    /// Which estimator: dkf-ui or lstm.
+    /// Which estimator: dkf-ui, lstm, or fusion (the two combined, `--config` a fusion config).
     #[arg(long, value_enum)]
     pub estimator: EstimatorArg,
     /// DKF-UI config (default: configs/dkfui/default.json, compiled in: the plant's own
-    /// linearisation, the strongest preset on the tuning seeds).
+    /// linearisation, the strongest preset on the tuning seeds); for `fusion`, the fusion
+    /// config (configs/fusion/wheels.json).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// LSTM checkpoint folder.

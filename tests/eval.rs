@@ -134,3 +134,56 @@ fn relative_error_is_eq_35() {
     assert!((roadsense::eval::metrics::relative_error_percent(110.0, 100.0) - 10.0).abs() < 1e-12);
     assert!((roadsense::eval::metrics::relative_error_percent(90.0, 100.0) + 10.0).abs() < 1e-12);
 }
+
+/// A fusion (`configs/fusion/wheels.json`) is the convex combination of its members' own
+/// estimates, computed here from the members run alone: forces by the LSTM's weight 1, roads
+/// 0.3 · LSTM + 0.7 · DKF-UI. A weight outside [0, 1] is refused by field.
+#[test]
+fn a_fusion_is_the_weighted_mean_of_its_members() {
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+    use roadsense::estimators::fusion::Fusion;
+    use roadsense::estimators::lstm::{LstmMode, LstmRunner};
+    use roadsense::sim::{self, SimConfig};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+    config.seed = 41;
+    config.duration_s = 3.0;
+    let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
+    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels.json")).unwrap();
+    let fused = fusion.estimate(&run, "run").unwrap();
+    let mut lstm = LstmRunner::load(
+        &root.join("checkpoints/wheels"),
+        roadsense::train::Backend::Flex,
+        LstmMode::Streaming,
+    )
+    .unwrap();
+    let a = lstm.estimate(&run, "run").unwrap();
+    let mut dkf = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: roadsense::vehicle::VehicleParams::paper_sedan(),
+        noise: roadsense::sensors::NoiseCase::None,
+        plant_is_linear: false,
+    };
+    let b = dkf.estimate(&run, "run").unwrap();
+    for i in 0..4 {
+        for k in (0..run.rows()).step_by(37) {
+            assert_eq!(fused.fz_n[i][k], a.fz_n[i][k], "force {i} {k}");
+            let want = 0.3 * a.road_m[i][k] + 0.7 * b.road_m[i][k];
+            assert!((fused.road_m[i][k] - want).abs() < 1e-12, "road {i} {k}");
+        }
+    }
+    let dir = scratch("fusion");
+    let bad = dir.join("bad.json");
+    std::fs::write(
+        &bad,
+        r#"{"checkpoint": "x", "lstm_weight_force": 1.5, "lstm_weight_road": 0.3}"#,
+    )
+    .unwrap();
+    let e = Fusion::load(&bad).err().unwrap().to_string();
+    assert!(
+        e.contains("bad.json") && e.contains("lstm_weight_force"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

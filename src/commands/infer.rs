@@ -31,6 +31,28 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
             .with_context(|| format!("writing {}", args.out.display()))?;
         return Ok(ExitCode::SUCCESS);
     }
+    if args.estimator == EstimatorArg::Fusion {
+        let Some(path) = &args.config else {
+            anyhow::bail!(
+                "--config: `infer --estimator fusion` needs a fusion config (configs/fusion/wheels.json)"
+            );
+        };
+        if args.checkpoint.is_some() || args.payload {
+            anyhow::bail!(
+                "--checkpoint/--payload: a fusion takes its members from its config ({})",
+                path.display()
+            );
+        }
+        let mut fusion = roadsense::estimators::fusion::Fusion::load(path)?;
+        (fusion.dkf.noise, fusion.dkf.plant_is_linear) = run_conditions(&args.input);
+        let source = args.input.display().to_string();
+        let run = Table::read_csv(&args.input)?;
+        let estimates = fusion.estimate(&run, &source)?;
+        let table = estimates.to_table(run.column("t_s", &source)?);
+        write_atomic(&args.out, &table.to_csv_bytes())
+            .with_context(|| format!("writing {}", args.out.display()))?;
+        return Ok(ExitCode::SUCCESS);
+    }
     if args.payload {
         anyhow::bail!(
             "--payload: for dkf-ui, use a config with \"estimate_payload\": true (--config configs/dkfui/payload.json)"
@@ -42,15 +64,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
     };
     let source = args.input.display().to_string();
     let run = Table::read_csv(&args.input)?;
-    // The run's noise case, for R from the sensor noise: from its sidecar when there is one.
-    let sidecar = sidecar_path(&args.input);
-    let (noise, plant_is_linear) = if sidecar.exists() {
-        roadsense::io::read_json::<RunSidecar>(&sidecar)
-            .map(|s| (s.config.noise, s.config.plant == PlantKind::Linear))
-            .unwrap_or((NoiseCase::None, false))
-    } else {
-        (NoiseCase::None, false)
-    };
+    let (noise, plant_is_linear) = run_conditions(&args.input);
     let mut filter = DkfUi {
         config,
         vehicle,
@@ -62,4 +76,17 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
     write_atomic(&args.out, &table.to_csv_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The run's noise case (for a DKF-UI's R from the sensor noise) and whether the linear
+/// plant made it: from its sidecar when there is one.
+fn run_conditions(input: &std::path::Path) -> (NoiseCase, bool) {
+    let sidecar = sidecar_path(input);
+    if sidecar.exists() {
+        roadsense::io::read_json::<RunSidecar>(&sidecar)
+            .map(|s| (s.config.noise, s.config.plant == PlantKind::Linear))
+            .unwrap_or((NoiseCase::None, false))
+    } else {
+        (NoiseCase::None, false)
+    }
 }

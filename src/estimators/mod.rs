@@ -1,6 +1,7 @@
 //! Estimators of road heights and tyre normal forces from a run's measurements.
 
 pub mod dkf_ui;
+pub mod fusion;
 pub mod lstm;
 pub mod payload;
 

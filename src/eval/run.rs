@@ -58,6 +58,9 @@ pub enum EstimatorKind {
     DkfUi,
     /// `lstm`: a trained checkpoint (`checkpoint`, `mode`).
     Lstm,
+    /// `fusion`: an LSTM and a DKF-UI on the same run, combined by the weights of a fusion
+    /// config (`config`, `configs/fusion/*.json`; [`crate::estimators::fusion`]).
+    Fusion,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -192,6 +195,7 @@ pub fn reference(run: &Table, settle_s: f64) -> Result<RunReference> {
 pub enum Loaded {
     Dkf(DkfUi),
     Lstm(Box<LstmRunner>),
+    Fusion(Box<crate::estimators::fusion::Fusion>),
     Missing(String),
 }
 
@@ -225,6 +229,17 @@ impl EvalConfig {
                 return Err(Error::field(
                     format!("{place}: field estimators"),
                     format!("`{}`: mode must be window or streaming, got `{m}`", e.label),
+                ));
+            }
+            if e.kind == EstimatorKind::Fusion
+                && (e.config.is_none() || e.checkpoint.is_some() || e.mode.is_some() || e.payload)
+            {
+                return Err(Error::field(
+                    format!("{place}: field estimators"),
+                    format!(
+                        "`{}`: a fusion takes its members and weights from its `config` (configs/fusion/*.json) and nothing else",
+                        e.label
+                    ),
                 ));
             }
             if e.payload && e.kind == EstimatorKind::DkfUi {
@@ -269,21 +284,26 @@ pub fn load_estimators(
         .estimators
         .iter()
         .map(|e| {
+            let dkf = || -> Result<DkfUi> {
+                let (c, vehicle) = match &e.config {
+                    Some(rel) => DkfUiConfig::load(&beside(path, rel))?,
+                    None => (
+                        DkfUiConfig::strongest(),
+                        crate::vehicle::VehicleParams::paper_sedan(),
+                    ),
+                };
+                Ok(DkfUi {
+                    config: c,
+                    vehicle,
+                    noise: NoiseCase::None,
+                    plant_is_linear: false,
+                })
+            };
             let loaded = match e.kind {
-                EstimatorKind::DkfUi => {
-                    let (c, vehicle) = match &e.config {
-                        Some(rel) => DkfUiConfig::load(&beside(path, rel))?,
-                        None => (
-                            DkfUiConfig::strongest(),
-                            crate::vehicle::VehicleParams::paper_sedan(),
-                        ),
-                    };
-                    Loaded::Dkf(DkfUi {
-                        config: c,
-                        vehicle,
-                        noise: NoiseCase::None,
-                        plant_is_linear: false,
-                    })
+                EstimatorKind::DkfUi => Loaded::Dkf(dkf()?),
+                EstimatorKind::Fusion => {
+                    let file = beside(path, e.config.as_deref().unwrap_or_default());
+                    Loaded::Fusion(Box::new(crate::estimators::fusion::Fusion::load(&file)?))
                 }
                 EstimatorKind::Lstm => {
                     let dir = match (checkpoint_override, first_lstm) {
@@ -399,6 +419,11 @@ pub fn run_estimator(
             d.estimate(run, "evaluation run")?
         }
         Loaded::Lstm(l) => l.estimate(run, "evaluation run")?,
+        Loaded::Fusion(f) => {
+            f.dkf.noise = sim.noise;
+            f.dkf.plant_is_linear = sim.plant == crate::sim::PlantKind::Linear;
+            f.estimate(run, "evaluation run")?
+        }
         Loaded::Missing(_) => return Ok(None),
     };
     let seconds = start.elapsed().as_secs_f64();
