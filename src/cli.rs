@@ -307,6 +307,11 @@ pub struct InferArgs {
     /// est_static_fz_*_n and est_sprung_mass_kg. (DKF-UI: configs/dkfui/payload.json.)
     #[arg(long)]
     pub payload: bool,
+    /// LSTM: add the longitudinal load transfer from the measured speed (meas_speed_mps) to
+    /// the forces, as the default DKF-UI does (a checkpoint trained at constant speed never
+    /// saw it).
+    #[arg(long)]
+    pub load_transfer: bool,
 }
 
 #[derive(Debug, Args)]

@@ -136,8 +136,9 @@ fn relative_error_is_eq_35() {
 }
 
 /// A fusion (`configs/fusion/wheels.json`) is the convex combination of its members' own
-/// estimates, computed here from the members run alone: forces by the LSTM's weight 1, roads
-/// 0.3 · LSTM + 0.7 · DKF-UI. A weight outside [0, 1] is refused by field.
+/// estimates, computed here from the members run alone: forces by the LSTM's weight 1 (with
+/// its load transfer from the measured speed, as the config asks), roads 0.3 · LSTM +
+/// 0.7 · DKF-UI. A weight outside [0, 1] is refused by field.
 #[test]
 fn a_fusion_is_the_weighted_mean_of_its_members() {
     use roadsense::estimators::Estimator;
@@ -158,6 +159,7 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
         LstmMode::Streaming,
     )
     .unwrap();
+    lstm.load_transfer = Some(roadsense::vehicle::VehicleParams::paper_sedan());
     let a = lstm.estimate(&run, "run").unwrap();
     let mut dkf = DkfUi {
         config: DkfUiConfig::strongest(),

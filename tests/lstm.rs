@@ -1263,3 +1263,47 @@ fn the_lstm_payload_option_carries_the_tracked_static_load() {
         "{e}"
     );
 }
+
+/// The LSTM load-transfer option (`infer --load-transfer`): over 40 → 100 km/h in 8 s
+/// (`configs/sim/speed_40_100.json`, a ≈ 2.08 m/s² after its first second) the forces move by
+/// `∓ m a_x h / (2 l)` — front down, rear up, their sum unchanged — against the formula with
+/// the car's total mass, CG height and wheelbase at mid-run (within 10 %: the speed is
+/// measured, quantised and low-passed at 1 Hz).
+#[test]
+fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
+    use roadsense::sim::{self, SimConfig};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = SimConfig::load(&root.join("configs/sim/speed_40_100.json")).unwrap();
+    let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
+    let ck = root.join("checkpoints/wheels");
+    let car = roadsense::vehicle::VehicleParams::paper_sedan();
+    let mut plain = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    let base = plain.estimate(&run, "40-100").unwrap();
+    let mut lt = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
+    lt.load_transfer = Some(car.clone());
+    let out = lt.estimate(&run, "40-100").unwrap();
+    let h = car
+        .nonlinear
+        .as_ref()
+        .unwrap()
+        .longitudinal
+        .as_ref()
+        .unwrap()
+        .cg_height_m;
+    // The true forward acceleration of the plant around mid-run.
+    let ax = run.get("ax_mps2").unwrap();
+    let k = run.rows() / 2;
+    let a = ax[k - 500..k + 500].iter().sum::<f64>() / 1000.0;
+    let want = car.total_mass_kg() * a * h / (2.0 * car.wheelbase_m());
+    let d: Vec<f64> = (0..4).map(|i| out.fz_n[i][k] - base.fz_n[i][k]).collect();
+    // Wheel order lf, lr, rf, rr.
+    assert!((d.iter().sum::<f64>()).abs() < 1e-6, "{d:?}");
+    for (i, front) in [(0, true), (1, false), (2, true), (3, false)] {
+        let expect = if front { -want } else { want };
+        assert!(
+            (d[i] - expect).abs() < 0.1 * want.abs(),
+            "wheel {i}: moved {} N, formula {expect} N (a = {a} m/s²)",
+            d[i]
+        );
+    }
+}

@@ -23,6 +23,9 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         if args.payload {
             runner.enable_payload(VehicleParams::paper_sedan())?;
         }
+        if args.load_transfer {
+            runner.load_transfer = Some(VehicleParams::paper_sedan());
+        }
         let source = args.input.display().to_string();
         let run = Table::read_csv(&args.input)?;
         let estimates = runner.estimate(&run, &source)?;
@@ -37,9 +40,9 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
                 "--config: `infer --estimator fusion` needs a fusion config (configs/fusion/wheels.json)"
             );
         };
-        if args.checkpoint.is_some() || args.payload {
+        if args.checkpoint.is_some() || args.payload || args.load_transfer {
             anyhow::bail!(
-                "--checkpoint/--payload: a fusion takes its members from its config ({})",
+                "--checkpoint/--payload/--load-transfer: a fusion takes its members and options from its config ({})",
                 path.display()
             );
         }
@@ -52,6 +55,11 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         write_atomic(&args.out, &table.to_csv_bytes())
             .with_context(|| format!("writing {}", args.out.display()))?;
         return Ok(ExitCode::SUCCESS);
+    }
+    if args.load_transfer {
+        anyhow::bail!(
+            "--load-transfer: for dkf-ui, set \"load_transfer\": true in its config (the default has it)"
+        );
     }
     if args.payload {
         anyhow::bail!(

@@ -1166,6 +1166,25 @@ fn push_payload_columns(vehicle: &VehicleParams, m: Vec<f64>, out: &mut Estimate
     out.extra.push(("est_sprung_mass_kg".into(), m));
 }
 
+/// The load-transfer option for any estimator trained at constant speed (the LSTMs): the
+/// quasi-static longitudinal load transfer `∓ m a_x h / (2 l)` from the measured speed
+/// `meas_speed_mps`, added to the estimated forces exactly as the DKF-UI's `load_transfer`.
+pub fn add_load_transfer_estimate(
+    vehicle: &VehicleParams,
+    run: &Table,
+    source: &str,
+    out: &mut Estimates,
+) -> Result<()> {
+    let dt = sample_time_s(run, source)?;
+    let dkf = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: vehicle.clone(),
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    dkf.add_load_transfer(out, run, source, dt)
+}
+
 /// The payload option for any estimator that assumes the nominal car's static load (the
 /// LSTMs): the sprung mass tracked online from the run's measured heave balance exactly as
 /// the DKF-UI's `estimate_payload` does (the suspension of `vehicle` as its linearisation

@@ -33,6 +33,11 @@ pub struct FusionConfig {
     pub lstm_weight_force: f64,
     /// The LSTM's weight for the road heights, in [0, 1].
     pub lstm_weight_road: f64,
+    /// Add the longitudinal load transfer from the measured speed `meas_speed_mps` to the
+    /// LSTM's forces ([`super::dkf_ui::add_load_transfer_estimate`], with the DKF-UI member's
+    /// car): an LSTM trained at constant speed has never seen it; default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub load_transfer: bool,
     /// How the weights were chosen (free text, for the reader).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub chosen: String,
@@ -77,7 +82,7 @@ impl Fusion {
             }
         };
         let dir = path.parent().unwrap_or(Path::new("."));
-        let lstm = LstmRunner::load(
+        let mut lstm = LstmRunner::load(
             &crate::io::normalize(&dir.join(&c.checkpoint)),
             crate::train::Backend::Flex,
             mode,
@@ -89,6 +94,9 @@ impl Fusion {
                 crate::vehicle::VehicleParams::paper_sedan(),
             ),
         };
+        if c.load_transfer {
+            lstm.load_transfer = Some(vehicle.clone());
+        }
         Ok(Fusion {
             lstm,
             dkf: DkfUi {

@@ -43,6 +43,11 @@ pub struct LstmRunner {
     /// static load carried in the forces ([`super::dkf_ui::add_payload_estimate`]); default
     /// none (the nominal load the checkpoint was trained on).
     pub payload: Option<crate::vehicle::VehicleParams>,
+    /// The load-transfer option: the car whose CG height and wheelbase give the longitudinal
+    /// load transfer from the measured speed `meas_speed_mps`
+    /// ([`super::dkf_ui::add_load_transfer_estimate`]); default none (the constant speed the
+    /// checkpoints were trained at).
+    pub load_transfer: Option<crate::vehicle::VehicleParams>,
 }
 
 impl LstmRunner {
@@ -96,6 +101,7 @@ impl LstmRunner {
             per_sample: false,
             stream,
             payload: None,
+            load_transfer: None,
         })
     }
 
@@ -305,6 +311,9 @@ impl Estimator for LstmRunner {
         let mut out = self.estimate_nominal(run, source)?;
         if let Some(vehicle) = &self.payload {
             super::dkf_ui::add_payload_estimate(vehicle, run, source, &mut out)?;
+        }
+        if let Some(vehicle) = &self.load_transfer {
+            super::dkf_ui::add_load_transfer_estimate(vehicle, run, source, &mut out)?;
         }
         Ok(out)
     }

@@ -46,6 +46,11 @@ pub struct EstimatorSpec {
     /// default false. (A DKF-UI takes it from its own config's `estimate_payload`.)
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub payload: bool,
+    /// LSTM: the load-transfer option — the quasi-static longitudinal load transfer from the
+    /// measured speed `meas_speed_mps` added to the forces (as the DKF-UI's
+    /// `load_transfer`); default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub load_transfer: bool,
 }
 
 /// One case of a study: changes to the nominal scenario (plant only; estimators keep
@@ -232,7 +237,11 @@ impl EvalConfig {
                 ));
             }
             if e.kind == EstimatorKind::Fusion
-                && (e.config.is_none() || e.checkpoint.is_some() || e.mode.is_some() || e.payload)
+                && (e.config.is_none()
+                    || e.checkpoint.is_some()
+                    || e.mode.is_some()
+                    || e.payload
+                    || e.load_transfer)
             {
                 return Err(Error::field(
                     format!("{place}: field estimators"),
@@ -242,7 +251,7 @@ impl EvalConfig {
                     ),
                 ));
             }
-            if e.payload && e.kind == EstimatorKind::DkfUi {
+            if (e.payload || e.load_transfer) && e.kind == EstimatorKind::DkfUi {
                 return Err(Error::field(
                     format!("{place}: field estimators"),
                     format!(
@@ -325,6 +334,10 @@ pub fn load_estimators(
                         let mut runner = LstmRunner::load(&dir, Backend::Flex, mode)?;
                         if e.payload {
                             runner.enable_payload(crate::vehicle::VehicleParams::paper_sedan())?;
+                        }
+                        if e.load_transfer {
+                            runner.load_transfer =
+                                Some(crate::vehicle::VehicleParams::paper_sedan());
                         }
                         Loaded::Lstm(Box::new(runner))
                     }
