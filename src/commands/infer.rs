@@ -26,13 +26,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         if args.load_transfer {
             runner.load_transfer = Some(VehicleParams::paper_sedan());
         }
-        let source = args.input.display().to_string();
-        let run = Table::read_csv(&args.input)?;
-        let estimates = runner.estimate(&run, &source)?;
-        let table = estimates.to_table(run.column("t_s", &source)?);
-        write_atomic(&args.out, &table.to_csv_bytes())
-            .with_context(|| format!("writing {}", args.out.display()))?;
-        return Ok(ExitCode::SUCCESS);
+        return estimate_and_write(&mut runner, &args);
     }
     if args.estimator == EstimatorArg::Fusion {
         let Some(path) = &args.config else {
@@ -48,13 +42,7 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         }
         let mut fusion = roadsense::estimators::fusion::Fusion::load(path)?;
         (fusion.dkf.noise, fusion.dkf.plant_is_linear) = run_conditions(&args.input);
-        let source = args.input.display().to_string();
-        let run = Table::read_csv(&args.input)?;
-        let estimates = fusion.estimate(&run, &source)?;
-        let table = estimates.to_table(run.column("t_s", &source)?);
-        write_atomic(&args.out, &table.to_csv_bytes())
-            .with_context(|| format!("writing {}", args.out.display()))?;
-        return Ok(ExitCode::SUCCESS);
+        return estimate_and_write(&mut fusion, &args);
     }
     if args.load_transfer {
         anyhow::bail!(
@@ -70,8 +58,6 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         Some(path) => DkfUiConfig::load(path)?,
         None => (DkfUiConfig::strongest(), VehicleParams::paper_sedan()),
     };
-    let source = args.input.display().to_string();
-    let run = Table::read_csv(&args.input)?;
     let (noise, plant_is_linear) = run_conditions(&args.input);
     let mut filter = DkfUi {
         config,
@@ -79,7 +65,14 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         noise,
         plant_is_linear,
     };
-    let estimates = filter.estimate(&run, &source)?;
+    estimate_and_write(&mut filter, &args)
+}
+
+/// Read `--input`, estimate, write `t_s` and the `est_*` columns to `--out` atomically.
+fn estimate_and_write(estimator: &mut dyn Estimator, args: &InferArgs) -> anyhow::Result<ExitCode> {
+    let source = args.input.display().to_string();
+    let run = Table::read_csv(&args.input)?;
+    let estimates = estimator.estimate(&run, &source)?;
     let table = estimates.to_table(run.column("t_s", &source)?);
     write_atomic(&args.out, &table.to_csv_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;

@@ -1176,13 +1176,7 @@ pub fn add_load_transfer_estimate(
     out: &mut Estimates,
 ) -> Result<()> {
     let dt = sample_time_s(run, source)?;
-    let dkf = DkfUi {
-        config: DkfUiConfig::strongest(),
-        vehicle: vehicle.clone(),
-        noise: NoiseCase::None,
-        plant_is_linear: false,
-    };
-    dkf.add_load_transfer(out, run, source, dt)
+    DkfUi::default_for(vehicle).add_load_transfer(out, run, source, dt)
 }
 
 /// The payload option for any estimator that assumes the nominal car's static load (the
@@ -1198,13 +1192,7 @@ pub fn add_payload_estimate(
     out: &mut Estimates,
 ) -> Result<()> {
     let dt = sample_time_s(run, source)?;
-    let dkf = DkfUi {
-        config: DkfUiConfig::strongest(),
-        vehicle: vehicle.clone(),
-        noise: NoiseCase::None,
-        plant_is_linear: false,
-    };
-    let m = dkf.sprung_mass_track(run, source, dt)?;
+    let m = DkfUi::default_for(vehicle).sprung_mass_track(run, source, dt)?;
     let per_kg = static_load_per_kg(vehicle);
     for (i, fz) in out.fz_n.iter_mut().enumerate() {
         for (f, kg) in fz.iter_mut().zip(&m) {
@@ -1216,6 +1204,17 @@ pub fn add_payload_estimate(
 }
 
 impl DkfUi {
+    /// The default filter (`configs/dkfui/default.json`) on `vehicle`, for a noise-free run of
+    /// the nonlinear plant (R is estimated from the data, so the noise case does not matter).
+    pub fn default_for(vehicle: &VehicleParams) -> DkfUi {
+        DkfUi {
+            config: DkfUiConfig::strongest(),
+            vehicle: vehicle.clone(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        }
+    }
+
     /// The quasi-static longitudinal load transfer from the measured speed (config field
     /// `load_transfer`).
     fn add_load_transfer(
