@@ -725,31 +725,7 @@ fn fit_fir(
         observer.fit(done, total);
         !observer.should_stop()
     };
-    // A noise-adaptive read-out: its features' noise covariance at case 1 (the memory
-    // front-end's channels by their impulse responses over 20 s).
-    let noise = fir.layout().adaptive().then(|| {
-        let layout = fir.layout();
-        let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
-        let responses = crate::model::memory::impulse_responses(
-            memory,
-            layout.inputs,
-            rate,
-            &normalization.memory_mean,
-            &normalization.memory_std,
-            (20.0 * rate) as usize,
-        );
-        crate::model::noise_level::noise_covariance(
-            &crate::model::noise_level::History {
-                inputs: layout.inputs,
-                lags: &layout.lags,
-                block: layout.block,
-                count: layout.count,
-            },
-            ds.manifest.input_names.len(),
-            &responses,
-            &layout.reference,
-        )
-    });
+    let noise = read_out_noise(ds, fir, config, normalization);
     let (w, b, choices) = skip_init::fit_fir(
         ds,
         fir,
@@ -775,6 +751,45 @@ fn fit_fir(
             &crate::io::to_json_bytes(&choices),
         )?;
     }
+    start_from_read_out(model, w, b)
+}
+
+/// A noise-adaptive read-out's features' noise covariance at case 1 (the memory
+/// front-end's channels by their impulse responses over 20 s); None for any other.
+fn read_out_noise(
+    ds: &Dataset,
+    fir: &FirInputs,
+    config: &TrainConfig,
+    normalization: &Normalization,
+) -> Option<nalgebra::DMatrix<f64>> {
+    fir.layout().adaptive().then(|| {
+        let layout = fir.layout();
+        let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
+        let responses = crate::model::memory::impulse_responses(
+            memory,
+            layout.inputs,
+            rate,
+            &normalization.memory_mean,
+            &normalization.memory_std,
+            (20.0 * rate) as usize,
+        );
+        crate::model::noise_level::noise_covariance(
+            &crate::model::noise_level::History {
+                inputs: layout.inputs,
+                lags: &layout.lags,
+                block: layout.block,
+                count: layout.count,
+            },
+            ds.manifest.input_names.len(),
+            &responses,
+            &layout.reference,
+        )
+    })
+}
+
+/// Start from the fitted read-out: set its weights, and zero the skip path and the LSTM's
+/// head, so the LSTM learns what the read-out leaves.
+fn start_from_read_out(model: &mut LstmEstimator, w: Vec<f32>, b: Vec<f32>) -> Result<()> {
     let layer = model
         .fir
         .as_mut()
@@ -810,6 +825,10 @@ fn set_linear(layer: &mut burn::nn::Linear, w: Vec<f32>, b: Vec<f32>) {
 }
 
 /// Train (or resume, or fine-tune from `init_from`) as `config` says; returns the epoch logs.
+///
+/// The phases, in order: load and check the dataset; check the checkpoint folder; find the
+/// starting weights; complete the normalisation; build the views of the data the epochs
+/// see; the fits before the first epoch; then the epochs, each saved when it ends.
 pub fn train(
     config: &TrainConfig,
     config_path: &Path,
@@ -817,11 +836,65 @@ pub fn train(
     init_from: Option<&Path>,
     observer: &dyn TrainObserver,
 ) -> Result<Vec<EpochLog>> {
+    let ds = load_dataset(config, config_path)?;
+    let train_windows = ds.windows(Split::Train);
+    let dir = checkpoint_folder(config, resume)?;
+    let plain = config.backend.device();
+    let device = plain.clone().autodiff();
+    let (mut start, ds) = starting_point(config, ds, &dir, resume, init_from, &device)?;
+    let (input_names, fingerprint) = (ds.manifest.input_names.clone(), ds.fingerprint());
+    complete_normalization(config, config_path, &ds, &mut start)?;
+    let views = Views::new(config, &start.normalization, ds)?;
+    let fir = views.initial_fits(&mut start.model, &train_windows, start.kind, observer)?;
+    let saver = Saver {
+        dir,
+        config,
+        ds: &views.ds,
+        input_names,
+        fingerprint,
+        normalization: &start.normalization,
+        origin: start.origin.as_ref(),
+    };
+    let context = EpochContext {
+        config,
+        device: &device,
+        plain: &plain,
+        weights: loss_weights(config, &device),
+        observer,
+        views: &views,
+        fir: &fir,
+        train_windows: &train_windows,
+    };
+    let (mut model, mut optim, mut state) = (start.model, start.optim, start.state);
+    let mut logs = state.logs.clone();
+    for epoch in state.next_epoch..config.max_epochs {
+        let (trained, log) = run_epoch(&context, model, &mut optim, epoch)?;
+        model = trained;
+        saver.record(&log, &model, &optim, &mut state)?;
+        logs.push(log.clone());
+        observer.epoch(&log);
+        if let Some(p) = config.early_stopping_patience_epochs
+            && epoch + 1 - state.best_epoch >= p
+        {
+            break;
+        }
+        if observer.should_stop() {
+            break;
+        }
+    }
+    Ok(logs)
+}
+
+/// Load the config's dataset (with its `window` override) and check that it fits the
+/// model: the input count, the warm-started inputs, the full sample rate for a read-out,
+/// and windows to train and validate on.
+fn load_dataset(config: &TrainConfig, config_path: &Path) -> Result<Dataset> {
+    let place = config_path.display().to_string();
     let mut ds = Dataset::load(Path::new(&config.dataset))?;
     if let Some(w) = config.window {
         if w == 0 {
             return Err(Error::field(
-                format!("{}: field window", config_path.display()),
+                format!("{place}: field window"),
                 "must be at least 1",
             ));
         }
@@ -829,7 +902,7 @@ pub fn train(
     }
     if ds.manifest.input_names.len() != config.model.inputs {
         return Err(Error::field(
-            format!("{}: field model.inputs", config_path.display()),
+            format!("{place}: field model.inputs"),
             format!(
                 "is {}, but dataset {} has {} inputs ({})",
                 config.model.inputs,
@@ -842,18 +915,17 @@ pub fn train(
     config
         .model
         .memory
-        .warm_mask(&ds.manifest.input_names, &config_path.display().to_string())?;
+        .warm_mask(&ds.manifest.input_names, &place)?;
     if config.model.fir.is_some() && ds.manifest.config.decimation > 1 {
         return Err(Error::field(
-            format!("{}: field model.fir", config_path.display()),
+            format!("{place}: field model.fir"),
             format!(
                 "the FIR read-out runs at the full sample rate, but dataset {} is decimated by {}",
                 config.dataset, ds.manifest.config.decimation
             ),
         ));
     }
-    let train_windows = ds.windows(Split::Train);
-    if train_windows.is_empty() {
+    if ds.windows(Split::Train).is_empty() {
         return Err(Error::Invalid(format!(
             "{}: no training windows",
             config.dataset
@@ -865,6 +937,13 @@ pub fn train(
             config.dataset
         )));
     }
+    Ok(ds)
+}
+
+/// The checkpoint folder, checked: no incomplete checkpoint there, and no complete one
+/// unless training resumes it. Nothing is changed when it fails (stale temporaries of an
+/// interrupted write are removed).
+fn checkpoint_folder(config: &TrainConfig, resume: bool) -> Result<PathBuf> {
     let dir = PathBuf::from(&config.checkpoint);
     crate::io::remove_stale_temporaries(&dir);
     if checkpoint::partial(&dir) {
@@ -873,30 +952,86 @@ pub fn train(
             dir.display()
         )));
     }
-    let plain = config.backend.device();
-    let device = plain.clone().autodiff();
-    device.seed(config.seed);
-    let mut model = config.model.init(&device);
-    let mut optim = config.optimizer();
-    let mut state = TrainState::new();
-    let mut normalization = ds.manifest.normalization.clone();
-    // The checkpoint.json of the checkpoint the weights started from (`--init-from`).
-    let mut origin: Option<checkpoint::CheckpointMeta> = None;
     if !resume && checkpoint::exists(&dir) {
         return Err(Error::Invalid(format!(
             "{}: a checkpoint is already there; continue it with --resume, or train into another folder (nothing was changed)",
             dir.display()
         )));
     }
-    if resume && checkpoint::exists(&dir) {
-        let ck = Checkpoint::read(&dir)?;
-        ck.check_compatible(config, &ds)?;
-        origin = ck.meta.initialised_from.as_deref().cloned();
-        model = ck.load_model_last(model)?;
-        optim = ck.load_optimizer(optim)?;
-        state = ck.state.clone();
-        normalization = ck.normalization.clone();
-    } else if let Some(from) = init_from {
+    Ok(dir)
+}
+
+/// How the starting weights were obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StartKind {
+    /// Initialised at random (and fitted where the config says).
+    Fresh,
+    /// The last epoch of the checkpoint being continued (`--resume`).
+    Resumed,
+    /// Another checkpoint's best weights (`--init-from`).
+    InitFrom,
+}
+
+/// Where training starts.
+struct Start {
+    model: LstmEstimator,
+    optim: ModuleOptimizer,
+    state: TrainState,
+    normalization: Normalization,
+    /// The checkpoint.json of the checkpoint the weights started from (`--init-from`).
+    origin: Option<checkpoint::CheckpointMeta>,
+    kind: StartKind,
+}
+
+/// The starting weights, optimizer and state, and the dataset carrying the start's
+/// normalisation: fresh (seeded by `config.seed`), the
+/// checkpoint's last epoch when resuming one that exists, or `init_from`'s best weights and
+/// normalisation (fine-tuning keeps the pretrained normalisation, so the weights see the
+/// inputs they know).
+fn starting_point(
+    config: &TrainConfig,
+    ds: Dataset,
+    dir: &Path,
+    resume: bool,
+    init_from: Option<&Path>,
+    device: &Device,
+) -> Result<(Start, Dataset)> {
+    let start = start_weights(config, &ds, dir, resume, init_from, device)?;
+    let ds = Dataset {
+        manifest: crate::dataset::store::Manifest {
+            normalization: start.normalization.clone(),
+            ..ds.manifest
+        },
+        runs: ds.runs,
+    };
+    Ok((start, ds))
+}
+
+/// [`starting_point`]'s weights, optimizer, state and normalisation.
+fn start_weights(
+    config: &TrainConfig,
+    ds: &Dataset,
+    dir: &Path,
+    resume: bool,
+    init_from: Option<&Path>,
+    device: &Device,
+) -> Result<Start> {
+    device.seed(config.seed);
+    let model = config.model.init(device);
+    let optim = config.optimizer();
+    if resume && checkpoint::exists(dir) {
+        let ck = Checkpoint::read(dir)?;
+        ck.check_compatible(config, ds)?;
+        return Ok(Start {
+            model: ck.load_model_last(model)?,
+            optim: ck.load_optimizer(optim)?,
+            state: ck.state.clone(),
+            normalization: ck.normalization.clone(),
+            origin: ck.meta.initialised_from.as_deref().cloned(),
+            kind: StartKind::Resumed,
+        });
+    }
+    if let Some(from) = init_from {
         let ck = Checkpoint::read(from)?;
         if ck.model != config.model {
             return Err(Error::Invalid(format!(
@@ -904,220 +1039,455 @@ pub fn train(
                 from.display()
             )));
         }
-        model = ck.load_model_best(model)?;
-        // Fine-tuning keeps the pretrained normalisation so the weights see the inputs they know.
-        normalization = ck.normalization.clone();
-        origin = Some(ck.meta.clone());
+        return Ok(Start {
+            model: ck.load_model_best(model)?,
+            optim,
+            state: TrainState::new(),
+            normalization: ck.normalization.clone(),
+            origin: Some(ck.meta.clone()),
+            kind: StartKind::InitFrom,
+        });
     }
-    let ds = Dataset {
-        manifest: crate::dataset::store::Manifest {
-            normalization: normalization.clone(),
-            ..ds.manifest.clone()
-        },
-        runs: ds.runs,
-    };
-    let input_names = ds.manifest.input_names.clone();
-    let fingerprint = ds.fingerprint();
+    Ok(Start {
+        model,
+        optim,
+        state: TrainState::new(),
+        normalization: ds.manifest.normalization.clone(),
+        origin: None,
+        kind: StartKind::Fresh,
+    })
+}
+
+/// Fill in what the normalisation lacks: the memory front-end's channel statistics and a
+/// noise-adaptive read-out's noise reference (noise case 1's variances), and give the
+/// reference to the model.
+fn complete_normalization(
+    config: &TrainConfig,
+    config_path: &Path,
+    ds: &Dataset,
+    start: &mut Start,
+) -> Result<()> {
+    let (model, normalization) = (&mut start.model, &mut start.normalization);
     if !config.model.memory.is_empty() && normalization.memory_mean.is_empty() {
-        let (mean, std) = memory_stats(&ds, &config.model.memory)?;
+        let (mean, std) = memory_stats(ds, &config.model.memory)?;
         normalization.memory_mean = mean;
         normalization.memory_std = std;
     }
     let adaptive = model.fir_layout.as_ref().is_some_and(|l| l.adaptive());
     if adaptive && normalization.noise_reference.is_empty() {
-        normalization.noise_reference = noise_reference(&input_names, config_path)?;
+        normalization.noise_reference = noise_reference(&ds.manifest.input_names, config_path)?;
     }
-    model.set_noise_reference(&normalization)?;
-    // The dataset as the LSTM sees it (through the memory front-end, when there is one).
-    let seen = |d: Dataset| -> Result<Dataset> {
-        if config.model.memory.is_empty() {
+    model.set_noise_reference(normalization)
+}
+
+/// The data as the LSTM sees it (through the memory front-end, when there is one), and with
+/// noise augmentation the clean runs it draws each epoch's, the fits' and validation's noise
+/// onto.
+struct Views<'a> {
+    config: &'a TrainConfig,
+    normalization: &'a Normalization,
+    /// The clean runs as the LSTM sees them.
+    ds: Dataset,
+    /// The clean runs before the front-end (noise augmentation only).
+    raw: Option<Dataset>,
+    /// Validation's fixed draw of noise, as the LSTM sees it (noise augmentation only).
+    validation_noisy: Option<Dataset>,
+}
+
+impl<'a> Views<'a> {
+    fn new(
+        config: &'a TrainConfig,
+        normalization: &'a Normalization,
+        ds: Dataset,
+    ) -> Result<Views<'a>> {
+        let raw = config.noise_augmentation.as_ref().map(|_| ds.clone());
+        let mut views = Views {
+            config,
+            normalization,
+            ds: Dataset {
+                manifest: ds.manifest.clone(),
+                runs: Vec::new(),
+            },
+            raw,
+            validation_noisy: None,
+        };
+        views.ds = views.seen(ds)?;
+        views.validation_noisy = views.noisy(augment::Draw::Validation)?;
+        Ok(views)
+    }
+
+    /// A dataset as the LSTM sees it.
+    fn seen(&self, d: Dataset) -> Result<Dataset> {
+        if self.config.model.memory.is_empty() {
             Ok(d)
         } else {
-            through_memory(d, &config.model.memory, &normalization)
+            through_memory(d, &self.config.model.memory, self.normalization)
         }
-    };
-    // With noise augmentation the clean runs stay, and each epoch (and the fits, and
-    // validation) sees its own draw of noise on them.
-    let raw = config.noise_augmentation.as_ref().map(|_| ds.clone());
-    let noisy = |draw: augment::Draw| -> Result<Option<Dataset>> {
-        match (&config.noise_augmentation, &raw) {
-            (Some(a), Some(r)) => Ok(Some(seen(a.apply(r, config.seed, draw)?)?)),
+    }
+
+    /// A draw of noise on the clean runs, as the LSTM sees it (None without augmentation).
+    fn noisy(&self, draw: augment::Draw) -> Result<Option<Dataset>> {
+        match (&self.config.noise_augmentation, &self.raw) {
+            (Some(a), Some(r)) => Ok(Some(self.seen(a.apply(r, self.config.seed, draw)?)?)),
             _ => Ok(None),
         }
-    };
-    let ds = seen(ds)?;
-    let validation_noisy = noisy(augment::Draw::Validation)?;
-    let validation_ds = validation_noisy.as_ref().unwrap_or(&ds);
-    let fresh = !(resume && checkpoint::exists(&dir)) && init_from.is_none();
-    // A noise-adaptive read-out is fitted on the clean runs (the noise enters its normal
-    // equations in expectation); anything else on the fit's draw of noise.
-    let fit_ds = if (fresh || config.refit_fir_on_init_from) && !adaptive {
-        noisy(augment::Draw::Fit)?
-    } else {
-        None
-    };
-    let fit_ds = fit_ds.as_ref().unwrap_or(&ds);
-    if fresh && config.skip_init == SkipInit::LeastSquares {
-        let (w, b) = skip_init::fit(fit_ds, &train_windows)?;
-        let skip = model.skip.as_mut().ok_or_else(|| {
-            Error::Invalid("skip_init least_squares: the model has no skip path".into())
-        })?;
-        set_linear(skip, w, b);
     }
-    let fir = FirInputs::of_model(&ds, &model);
-    // The read-out's history of the validation runs as validation sees them (noisy with
-    // noise augmentation).
-    let validation_fir = validation_noisy
+
+    /// The runs validation scores on (noisy with augmentation).
+    fn validation(&self) -> &Dataset {
+        self.validation_noisy.as_ref().unwrap_or(&self.ds)
+    }
+}
+
+/// The read-out's history of the clean training runs and of the validation runs as
+/// validation sees them (None without a read-out, or for validation without augmentation).
+struct ReadOutInputs {
+    training: Option<FirInputs>,
+    validation: Option<FirInputs>,
+}
+
+impl Views<'_> {
+    /// The fits before the first epoch: the least-squares skip start (fresh weights with
+    /// `"skip_init": "least_squares"`) and the FIR read-out (fresh weights, or `--init-from`
+    /// with `refit_fir_on_init_from`). A noise-adaptive read-out is fitted on the clean runs
+    /// (the noise enters its normal equations in expectation); anything else on the fit's
+    /// draw of noise.
+    fn initial_fits(
+        &self,
+        model: &mut LstmEstimator,
+        train_windows: &[Window],
+        kind: StartKind,
+        observer: &dyn TrainObserver,
+    ) -> Result<ReadOutInputs> {
+        let (config, views) = (self.config, self);
+        let adaptive = model.fir_layout.as_ref().is_some_and(|l| l.adaptive());
+        let refit = kind == StartKind::InitFrom && config.refit_fir_on_init_from;
+        let fits = kind == StartKind::Fresh || refit;
+        let fit_noisy = if fits && !adaptive {
+            views.noisy(augment::Draw::Fit)?
+        } else {
+            None
+        };
+        let fit_ds = fit_noisy.as_ref().unwrap_or(&views.ds);
+        if kind == StartKind::Fresh && config.skip_init == SkipInit::LeastSquares {
+            let (w, b) = skip_init::fit(fit_ds, train_windows)?;
+            let skip = model.skip.as_mut().ok_or_else(|| {
+                Error::Invalid("skip_init least_squares: the model has no skip path".into())
+            })?;
+            set_linear(skip, w, b);
+        }
+        let training = FirInputs::of_model(&views.ds, model);
+        let validation = views
+            .validation_noisy
+            .as_ref()
+            .and_then(|d| FirInputs::of_model(d, model));
+        if fits && let Some(f) = &training {
+            fit_fir(
+                model,
+                fit_ds,
+                f,
+                train_windows,
+                config,
+                views.normalization,
+                observer,
+            )?;
+        }
+        Ok(ReadOutInputs {
+            training,
+            validation,
+        })
+    }
+}
+
+/// What every epoch needs besides its data.
+struct EpochContext<'a> {
+    config: &'a TrainConfig,
+    /// The autodiff device training runs on.
+    device: &'a Device,
+    /// The plain device validation runs on.
+    plain: &'a Device,
+    weights: Tensor<2>,
+    observer: &'a dyn TrainObserver,
+    views: &'a Views<'a>,
+    fir: &'a ReadOutInputs,
+    train_windows: &'a [Window],
+}
+
+/// One epoch: its draw of noise, its training steps and validation; returns the trained
+/// model and the epoch's log.
+fn run_epoch(
+    cx: &EpochContext,
+    model: LstmEstimator,
+    optim: &mut ModuleOptimizer,
+    epoch: usize,
+) -> Result<(LstmEstimator, EpochLog)> {
+    let (config, views, fir) = (cx.config, cx.views, cx.fir);
+    let begun = std::time::Instant::now();
+    // Everything random in an epoch derives from (seed, epoch): resume = uninterrupted.
+    cx.device.seed(
+        config
+            .seed
+            .wrapping_mul(0x9E37_79B9)
+            .wrapping_add(epoch as u64),
+    );
+    let epoch_ds = views.noisy(augment::Draw::Epoch(epoch))?;
+    // The read-out's history of this epoch's (noisy) inputs.
+    let epoch_fir = epoch_ds
         .as_ref()
         .and_then(|d| FirInputs::of_model(d, &model));
-    let refit = init_from.is_some()
-        && !(resume && checkpoint::exists(&dir))
-        && config.refit_fir_on_init_from;
-    if (fresh || refit)
-        && let Some(f) = &fir
-    {
-        fit_fir(
-            &mut model,
-            fit_ds,
-            f,
-            &train_windows,
-            config,
-            &normalization,
-            observer,
+    let data = EpochData {
+        clean: &views.ds,
+        train: epoch_ds.as_ref().unwrap_or(&views.ds),
+        train_fir: epoch_fir.as_ref().or(fir.training.as_ref()),
+        validation: views.validation(),
+        validation_fir: fir.validation.as_ref().or(fir.training.as_ref()),
+    };
+    let (model, losses) = match config.training_mode {
+        TrainingMode::Window => window_epoch(cx, &data, cx.train_windows, model, optim, epoch)?,
+        TrainingMode::Sequence => sequence_epoch(cx, &data, model, optim, epoch)?,
+    };
+    let log = EpochLog {
+        epoch: epoch + 1,
+        learning_rate: config.learning_rate(epoch),
+        train_loss: losses.train_sum / losses.examples.max(1.0),
+        validation_loss: losses.validation,
+        seconds: begun.elapsed().as_secs_f64(),
+    };
+    Ok((model, log))
+}
+
+/// One epoch's data.
+struct EpochData<'a> {
+    /// The clean runs as the LSTM sees them (their split and lengths).
+    clean: &'a Dataset,
+    /// The runs trained on (this epoch's draw of noise with augmentation).
+    train: &'a Dataset,
+    train_fir: Option<&'a FirInputs>,
+    validation: &'a Dataset,
+    validation_fir: Option<&'a FirInputs>,
+}
+
+/// An epoch's summed training loss, the examples it is summed over, and the validation loss.
+struct Losses {
+    train_sum: f64,
+    examples: f64,
+    validation: f64,
+}
+
+/// The error of a loss that is not finite.
+fn diverged(epoch: usize, value: f64) -> Error {
+    Error::Invalid(format!(
+        "training diverged at epoch {} (loss {value})",
+        epoch + 1
+    ))
+}
+
+/// An epoch of window training (the paper's): the training windows shuffled (at most
+/// `max_windows_per_epoch`), a step per mini-batch, then the validation loss.
+fn window_epoch(
+    cx: &EpochContext,
+    data: &EpochData,
+    train_windows: &[Window],
+    mut model: LstmEstimator,
+    optim: &mut ModuleOptimizer,
+    epoch: usize,
+) -> Result<(LstmEstimator, Losses)> {
+    let config = cx.config;
+    let lr = config.learning_rate(epoch);
+    let mut rng = epoch_rng(config.seed, epoch);
+    let mut order = train_windows.to_vec();
+    order.shuffle(&mut rng);
+    if let Some(limit) = config.max_windows_per_epoch {
+        order.truncate(limit.max(1));
+    }
+    let batches = order.len().div_ceil(config.mini_batch_size);
+    let mut train_sum = 0.0;
+    for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
+        let (x, y) = batch_tensors(data.train, chunk, cx.device);
+        let extra = data
+            .train_fir
+            .map(|f| f.batch(data.train, chunk, cx.device));
+        let loss = weighted_mse(model.forward_with(x, extra), y, cx.weights.clone());
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(diverged(epoch, value));
+        }
+        train_sum += value * chunk.len() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(lr, model, grads);
+        cx.observer.batch(epoch, b + 1, batches);
+    }
+    let validation = evaluate_loss(
+        &model.valid(),
+        data.validation,
+        data.validation_fir,
+        Split::Validation,
+        config,
+        cx.plain,
+    );
+    let examples = order.len() as f64;
+    Ok((
+        model,
+        Losses {
+            train_sum,
+            examples,
+            validation,
+        },
+    ))
+}
+
+/// The shuffling RNG of an epoch, a function of (seed, epoch).
+fn epoch_rng(seed: u64, epoch: usize) -> rand_chacha::ChaCha8Rng {
+    rand_chacha::ChaCha8Rng::seed_from_u64(
+        seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
+    )
+}
+
+/// An epoch of sequence training: the training runs shuffled, `mini_batch_size` side by
+/// side, cut into segments with the state carried, a step per segment, then the validation
+/// loss over whole runs.
+fn sequence_epoch(
+    cx: &EpochContext,
+    data: &EpochData,
+    mut model: LstmEstimator,
+    optim: &mut ModuleOptimizer,
+    epoch: usize,
+) -> Result<(LstmEstimator, Losses)> {
+    let (config, ds) = (cx.config, data.clean);
+    let mut runs = split_runs(ds, Split::Train)?;
+    runs.shuffle(&mut epoch_rng(config.seed, epoch));
+    let (n_in, n_out) = (
+        ds.manifest.input_names.len(),
+        ds.manifest.output_names.len(),
+    );
+    let warmup = warmup_steps(config, ds);
+    let groups: Vec<&[usize]> = runs.chunks(config.mini_batch_size).collect();
+    let seg = config.sequence_segment_samples;
+    let steps_of = |g: &[usize]| {
+        g.iter().map(|&r| ds.runs[r].samples).min().unwrap_or(0)
+            / ds.manifest.config.decimation.max(1)
+    };
+    let batches: usize = groups.iter().map(|g| steps_of(g).div_ceil(seg)).sum();
+    let mut sums = SequenceSums {
+        total: 0.0,
+        count: 0,
+        batch: 0,
+        batches,
+    };
+    for group in groups {
+        model = sequence_group(
+            cx,
+            data,
+            group,
+            (n_in, n_out, warmup),
+            model,
+            optim,
+            epoch,
+            &mut sums,
         )?;
     }
-    let weights = loss_weights(config, &device);
-    let mut logs = state.logs.clone();
-    for epoch in state.next_epoch..config.max_epochs {
-        let start = std::time::Instant::now();
-        let lr = config.learning_rate(epoch);
-        // Everything random in an epoch derives from (seed, epoch): resume = uninterrupted.
-        device.seed(
-            config
-                .seed
-                .wrapping_mul(0x9E37_79B9)
-                .wrapping_add(epoch as u64),
-        );
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-            config.seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
-        );
-        let epoch_ds = noisy(augment::Draw::Epoch(epoch))?;
-        let train_ds = epoch_ds.as_ref().unwrap_or(&ds);
-        // The read-out's history of this epoch's (noisy) inputs.
-        let epoch_fir = epoch_ds
-            .as_ref()
-            .and_then(|d| FirInputs::of_model(d, &model));
-        let train_fir = epoch_fir.as_ref().or(fir.as_ref());
-        let (train_loss, examples, validation_loss) = match config.training_mode {
-            TrainingMode::Window => {
-                let mut order = train_windows.clone();
-                order.shuffle(&mut rng);
-                if let Some(limit) = config.max_windows_per_epoch {
-                    order.truncate(limit.max(1));
-                }
-                let batches = order.len().div_ceil(config.mini_batch_size);
-                let mut train_loss = 0.0;
-                for (b, chunk) in order.chunks(config.mini_batch_size).enumerate() {
-                    let (x, y) = batch_tensors(train_ds, chunk, &device);
-                    let extra = train_fir.map(|f| f.batch(train_ds, chunk, &device));
-                    let loss = weighted_mse(model.forward_with(x, extra), y, weights.clone());
-                    let value = loss.clone().into_scalar::<f32>() as f64;
-                    if !value.is_finite() {
-                        return Err(Error::Invalid(format!(
-                            "training diverged at epoch {} (loss {value})",
-                            epoch + 1
-                        )));
-                    }
-                    train_loss += value * chunk.len() as f64;
-                    let grads = GradientsParams::from_grads(loss.backward(), &model);
-                    model = optim.step(lr, model, grads);
-                    observer.batch(epoch, b + 1, batches);
-                }
-                let validation_loss = evaluate_loss(
-                    &model.valid(),
-                    validation_ds,
-                    validation_fir.as_ref().or(fir.as_ref()),
-                    Split::Validation,
-                    config,
-                    &plain,
-                );
-                (train_loss, order.len() as f64, validation_loss)
+    let (total, count) = (sums.total, sums.count);
+    let validation = evaluate_sequence_loss(
+        &model.valid(),
+        data.validation,
+        Split::Validation,
+        config,
+        cx.plain,
+    )?;
+    Ok((
+        model,
+        Losses {
+            train_sum: total,
+            examples: count as f64,
+            validation,
+        },
+    ))
+}
+
+/// The running sums of a sequence epoch: the loss summed over `count` samples, and the
+/// mini-batches done of all of them.
+struct SequenceSums {
+    total: f64,
+    count: usize,
+    batch: usize,
+    batches: usize,
+}
+
+/// One group of runs side by side in a sequence epoch: cut into segments with the state
+/// carried (and detached) from one to the next, a step per segment whose loss is past the
+/// warm-up. `dims` is (inputs, outputs, warm-up samples).
+#[allow(clippy::too_many_arguments)]
+fn sequence_group(
+    cx: &EpochContext,
+    data: &EpochData,
+    group: &[usize],
+    (n_in, n_out, warmup): (usize, usize, usize),
+    mut model: LstmEstimator,
+    optim: &mut ModuleOptimizer,
+    epoch: usize,
+    sums: &mut SequenceSums,
+) -> Result<LstmEstimator> {
+    let lr = cx.config.learning_rate(epoch);
+    let seg = cx.config.sequence_segment_samples;
+    let seqs: Vec<(Vec<f32>, Vec<f32>, usize)> =
+        group.iter().map(|&r| run_sequence(data.train, r)).collect();
+    let steps = seqs.iter().map(|s| s.2).min().unwrap_or(0);
+    let xs: Vec<&[f32]> = seqs.iter().map(|s| s.0.as_slice()).collect();
+    let ys: Vec<&[f32]> = seqs.iter().map(|s| s.1.as_slice()).collect();
+    let mut state: Option<StreamState> = None;
+    let mut t0 = 0;
+    while t0 < steps {
+        let len = seg.min(steps - t0);
+        let x = lanes_tensor(&xs, n_in, t0, len, cx.device);
+        let y = lanes_tensor(&ys, n_out, t0, len, cx.device);
+        let (pred, st) = model.forward_sequence(x, state);
+        state = Some(detach(st));
+        let from = warmup.saturating_sub(t0);
+        if let Some((sum, n)) = sequence_loss_sum(pred, y, cx.weights.clone(), from) {
+            let loss = sum / (n * n_out) as f32;
+            let value = loss.clone().into_scalar::<f32>() as f64;
+            if !value.is_finite() {
+                return Err(diverged(epoch, value));
             }
-            TrainingMode::Sequence => {
-                let mut runs = split_runs(&ds, Split::Train)?;
-                runs.shuffle(&mut rng);
-                let (n_in, n_out) = (
-                    ds.manifest.input_names.len(),
-                    ds.manifest.output_names.len(),
-                );
-                let warmup = warmup_steps(config, &ds);
-                let groups: Vec<&[usize]> = runs.chunks(config.mini_batch_size).collect();
-                let seg = config.sequence_segment_samples;
-                let batches: usize = groups
-                    .iter()
-                    .map(|g| {
-                        let steps = g.iter().map(|&r| ds.runs[r].samples).min().unwrap_or(0)
-                            / ds.manifest.config.decimation.max(1);
-                        steps.div_ceil(seg)
-                    })
-                    .sum();
-                let (mut total, mut count, mut b) = (0.0, 0usize, 0);
-                for group in groups {
-                    let seqs: Vec<(Vec<f32>, Vec<f32>, usize)> =
-                        group.iter().map(|&r| run_sequence(train_ds, r)).collect();
-                    let steps = seqs.iter().map(|s| s.2).min().unwrap_or(0);
-                    let xs: Vec<&[f32]> = seqs.iter().map(|s| s.0.as_slice()).collect();
-                    let ys: Vec<&[f32]> = seqs.iter().map(|s| s.1.as_slice()).collect();
-                    let mut state: Option<StreamState> = None;
-                    let mut t0 = 0;
-                    while t0 < steps {
-                        let len = seg.min(steps - t0);
-                        let x = lanes_tensor(&xs, n_in, t0, len, &device);
-                        let y = lanes_tensor(&ys, n_out, t0, len, &device);
-                        let (pred, st) = model.forward_sequence(x, state);
-                        state = Some(detach(st));
-                        let from = warmup.saturating_sub(t0);
-                        if let Some((sum, n)) = sequence_loss_sum(pred, y, weights.clone(), from) {
-                            let loss = sum / (n * n_out) as f32;
-                            let value = loss.clone().into_scalar::<f32>() as f64;
-                            if !value.is_finite() {
-                                return Err(Error::Invalid(format!(
-                                    "training diverged at epoch {} (loss {value})",
-                                    epoch + 1
-                                )));
-                            }
-                            total += value * n as f64;
-                            count += n;
-                            let grads = GradientsParams::from_grads(loss.backward(), &model);
-                            model = optim.step(lr, model, grads);
-                        }
-                        t0 += len;
-                        b += 1;
-                        observer.batch(epoch, b, batches);
-                    }
-                }
-                let validation_loss = evaluate_sequence_loss(
-                    &model.valid(),
-                    validation_ds,
-                    Split::Validation,
-                    config,
-                    &plain,
-                )?;
-                (total, count as f64, validation_loss)
-            }
-        };
-        let log = EpochLog {
-            epoch: epoch + 1,
-            learning_rate: lr,
-            train_loss: train_loss / examples.max(1.0),
-            validation_loss,
-            seconds: start.elapsed().as_secs_f64(),
-        };
+            sums.total += value * n as f64;
+            sums.count += n;
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(lr, model, grads);
+        }
+        t0 += len;
+        sums.batch += 1;
+        cx.observer.batch(epoch, sums.batch, sums.batches);
+    }
+    Ok(model)
+}
+
+/// What every epoch's checkpoint carries besides the weights and the state.
+struct Saver<'a> {
+    dir: PathBuf,
+    config: &'a TrainConfig,
+    ds: &'a Dataset,
+    input_names: Vec<String>,
+    fingerprint: String,
+    normalization: &'a Normalization,
+    origin: Option<&'a checkpoint::CheckpointMeta>,
+}
+
+impl Saver<'_> {
+    /// Record an epoch in the state (the best epoch so far) and save the checkpoint
+    /// atomically; an epoch whose validation loss is not finite is not saved, so the last
+    /// good checkpoint stays.
+    fn record(
+        &self,
+        log: &EpochLog,
+        model: &LstmEstimator,
+        optim: &ModuleOptimizer,
+        state: &mut TrainState,
+    ) -> Result<()> {
+        let (epoch, validation_loss) = (log.epoch - 1, log.validation_loss);
         if !validation_loss.is_finite() {
-            // Diverged: this epoch is not saved, so the last good checkpoint stays.
             return Err(Error::Invalid(format!(
                 "{}: validation loss {validation_loss} at epoch {} (diverged); {}; lower initial_learning_rate or set gradient_clip_norm",
-                config.checkpoint,
+                self.config.checkpoint,
                 epoch + 1,
                 if epoch == 0 {
                     "nothing was saved".to_string()
@@ -1132,30 +1502,19 @@ pub fn train(
             state.best_epoch = epoch + 1;
         }
         state.next_epoch = epoch + 1;
-        logs.push(log.clone());
-        state.logs = logs.clone();
+        state.logs.push(log.clone());
         checkpoint::write(
-            &dir,
-            config,
-            &ds,
-            &input_names,
-            &fingerprint,
-            &normalization,
-            &model,
-            &optim,
-            &state,
+            &self.dir,
+            self.config,
+            self.ds,
+            &self.input_names,
+            &self.fingerprint,
+            self.normalization,
+            model,
+            optim,
+            state,
             improved,
-            origin.as_ref(),
-        )?;
-        observer.epoch(&log);
-        if let Some(p) = config.early_stopping_patience_epochs
-            && epoch + 1 - state.best_epoch >= p
-        {
-            break;
-        }
-        if observer.should_stop() {
-            break;
-        }
+            self.origin,
+        )
     }
-    Ok(logs)
 }
