@@ -47,21 +47,49 @@ impl Wheel {
     pub fn index(self) -> usize {
         self as usize
     }
+
+    /// Position of this wheel's force among an estimator's eight outputs (`fz_{w}_n` in
+    /// wheel order, then `road_{w}_m`; CONVENTIONS.md).
+    pub fn force_output(self) -> usize {
+        self.index()
+    }
+
+    /// Position of this wheel's road height among an estimator's eight outputs.
+    pub fn road_output(self) -> usize {
+        4 + self.index()
+    }
 }
 
 /// A value for each wheel, indexed by [`Wheel`].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct PerWheel<T>(pub [T; 4]);
+
+impl<T> PerWheel<T> {
+    /// Build from a function of the wheel.
+    pub fn from_fn(f: impl FnMut(Wheel) -> T) -> Self {
+        PerWheel(Wheel::ALL.map(f))
+    }
+
+    /// Each wheel with its value, in the order lf, lr, rf, rr.
+    pub fn iter(&self) -> impl Iterator<Item = (Wheel, &T)> {
+        Wheel::ALL.into_iter().zip(self.0.iter())
+    }
+
+    /// The values in the order lf, lr, rf, rr.
+    pub fn values(&self) -> std::slice::Iter<'_, T> {
+        self.0.iter()
+    }
+
+    /// Each wheel with its value, mutable, in the order lf, lr, rf, rr.
+    pub fn iter_mut(&mut self) -> impl Iterator<Item = (Wheel, &mut T)> {
+        Wheel::ALL.into_iter().zip(self.0.iter_mut())
+    }
+}
 
 impl<T: Copy> PerWheel<T> {
     /// The same value on every wheel.
     pub fn splat(value: T) -> Self {
         PerWheel([value; 4])
-    }
-
-    /// Build from a function of the wheel.
-    pub fn from_fn(mut f: impl FnMut(Wheel) -> T) -> Self {
-        PerWheel(Wheel::ALL.map(&mut f))
     }
 
     /// Apply `f` to each value.

@@ -13,6 +13,7 @@ use roadsense::eval::metrics;
 use roadsense::sensors::NoiseCase;
 use roadsense::sim::{self, PlantKind, SimConfig};
 use roadsense::vehicle::VehicleParams;
+use roadsense::wheel::{Wheel, wheel_column};
 
 const NX: usize = 14;
 
@@ -311,19 +312,22 @@ fn errors(run: &roadsense::io::Table, config: DkfUiConfig) -> (f64, f64) {
     let est = f.estimate(run, "test run").unwrap();
     let t = run.get("t_s").unwrap();
     let (mut force, mut road) = (0.0f64, 0.0f64);
-    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
-        let fz = run.get(&format!("fz_{w}_n")).unwrap();
+    for w in Wheel::ALL {
+        let fz = run.get(&wheel_column("fz", w, "n")).unwrap();
         assert!(
-            est.fz_n[i]
+            est.fz_n[w]
                 .iter()
-                .chain(&est.road_m[i])
+                .chain(&est.road_m[w])
                 .all(|v| v.is_finite()),
             "NaN in the estimates"
         );
-        force = force.max(metrics::mrmse(t, fz, &est.fz_n[i], 1.0));
-        let truth =
-            metrics::highpass_zero_phase(run.get(&format!("road_{w}_m")).unwrap(), 0.5, 1000.0);
-        let band = metrics::highpass_zero_phase(&est.road_m[i], 0.5, 1000.0);
+        force = force.max(metrics::mrmse(t, fz, &est.fz_n[w], 1.0));
+        let truth = metrics::highpass_zero_phase(
+            run.get(&wheel_column("road", w, "m")).unwrap(),
+            0.5,
+            1000.0,
+        );
+        let band = metrics::highpass_zero_phase(&est.road_m[w], 0.5, 1000.0);
         road = road.max(metrics::mrmse(t, &truth, &band, 1.0));
     }
     (force, road)
@@ -524,11 +528,11 @@ fn the_default_filter_is_exact_on_the_linear_plant_without_its_prior_and_reports
     let t = run.get("t_s").unwrap();
     let from = t.iter().position(|v| *v >= 1.0).unwrap();
     let mut worst = 0.0f64;
-    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
-        let truth = run.get(&format!("fz_{w}_n")).unwrap();
+    for w in Wheel::ALL {
+        let truth = run.get(&wheel_column("fz", w, "n")).unwrap();
         let rms = (truth[from..]
             .iter()
-            .zip(&est.fz_n[i][from..])
+            .zip(&est.fz_n[w][from..])
             .map(|(a, b)| (a - b).powi(2))
             .sum::<f64>()
             / (truth.len() - from) as f64)

@@ -168,11 +168,11 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
         plant_is_linear: false,
     };
     let b = dkf.estimate(&run, "run").unwrap();
-    for i in 0..4 {
+    for w in roadsense::wheel::Wheel::ALL {
         for k in (0..run.rows()).step_by(37) {
-            assert_eq!(fused.fz_n[i][k], a.fz_n[i][k], "force {i} {k}");
-            let want = 0.3 * a.road_m[i][k] + 0.7 * b.road_m[i][k];
-            assert!((fused.road_m[i][k] - want).abs() < 1e-12, "road {i} {k}");
+            assert_eq!(fused.fz_n[w][k], a.fz_n[w][k], "force {w:?} {k}");
+            let want = 0.3 * a.road_m[w][k] + 0.7 * b.road_m[w][k];
+            assert!((fused.road_m[w][k] - want).abs() < 1e-12, "road {w:?} {k}");
         }
     }
     let dir = scratch("fusion");

@@ -4,6 +4,7 @@ use roadsense::dataset::{DataConfig, generate};
 use roadsense::estimators::Estimator;
 use roadsense::estimators::lstm::{LstmMode, LstmRunner};
 use roadsense::train::{self, Backend, TrainConfig, TrainObserver};
+use roadsense::wheel::{PerWheel, Wheel, wheel_column};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -202,16 +203,16 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
         window.estimate(&run, "run").unwrap(),
         stream.estimate(&run, "run").unwrap(),
     );
-    assert_eq!(w.fz_n[0].len(), run.rows());
-    assert_eq!(s.road_m[3].len(), run.rows());
+    assert_eq!(w.fz_n[Wheel::Lf].len(), run.rows());
+    assert_eq!(s.road_m[Wheel::Rr].len(), run.rows());
     // Both start from a zero state: until the window is full they have seen the same samples.
     for k in 0..15 {
-        for i in 0..4 {
+        for wh in Wheel::ALL {
             assert!(
-                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-3 * w.fz_n[wh][k].abs(),
                 "k {k}: {} vs {}",
-                w.fz_n[i][k],
-                s.fz_n[i][k]
+                w.fz_n[wh][k],
+                s.fz_n[wh][k]
             );
         }
     }
@@ -534,8 +535,8 @@ fn sequence_training_learns_and_streams() {
     let road = roadsense::sim::road_for(&sim, None).unwrap();
     let run = roadsense::sim::simulate(&sim, &road).unwrap();
     let est = runner.estimate(&run, "sample run").unwrap();
-    assert_eq!(est.fz_n[0].len(), run.rows());
-    assert!(est.fz_n.iter().flatten().all(|v| v.is_finite()));
+    assert_eq!(est.fz_n[Wheel::Lf].len(), run.rows());
+    assert!(est.fz_n.values().flatten().all(|v| v.is_finite()));
 }
 
 /// The memory front-end (delays and Laguerre banks before the LSTM): trains deterministically,
@@ -588,13 +589,14 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
         .unwrap();
     for k in 0..15 {
         assert!(
-            (w.road_m[1][k] - s.road_m[1][k]).abs() < 1e-6 + 1e-3 * w.road_m[1][k].abs(),
+            (w.road_m[Wheel::Lr][k] - s.road_m[Wheel::Lr][k]).abs()
+                < 1e-6 + 1e-3 * w.road_m[Wheel::Lr][k].abs(),
             "k {k}: {} vs {}",
-            w.road_m[1][k],
-            s.road_m[1][k]
+            w.road_m[Wheel::Lr][k],
+            s.road_m[Wheel::Lr][k]
         );
     }
-    assert!(w.fz_n.iter().flatten().all(|v| v.is_finite()));
+    assert!(w.fz_n.values().flatten().all(|v| v.is_finite()));
     // An edit is caught by the checksum of checkpoint.json first; without sums (a
     // checkpoint written before them) the statistics' length is checked by field.
     let state_path = ck.join("state.json");
@@ -756,13 +758,13 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
         };
         let (w, s) = (estimate(LstmMode::Window), estimate(LstmMode::Streaming));
         for k in 0..samples {
-            for i in 0..4 {
+            for wh in Wheel::ALL {
                 assert!(
-                    (w.fz_n[i][k] - s.fz_n[i][k]).abs() < 1e-3 * w.fz_n[i][k].abs(),
+                    (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-3 * w.fz_n[wh][k].abs(),
                     "{}, k {k}: {} vs {}",
                     ck.display(),
-                    w.fz_n[i][k],
-                    s.fz_n[i][k]
+                    w.fz_n[wh][k],
+                    s.fz_n[wh][k]
                 );
             }
         }
@@ -1078,19 +1080,19 @@ fn noise_adaptive_readout_holds_under_noise_and_streams() {
     stepped.per_sample = true;
     let p = stepped.estimate(&noisy, "run").unwrap();
     for k in 0..noisy.rows() {
-        for i in 0..4 {
-            let tol = 1e-3 * w.fz_n[i][k].abs();
+        for wh in Wheel::ALL {
+            let tol = 1e-3 * w.fz_n[wh][k].abs();
             assert!(
-                (w.fz_n[i][k] - s.fz_n[i][k]).abs() < tol,
+                (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < tol,
                 "k {k}: window {} run {}",
-                w.fz_n[i][k],
-                s.fz_n[i][k]
+                w.fz_n[wh][k],
+                s.fz_n[wh][k]
             );
             assert!(
-                (w.fz_n[i][k] - p.fz_n[i][k]).abs() < tol,
+                (w.fz_n[wh][k] - p.fz_n[wh][k]).abs() < tol,
                 "k {k}: window {} step {}",
-                w.fz_n[i][k],
-                p.fz_n[i][k]
+                w.fz_n[wh][k],
+                p.fz_n[wh][k]
             );
         }
     }
@@ -1101,10 +1103,10 @@ fn noise_adaptive_readout_holds_under_noise_and_streams() {
         for seed in [77, 78, 79] {
             let trace = sim(noise, seed);
             let e = estimate(ck, LstmMode::Streaming, &trace);
-            for (i, wheel) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
-                let truth = trace.get(&format!("fz_{wheel}_n")).unwrap();
+            for wh in Wheel::ALL {
+                let truth = trace.get(&wheel_column("fz", wh, "n")).unwrap();
                 for k in 100..trace.rows() {
-                    sq += (e.fz_n[i][k] - truth[k]).powi(2);
+                    sq += (e.fz_n[wh][k] - truth[k]).powi(2);
                     n += 1.0;
                 }
             }
@@ -1232,15 +1234,16 @@ fn the_lstm_payload_option_carries_the_tracked_static_load() {
     };
     let mass = column("est_sprung_mass_kg");
     let statics = nominal.static_tire_force_n();
-    for (i, w) in ["lf", "lr", "rf", "rr"].iter().enumerate() {
-        let st = column(&format!("est_static_fz_{w}_n"));
+    for wh in Wheel::ALL {
+        let st = column(&wheel_column("est_static_fz", wh, "n"));
         for k in (0..run.rows()).step_by(97) {
             // The force moved by the change of the static load the option believes.
-            let moved = out.fz_n[i][k] - base.fz_n[i][k];
-            let believed = st[k] - statics.0[i];
+            let moved = out.fz_n[wh][k] - base.fz_n[wh][k];
+            let believed = st[k] - statics[wh];
             assert!(
                 (moved - believed).abs() < 1e-6,
-                "{w} sample {k}: {moved} vs {believed}"
+                "{} sample {k}: {moved} vs {believed}",
+                wh.name()
             );
         }
     }
@@ -1295,15 +1298,15 @@ fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
     let k = run.rows() / 2;
     let a = ax[k - 500..k + 500].iter().sum::<f64>() / 1000.0;
     let want = car.total_mass_kg() * a * h / (2.0 * car.wheelbase_m());
-    let d: Vec<f64> = (0..4).map(|i| out.fz_n[i][k] - base.fz_n[i][k]).collect();
-    // Wheel order lf, lr, rf, rr.
-    assert!((d.iter().sum::<f64>()).abs() < 1e-6, "{d:?}");
-    for (i, front) in [(0, true), (1, false), (2, true), (3, false)] {
-        let expect = if front { -want } else { want };
+    let d = PerWheel::from_fn(|wh| out.fz_n[wh][k] - base.fz_n[wh][k]);
+    assert!((d.0.iter().sum::<f64>()).abs() < 1e-6, "{d:?}");
+    for wh in Wheel::ALL {
+        let expect = if wh.is_front() { -want } else { want };
         assert!(
-            (d[i] - expect).abs() < 0.1 * want.abs(),
-            "wheel {i}: moved {} N, formula {expect} N (a = {a} m/s²)",
-            d[i]
+            (d[wh] - expect).abs() < 0.1 * want.abs(),
+            "wheel {}: moved {} N, formula {expect} N (a = {a} m/s²)",
+            wh.name(),
+            d[wh]
         );
     }
 }

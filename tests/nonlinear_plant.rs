@@ -521,7 +521,10 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
         let est = f.estimate(&run, "flat run").unwrap();
         // Mean front-axle force error over 3 … 6 s (steady acceleration).
         let truth = col(&run, "fz_lf_n");
-        (3000..6000).map(|k| est.fz_n[0][k] - truth[k]).sum::<f64>() / 3000.0
+        (3000..6000)
+            .map(|k| est.fz_n[roadsense::wheel::Wheel::Lf][k] - truth[k])
+            .sum::<f64>()
+            / 3000.0
     };
     let (with, without) = (error(true), error(false));
     // a = 2.22 m/s², m = 1530 kg, h = 0.55 m, l = 2.78 m: 336 N per front wheel.

@@ -121,6 +121,10 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
             "nonstationary",
             "Extrapolation: C→D→C road and 60→70→60 km/h",
         ),
+        (
+            "speed-sweep",
+            "Extrapolation: constant speeds off the training speed (50, 60, 65, 70 km/h)",
+        ),
     ];
     let mut index = format!("# roadsense: the paper reproduced\n\nMade by `{command}`.\n\n");
     let (mut table6, mut sweep) = (None, None);

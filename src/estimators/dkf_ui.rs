@@ -44,7 +44,7 @@ use crate::vehicle::VehicleParams;
 use crate::vehicle::linear::{
     Hold, LinearFullCar, NQ, NX, PITCH, ROLL, ZS, corner_height, zu_index,
 };
-use crate::wheel::{Wheel, wheel_column};
+use crate::wheel::{PerWheel, Wheel, wheel_column};
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -775,13 +775,13 @@ impl NoiseFloor {
 
 /// Static tyre load per kg of sprung mass at each wheel (wheel order): the extra mass at the
 /// vehicle's centre of gravity.
-fn static_load_per_kg(vehicle: &VehicleParams) -> [f64; 4] {
+fn static_load_per_kg(vehicle: &VehicleParams) -> PerWheel<f64> {
     let heavier = VehicleParams {
         sprung_mass_kg: vehicle.sprung_mass_kg + 1.0,
         ..vehicle.clone()
     };
     let (a, b) = (vehicle.static_tire_force_n(), heavier.static_tire_force_n());
-    std::array::from_fn(|i| b.0[i] - a.0[i])
+    PerWheel::from_fn(|w| b[w] - a[w])
 }
 
 /// Number of states of the filter with the road heights as states.
@@ -1155,11 +1155,10 @@ fn push_payload_columns(vehicle: &VehicleParams, m: Vec<f64>, out: &mut Estimate
     let nominal = vehicle.static_tire_force_n();
     let per_kg = static_load_per_kg(vehicle);
     for w in Wheel::ALL {
-        let i = w.index();
         out.extra.push((
             wheel_column("est_static_fz", w, "n"),
             m.iter()
-                .map(|kg| nominal[w] + (kg - vehicle.sprung_mass_kg) * per_kg[i])
+                .map(|kg| nominal[w] + (kg - vehicle.sprung_mass_kg) * per_kg[w])
                 .collect(),
         ));
     }
@@ -1194,9 +1193,9 @@ pub fn add_payload_estimate(
     let dt = sample_time_s(run, source)?;
     let m = DkfUi::default_for(vehicle).sprung_mass_track(run, source, dt)?;
     let per_kg = static_load_per_kg(vehicle);
-    for (i, fz) in out.fz_n.iter_mut().enumerate() {
+    for (w, fz) in out.fz_n.iter_mut() {
         for (f, kg) in fz.iter_mut().zip(&m) {
-            *f += (kg - vehicle.sprung_mass_kg) * per_kg[i];
+            *f += (kg - vehicle.sprung_mass_kg) * per_kg[w];
         }
     }
     push_payload_columns(vehicle, m, out);
@@ -1253,7 +1252,7 @@ impl DkfUi {
             };
             for w in Wheel::ALL {
                 let sign = if w.is_front() { -1.0 } else { 1.0 };
-                out.fz_n[w.index()][k] += sign * gain * ax;
+                out.fz_n[w][k] += sign * gain * ax;
             }
         }
         Ok(())
@@ -1425,11 +1424,11 @@ impl DkfUi {
                 // The payload: the static load of the estimated sprung mass instead of the
                 // nominal one (the extra mass at the nominal centre of gravity).
                 let fz = match sprung_mass_kg {
-                    Some(m) => fz + (m[k] - vehicle.sprung_mass_kg) * static_share[i],
+                    Some(m) => fz + (m[k] - vehicle.sprung_mass_kg) * static_share[w],
                     None => fz,
                 };
-                out.fz_n[i].push(fz);
-                out.road_m[i].push(road);
+                out.fz_n[w].push(fz);
+                out.road_m[w].push(road);
             }
         }
         Ok(out)

@@ -14,6 +14,7 @@ use super::lstm::{LstmMode, LstmRunner};
 use super::{Estimates, Estimator};
 use crate::error::{Error, Result};
 use crate::io::Table;
+use crate::wheel::PerWheel;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -125,9 +126,9 @@ impl Fusion {
                 .map(|(name, v)| (name.replacen("est_", "est_dkf_", 1), v)),
         );
         Estimates {
-            fz_n: std::array::from_fn(|i| mix(&lstm.fz_n[i], &dkf.fz_n[i], self.lstm_weight_force)),
-            road_m: std::array::from_fn(|i| {
-                mix(&lstm.road_m[i], &dkf.road_m[i], self.lstm_weight_road)
+            fz_n: PerWheel::from_fn(|w| mix(&lstm.fz_n[w], &dkf.fz_n[w], self.lstm_weight_force)),
+            road_m: PerWheel::from_fn(|w| {
+                mix(&lstm.road_m[w], &dkf.road_m[w], self.lstm_weight_road)
             }),
             extra,
         }

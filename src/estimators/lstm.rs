@@ -10,6 +10,7 @@ use crate::model::memory::FrontEnd;
 use crate::model::stream::StreamingLstm;
 use crate::train::Backend;
 use crate::train::checkpoint::Checkpoint;
+use crate::wheel::Wheel;
 use burn::Tensor;
 use burn::module::Module;
 use burn::prelude::Device;
@@ -168,9 +169,10 @@ impl LstmRunner {
     fn denormalise(&self, rows: &[f32], out: &mut Estimates) {
         let n = &self.checkpoint.meta.normalization;
         for row in rows.chunks(8) {
-            for i in 0..4 {
-                out.fz_n[i].push(n.denormalise_output(i, row[i]));
-                out.road_m[i].push(n.denormalise_output(4 + i, row[4 + i]));
+            for w in Wheel::ALL {
+                let (f, r) = (w.force_output(), w.road_output());
+                out.fz_n[w].push(n.denormalise_output(f, row[f]));
+                out.road_m[w].push(n.denormalise_output(r, row[r]));
             }
         }
     }

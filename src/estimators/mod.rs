@@ -7,15 +7,15 @@ pub mod payload;
 
 use crate::error::{Error, Result};
 use crate::io::Table;
-use crate::wheel::{Wheel, wheel_column};
+use crate::wheel::{PerWheel, wheel_column};
 
 /// Per-sample estimates of the four normal forces and four road heights.
 #[derive(Debug, Clone, Default)]
 pub struct Estimates {
-    /// Estimated total tyre normal force per wheel (order lf, lr, rf, rr), N.
-    pub fz_n: [Vec<f64>; 4],
+    /// Estimated total tyre normal force per wheel, N.
+    pub fz_n: PerWheel<Vec<f64>>,
     /// Estimated road height under each wheel, m.
-    pub road_m: [Vec<f64>; 4],
+    pub road_m: PerWheel<Vec<f64>>,
     /// Further per-sample outputs an estimator reports (CONVENTIONS.md names, e.g.
     /// `est_sprung_mass_kg`, `est_static_fz_{w}_n`), written after the forces and roads.
     pub extra: Vec<(String, Vec<f64>)>,
@@ -26,14 +26,11 @@ impl Estimates {
     pub fn to_table(&self, t_s: &[f64]) -> Table {
         let mut t = Table::new();
         t.push("t_s", t_s.to_vec());
-        for w in Wheel::ALL {
-            t.push(wheel_column("est_fz", w, "n"), self.fz_n[w.index()].clone());
+        for (w, fz) in self.fz_n.iter() {
+            t.push(wheel_column("est_fz", w, "n"), fz.clone());
         }
-        for w in Wheel::ALL {
-            t.push(
-                wheel_column("est_road", w, "m"),
-                self.road_m[w.index()].clone(),
-            );
+        for (w, road) in self.road_m.iter() {
+            t.push(wheel_column("est_road", w, "m"), road.clone());
         }
         for (name, column) in &self.extra {
             t.push(name.clone(), column.clone());

@@ -5,23 +5,22 @@
 
 pub use super::run::{CaseResult, EvalResult};
 use super::run::{RunScores, mean_std};
+use crate::wheel::{PerWheel, Wheel};
 
 /// The paper's Table 6 (C-class road, 60 km/h): (force N, road m) per wheel lf, lr, rf, rr.
-pub const PAPER_LSTM: [(f64, f64); 4] = [
+pub const PAPER_LSTM: PerWheel<(f64, f64)> = PerWheel([
     (263.08, 0.00475),
     (239.05, 0.00459),
     (236.03, 0.00491),
     (225.46, 0.00468),
-];
+]);
 /// The paper's DKF-UI row.
-pub const PAPER_DKF: [(f64, f64); 4] = [
+pub const PAPER_DKF: PerWheel<(f64, f64)> = PerWheel([
     (913.19, 0.00860),
     (942.92, 0.00863),
     (867.86, 0.00549),
     (791.86, 0.00551),
-];
-
-const WHEELS: [&str; 4] = ["lf", "lr", "rf", "rr"];
+]);
 
 /// A case name as a file-name part: lower case; `+`, `−` and `→` as words (so `m_s +15 %`
 /// and `m_s −15 %` stay apart), anything else but letters and digits as `_`.
@@ -137,13 +136,14 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
         plot::estimates_vs_truth(&s.run, &s.estimates, false, &s.case, &road)?;
     }
     // Per wheel, mean ± std over the seeds, the nominal case.
-    let per_wheel = |f: fn(&RunScores, usize) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+    let per_wheel = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
         shown
             .iter()
             .map(|&e| {
-                (0..4)
-                    .map(|i| {
-                        let (m, s) = stat(&nominal.scores[e], |r| f(r, i));
+                Wheel::ALL
+                    .iter()
+                    .map(|&w| {
+                        let (m, s) = stat(&nominal.scores[e], |r| f(r, w));
                         (m * scale, s * scale)
                     })
                     .collect()
@@ -158,19 +158,19 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
             .collect::<Vec<_>>(),
     )
     .0;
-    let groups: Vec<String> = WHEELS.iter().map(|w| w.to_uppercase()).collect();
+    let groups: Vec<String> = Wheel::ALL.iter().map(|w| w.name().to_uppercase()).collect();
     plot::bars_with_errors(
         &groups,
         &labels,
         &[
             (
                 "normal force MRMSE [N]".to_string(),
-                per_wheel(|r, i| r.force_mrmse[i], 1.0),
+                per_wheel(|r, w| r.force_mrmse[w], 1.0),
                 Some(("warp reference", warp)),
             ),
             (
                 "road MRMSE, band-limited [mm]".to_string(),
-                per_wheel(|r, i| r.road_mrmse_band[i], 1e3),
+                per_wheel(|r, w| r.road_mrmse_band[w], 1e3),
                 None,
             ),
         ],
@@ -178,7 +178,7 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
     )?;
     if result.cases.len() > 1 {
         // Per case, the worst wheel's mean, ± its standard deviation over the seeds.
-        let worst = |f: fn(&RunScores, usize) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+        let worst = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
             shown
                 .iter()
                 .map(|&e| {
@@ -189,8 +189,9 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
                             if c.scores[e].is_empty() {
                                 return (f64::NAN, 0.0);
                             }
-                            (0..4)
-                                .map(|i| stat(&c.scores[e], |r| f(r, i)))
+                            Wheel::ALL
+                                .iter()
+                                .map(|&w| stat(&c.scores[e], |r| f(r, w)))
                                 .max_by(|a, b| a.0.total_cmp(&b.0))
                                 .map(|(m, s)| (m * scale, s * scale))
                                 .expect("four wheels")
@@ -206,12 +207,12 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
             &[
                 (
                     "normal force MRMSE, worst wheel [N]".to_string(),
-                    worst(|r, i| r.force_mrmse[i], 1.0),
+                    worst(|r, w| r.force_mrmse[w], 1.0),
                     Some(("warp reference", warp)),
                 ),
                 (
                     "road MRMSE, band-limited, worst wheel [mm]".to_string(),
-                    worst(|r, i| r.road_mrmse_band[i], 1e3),
+                    worst(|r, w| r.road_mrmse_band[w], 1e3),
                     None,
                 ),
             ],
@@ -256,8 +257,9 @@ pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> Strin
                 continue;
             }
             for (q, unit) in [("force", "N"), ("road", "m")] {
-                for (i, w_name) in WHEELS.iter().enumerate() {
-                    let pick = |f: fn(&RunScores) -> [f64; 4]| stat(runs, move |r| f(r)[i]);
+                for wheel in Wheel::ALL {
+                    let pick =
+                        |f: fn(&RunScores) -> PerWheel<f64>| stat(runs, move |r| f(r)[wheel]);
                     let (m, ms, r, p, b, bs) = if q == "force" {
                         let (m, ms) = pick(|r| r.force_mrmse);
                         let (b, bs) = pick(|r| r.force_mrmse_band);
@@ -285,7 +287,7 @@ pub fn csv(result: &EvalResult, cases: &[&CaseResult], with_case: bool) -> Strin
                     if with_case {
                         record.push(case.name.clone());
                     }
-                    record.extend([label.clone(), q.to_string(), w_name.to_string()]);
+                    record.extend([label.clone(), q.to_string(), wheel.name().to_string()]);
                     record.extend([m, ms, r, p, b, bs].iter().map(|v| v.to_string()));
                     record.push(unit.to_string());
                     w.write_record(&record).expect("csv into memory");
@@ -335,27 +337,27 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
                 continue;
             }
             let warp = stat(runs, |r| r.force_warp_mrmse).0;
-            for (i, w) in WHEELS.iter().enumerate() {
-                let f = stat(runs, |r| r.force_mrmse[i]);
-                let fb = stat(runs, |r| r.force_mrmse_band[i]);
-                let fr = stat(runs, |r| r.force_rmse[i]);
-                let r = stat(runs, |r| r.road_mrmse[i]);
-                let rb = stat(runs, |r| r.road_mrmse_band[i]);
+            for w in Wheel::ALL {
+                let f = stat(runs, |r| r.force_mrmse[w]);
+                let fb = stat(runs, |r| r.force_mrmse_band[w]);
+                let fr = stat(runs, |r| r.force_rmse[w]);
+                let r = stat(runs, |r| r.road_mrmse[w]);
+                let rb = stat(runs, |r| r.road_mrmse_band[w]);
                 s.push_str(&format!(
                     "| {label} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % |\n",
-                    w.to_uppercase(), f.0, f.1, fb.0, fb.1, fr.0, fr.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
+                    w.name().to_uppercase(), f.0, f.1, fb.0, fb.1, fr.0, fr.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
                 ));
             }
         }
         s.push_str("\nThe paper's Table 6 (CarSim; raw MRMSE):\n\n| wheel | LSTM force | LSTM road | DKF-UI force | DKF-UI road |\n|---|---|---|---|---|\n");
-        for (i, w) in WHEELS.iter().enumerate() {
+        for w in Wheel::ALL {
             s.push_str(&format!(
                 "| {} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-                w.to_uppercase(),
-                PAPER_LSTM[i].0,
-                PAPER_LSTM[i].1 * 1e3,
-                PAPER_DKF[i].0,
-                PAPER_DKF[i].1 * 1e3
+                w.name().to_uppercase(),
+                PAPER_LSTM[w].0,
+                PAPER_LSTM[w].1 * 1e3,
+                PAPER_DKF[w].0,
+                PAPER_DKF[w].1 * 1e3
             ));
         }
         s.push_str("\nComputation time for one 9 s run, this machine (the paper: LSTM 0.921 s, DKF-UI 6.32 s):\n\n");
@@ -381,20 +383,20 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
                     continue;
                 }
                 let mut row = format!("| {} | {label} |", case.name);
-                for i in 0..4 {
+                for w in Wheel::ALL {
                     let (c, n) = (
-                        stat(&case.scores[e], |r| r.force_mrmse[i]).0,
-                        stat(&nominal.scores[e], |r| r.force_mrmse[i]).0,
+                        stat(&case.scores[e], |r| r.force_mrmse[w]).0,
+                        stat(&nominal.scores[e], |r| r.force_mrmse[w]).0,
                     );
                     row.push_str(&format!(
                         " {:+.1} |",
                         super::metrics::relative_error_percent(c, n)
                     ));
                 }
-                for i in 0..4 {
+                for w in Wheel::ALL {
                     let (c, n) = (
-                        stat(&case.scores[e], |r| r.road_mrmse_band[i]).0,
-                        stat(&nominal.scores[e], |r| r.road_mrmse_band[i]).0,
+                        stat(&case.scores[e], |r| r.road_mrmse_band[w]).0,
+                        stat(&nominal.scores[e], |r| r.road_mrmse_band[w]).0,
                     );
                     row.push_str(&format!(
                         " {:+.1} |",
@@ -442,19 +444,21 @@ pub fn terminal(result: &EvalResult) -> String {
         if case.scores[e].is_empty() {
             continue;
         }
-        let cell = |i: usize| {
-            let f = stat(&case.scores[e], |r| r.force_mrmse[i]).0;
-            let rb = stat(&case.scores[e], |r| r.road_mrmse_band[i]).0;
+        let cell = |w: Wheel| {
+            let f = stat(&case.scores[e], |r| r.force_mrmse[w]).0;
+            let rb = stat(&case.scores[e], |r| r.road_mrmse_band[w]).0;
             format!("{f:.0} N / {:.2} mm", rb * 1e3)
         };
-        rows.push([label.clone(), cell(0), cell(1), cell(2), cell(3)]);
+        let [lf, lr, rf, rr] = Wheel::ALL.map(cell);
+        rows.push([label.clone(), lf, lr, rf, rr]);
     }
     for (label, paper) in [
         ("paper LSTM (raw)", PAPER_LSTM),
         ("paper DKF-UI (raw)", PAPER_DKF),
     ] {
-        let cell = |i: usize| format!("{:.0} N / {:.2} mm", paper[i].0, paper[i].1 * 1e3);
-        rows.push([label.to_string(), cell(0), cell(1), cell(2), cell(3)]);
+        let cell = |w: Wheel| format!("{:.0} N / {:.2} mm", paper[w].0, paper[w].1 * 1e3);
+        let [lf, lr, rf, rr] = Wheel::ALL.map(cell);
+        rows.push([label.to_string(), lf, lr, rf, rr]);
     }
     let width = |c: usize| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0);
     let widths: Vec<usize> = (0..5).map(width).collect();
@@ -514,13 +518,14 @@ pub fn terminal_cases(result: &EvalResult) -> String {
         }
         let mut row = vec![label.clone()];
         for case in &result.cases {
-            let worst = |pick: &dyn Fn(&RunScores, usize) -> f64| {
-                (0..4)
-                    .map(|i| stat(&case.scores[e], |r| pick(r, i)).0)
+            let worst = |pick: &dyn Fn(&RunScores, Wheel) -> f64| {
+                Wheel::ALL
+                    .iter()
+                    .map(|&w| stat(&case.scores[e], |r| pick(r, w)).0)
                     .fold(0.0, f64::max)
             };
-            let f = worst(&|r, i| r.force_mrmse[i]);
-            let rb = worst(&|r, i| r.road_mrmse_band[i]);
+            let f = worst(&|r, w| r.force_mrmse[w]);
+            let rb = worst(&|r, w| r.road_mrmse_band[w]);
             row.push(format!("{f:.0} N / {:.2} mm", rb * 1e3));
         }
         rows.push(row);

@@ -11,7 +11,7 @@ use crate::io::Table;
 use crate::sensors::NoiseCase;
 use crate::sim::{self, SimConfig};
 use crate::train::Backend;
-use crate::wheel::{Wheel, wheel_column};
+use crate::wheel::{PerWheel, Wheel, wheel_column};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -122,14 +122,14 @@ pub struct EvalConfig {
 /// Scores of one estimator on one run, per wheel.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct RunScores {
-    pub force_mrmse: [f64; 4],
-    pub force_rmse: [f64; 4],
-    pub force_peak: [f64; 4],
-    pub force_mrmse_band: [f64; 4],
-    pub road_mrmse: [f64; 4],
-    pub road_rmse: [f64; 4],
-    pub road_peak: [f64; 4],
-    pub road_mrmse_band: [f64; 4],
+    pub force_mrmse: PerWheel<f64>,
+    pub force_rmse: PerWheel<f64>,
+    pub force_peak: PerWheel<f64>,
+    pub force_mrmse_band: PerWheel<f64>,
+    pub road_mrmse: PerWheel<f64>,
+    pub road_rmse: PerWheel<f64>,
+    pub road_peak: PerWheel<f64>,
+    pub road_mrmse_band: PerWheel<f64>,
     /// MRMSE of the warp component of this estimator's force error.
     pub force_warp_mrmse: f64,
     pub seconds: f64,
@@ -157,23 +157,22 @@ pub fn score(
     };
     let mut errors = Vec::new();
     for w in Wheel::ALL {
-        let i = w.index();
         let fz = run.column(&wheel_column("fz", w, "n"), "run")?;
         let road = run.column(&wheel_column("road", w, "m"), "run")?;
-        let (ef, er) = (&est.fz_n[i], &est.road_m[i]);
-        s.force_mrmse[i] = metrics::mrmse(t, fz, ef, settle_s);
-        s.force_rmse[i] = metrics::rmse(t, fz, ef, settle_s);
-        s.force_peak[i] = metrics::peak_error(t, fz, ef, settle_s);
-        s.force_mrmse_band[i] = metrics::mrmse(
+        let (ef, er) = (&est.fz_n[w], &est.road_m[w]);
+        s.force_mrmse[w] = metrics::mrmse(t, fz, ef, settle_s);
+        s.force_rmse[w] = metrics::rmse(t, fz, ef, settle_s);
+        s.force_peak[w] = metrics::peak_error(t, fz, ef, settle_s);
+        s.force_mrmse_band[w] = metrics::mrmse(
             t,
             &metrics::highpass_zero_phase(fz, cutoff_hz, fs),
             &metrics::highpass_zero_phase(ef, cutoff_hz, fs),
             settle_s,
         );
-        s.road_mrmse[i] = metrics::mrmse(t, road, er, settle_s);
-        s.road_rmse[i] = metrics::rmse(t, road, er, settle_s);
-        s.road_peak[i] = metrics::peak_error(t, road, er, settle_s);
-        s.road_mrmse_band[i] = metrics::mrmse(
+        s.road_mrmse[w] = metrics::mrmse(t, road, er, settle_s);
+        s.road_rmse[w] = metrics::rmse(t, road, er, settle_s);
+        s.road_peak[w] = metrics::peak_error(t, road, er, settle_s);
+        s.road_mrmse_band[w] = metrics::mrmse(
             t,
             &metrics::highpass_zero_phase(road, cutoff_hz, fs),
             &metrics::highpass_zero_phase(er, cutoff_hz, fs),

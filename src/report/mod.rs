@@ -8,6 +8,7 @@ use crate::estimators::Estimates;
 use crate::eval::metrics;
 use crate::io::Table;
 use crate::road::{IsoSpectrum, RoadClass, RoadProfile, welch_psd};
+use crate::wheel::{Wheel, wheel_column};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -248,8 +249,8 @@ pub fn estimates_vs_truth(
         );
         legend_strip(&top.margin(26, 0, 0, 0), &entries, path)?;
         let areas = body.split_evenly((2, 2));
-        for (i, (area, w)) in areas.iter().zip(["lf", "lr", "rf", "rr"]).enumerate() {
-            let truth = run.column(&format!("{prefix}_{w}_{unit}"), "run")?;
+        for (area, w) in areas.iter().zip(Wheel::ALL) {
+            let truth = run.column(&wheel_column(prefix, w, unit), "run")?;
             // 1.5 s after the settling time (longer is a smear at 1 kHz), scaled to the
             // truth (±25 % of its span).
             let (t0, t1) = (t[0] + 1.0, (t[0] + 2.5).min(t[t.len() - 1]));
@@ -258,7 +259,7 @@ pub fn estimates_vs_truth(
             let pad = 0.25 * (hi - lo);
             let (lo, hi) = (lo - pad, hi + pad);
             let mut c = ChartBuilder::on(area)
-                .caption(w.to_uppercase(), ("sans-serif", 20))
+                .caption(w.name().to_uppercase(), ("sans-serif", 20))
                 .margin(10)
                 .x_label_area_size(35)
                 .y_label_area_size(65)
@@ -271,7 +272,7 @@ pub fn estimates_vs_truth(
                 .map_err(err(path))?;
             let clip = |v: f64| v.clamp(lo, hi);
             for (k, (_, e)) in estimates.iter().enumerate() {
-                let s = if force { &e.fz_n[i] } else { &e.road_m[i] };
+                let s = if force { &e.fz_n[w] } else { &e.road_m[w] };
                 c.draw_series(LineSeries::new(
                     (0..t.len())
                         .filter(|k| shown(*k))
@@ -306,11 +307,11 @@ pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Re
             .collect();
         legend_strip(&top, &entries, path)?;
         let areas = body.split_evenly((2, 2));
-        for (i, (area, w)) in areas.iter().zip(["lf", "lr", "rf", "rr"]).enumerate() {
-            let truth = run.column(&format!("fz_{w}_n"), "run")?;
+        for (area, w) in areas.iter().zip(Wheel::ALL) {
+            let truth = run.column(&wheel_column("fz", w, "n"), "run")?;
             let curves: Vec<Vec<f64>> = estimates
                 .iter()
-                .map(|(_, e)| metrics::rmse_k(truth, &e.fz_n[i]))
+                .map(|(_, e)| metrics::rmse_k(truth, &e.fz_n[w]))
                 .collect();
             // From the tenth of the run on: the first samples' RMSE(k) is of a few samples.
             let tail = || {
@@ -323,7 +324,7 @@ pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Re
             let lo = tail().filter(|v| *v > 0.0).fold(hi, f64::min) / 1.5;
             let mut c = ChartBuilder::on(area)
                 .caption(
-                    format!("{} — RMSE(k) of the normal force", w.to_uppercase()),
+                    format!("{} — RMSE(k) of the normal force", w.name().to_uppercase()),
                     ("sans-serif", 20),
                 )
                 .margin(10)
