@@ -4,12 +4,19 @@
 # when the model has one, and every epoch) — into a scratch folder, so nothing shipped is
 # touched. Prints one Markdown table row for BENCHMARKS.md ("Time to model").
 #
-#   scripts/time_to_model.sh DATA_CONFIG TRAIN_CONFIG
+#   scripts/time_to_model.sh DATA_CONFIG TRAIN_CONFIG [KEEP_DIR]
 #   e.g. scripts/time_to_model.sh configs/data/paper-1280.json configs/train/paper.json
+# With KEEP_DIR the checkpoint it made is moved there (which must not exist) instead of
+# being deleted with the scratch folder, e.g. to evaluate it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data="$1"
 train="$2"
+keep="${3:-}"
+if [ -n "$keep" ] && [ -e "$keep" ]; then
+  echo "time_to_model: $keep exists; give a new folder to keep the checkpoint in" >&2
+  exit 2
+fi
 cargo build --release --quiet
 bin=target/release/roadsense
 tmp="$(mktemp -d)"
@@ -41,3 +48,7 @@ total = t2 - t0
 print(f"| `{train}` (data `{data}`) | {(t1 - t0) / 60:.1f} min | {(t2 - t1 - ep) / 60:.1f} min | "
       f"{ep / 60:.1f} min ({epochs} epochs, best {best}) | **{total / 60:.1f} min** |")
 PY
+if [ -n "$keep" ]; then
+  mkdir -p "$(dirname "$keep")"
+  mv "$tmp/ck" "$keep"
+fi

@@ -27,7 +27,7 @@ fn s(p: &Path) -> &str {
 }
 
 #[test]
-fn help_lists_every_subcommand_and_unbuilt_ones_exit_2() {
+fn help_lists_every_subcommand_and_usage_errors_exit_2() {
     let out = roadsense(&["--help"]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
