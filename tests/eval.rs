@@ -159,7 +159,11 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
         LstmMode::Streaming,
     )
     .unwrap();
-    lstm.load_transfer = Some(roadsense::vehicle::VehicleParams::paper_sedan());
+    lstm.load_transfer = Some(
+        roadsense::estimators::dkf_ui::LoadTransfer::with_default_lowpass(
+            roadsense::vehicle::VehicleParams::paper_sedan(),
+        ),
+    );
     let a = lstm.estimate(&run, "run").unwrap();
     let mut dkf = DkfUi {
         config: DkfUiConfig::strongest(),

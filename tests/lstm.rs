@@ -1283,7 +1283,8 @@ fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
     let mut plain = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
     let base = plain.estimate(&run, "40-100").unwrap();
     let mut lt = LstmRunner::load(&ck, Backend::Flex, LstmMode::Streaming).unwrap();
-    lt.load_transfer = Some(car.clone());
+    lt.load_transfer =
+        Some(roadsense::estimators::dkf_ui::LoadTransfer::with_default_lowpass(car.clone()));
     let out = lt.estimate(&run, "40-100").unwrap();
     let h = car
         .nonlinear

@@ -578,3 +578,65 @@ fn the_plant_settles_on_a_road_where_one_newton_stage_stalled() {
     let acc = col(&t, "zs_ddot_mps2")[0];
     assert!(acc.abs() < 1e-6, "heave acceleration at rest {acc}");
 }
+
+#[test]
+fn the_load_transfer_lowpass_trades_lag_for_noise_and_is_checked() {
+    // Reference: the quasi-static transfer m·a_x·h/(2l) per wheel from the plant's own
+    // longitudinal acceleration `ax_mps2` (the truth, not a measurement). A speed step
+    // (60 → 70 km/h in 1 s, flat road) makes a_x jump; the estimate from the measured speed
+    // lags it by about the low-pass's group delay, so a higher corner follows it more closely.
+    use roadsense::estimators::Estimates;
+    use roadsense::estimators::dkf_ui::{DkfUiConfig, LoadTransfer};
+    use roadsense::wheel::{PerWheel, Wheel};
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        4.0,
+        vec![(0.0, 60.0), (1.0, 60.0), (2.0, 70.0)],
+    );
+    let run = sim::simulate(&c, &flat(100.0)).unwrap();
+    let car = VehicleParams::paper_sedan();
+    let h = car
+        .nonlinear
+        .as_ref()
+        .unwrap()
+        .longitudinal
+        .as_ref()
+        .unwrap()
+        .cg_height_m;
+    let gain = car.total_mass_kg() * h / (2.0 * car.wheelbase_m());
+    let ax = col(&run, "ax_mps2");
+    let error = |lowpass_hz: f64| {
+        let mut out = Estimates {
+            fz_n: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
+            road_m: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
+            extra: Vec::new(),
+        };
+        LoadTransfer {
+            vehicle: car.clone(),
+            lowpass_hz,
+        }
+        .add(&run, "step run", &mut out)
+        .unwrap();
+        // The front wheels lose what the rear ones gain.
+        let k = run.rows() - 1;
+        assert!((out.fz_n[Wheel::Lf][k] + out.fz_n[Wheel::Lr][k]).abs() < 1e-9);
+        let sq: f64 = (900..2600)
+            .map(|k| (out.fz_n[Wheel::Lr][k] - gain * ax[k]).powi(2))
+            .sum();
+        (sq / 1700.0).sqrt()
+    };
+    let (slow, fast) = (error(1.0), error(2.0));
+    assert!(
+        slow > 20.0,
+        "1 Hz: {slow:.1} N off the quasi-static transfer"
+    );
+    assert!(
+        fast < 0.8 * slow,
+        "2 Hz {fast:.1} N against 1 Hz {slow:.1} N"
+    );
+    let mut bad = DkfUiConfig::strongest();
+    bad.load_transfer_lowpass_hz = 0.0;
+    let e = bad.validate("d.json").unwrap_err().to_string();
+    assert!(e.contains("load_transfer_lowpass_hz"), "{e}");
+}

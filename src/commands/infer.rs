@@ -3,7 +3,7 @@
 use crate::cli::{EstimatorArg, InferArgs};
 use anyhow::Context;
 use roadsense::estimators::Estimator;
-use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig, LoadTransfer};
 use roadsense::estimators::lstm::{LstmMode, LstmRunner};
 use roadsense::io::{Table, write_atomic};
 use roadsense::sensors::NoiseCase;
@@ -24,7 +24,9 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
             runner.enable_payload(VehicleParams::paper_sedan())?;
         }
         if args.load_transfer {
-            runner.load_transfer = Some(VehicleParams::paper_sedan());
+            runner.load_transfer = Some(LoadTransfer::with_default_lowpass(
+                VehicleParams::paper_sedan(),
+            ));
         }
         return estimate_and_write(&mut runner, &args);
     }

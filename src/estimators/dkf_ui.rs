@@ -219,15 +219,25 @@ pub struct DkfUiConfig {
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub estimate_payload: bool,
     /// Add the longitudinal load transfer `∓ m a_x h / (2 l)` (front −, rear +) to the forces,
-    /// `a_x` the derivative of the measured speed `meas_speed_mps` (low-passed at 1 Hz), `h`
-    /// the vehicle's `nonlinear.longitudinal.cg_height_m`: the pitch it causes is a pitch
-    /// offset the sensors cannot tell from the road's; default false.
+    /// `a_x` the derivative of the measured speed `meas_speed_mps` (low-passed at
+    /// `load_transfer_lowpass_hz`), `h` the vehicle's `nonlinear.longitudinal.cg_height_m`:
+    /// the pitch it causes is a pitch offset the sensors cannot tell from the road's; default
+    /// false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub load_transfer: bool,
+    /// Corner of the 2nd-order Butterworth low-pass on the measured speed before it is
+    /// differentiated for the load transfer, Hz (lower: less of the speed signal's noise and
+    /// quantisation, more lag behind a change of acceleration); default 1.
+    #[serde(default = "one_hz")]
+    pub load_transfer_lowpass_hz: f64,
     /// The car the filter models (a vehicle JSON relative to this config); default the
     /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub vehicle: Option<String>,
+}
+
+fn one_hz() -> f64 {
+    1.0
 }
 
 impl Default for DkfUiConfig {
@@ -303,6 +313,13 @@ impl DkfUiConfig {
                 ));
             }
             _ => {}
+        }
+        let lp = self.load_transfer_lowpass_hz;
+        if !(lp.is_finite() && lp > 0.0 && lp <= 100.0) {
+            return Err(Error::field(
+                format!("{place}: field load_transfer_lowpass_hz"),
+                format!("must lie in (0, 100] Hz, got {lp}"),
+            ));
         }
         if let Some(v) = self.warp_prior_m
             && !(v.is_finite() && v > 0.0)
@@ -1165,17 +1182,68 @@ fn push_payload_columns(vehicle: &VehicleParams, m: Vec<f64>, out: &mut Estimate
     out.extra.push(("est_sprung_mass_kg".into(), m));
 }
 
-/// The load-transfer option for any estimator trained at constant speed (the LSTMs): the
-/// quasi-static longitudinal load transfer `∓ m a_x h / (2 l)` from the measured speed
-/// `meas_speed_mps`, added to the estimated forces exactly as the DKF-UI's `load_transfer`.
-pub fn add_load_transfer_estimate(
-    vehicle: &VehicleParams,
-    run: &Table,
-    source: &str,
-    out: &mut Estimates,
-) -> Result<()> {
-    let dt = sample_time_s(run, source)?;
-    DkfUi::default_for(vehicle).add_load_transfer(out, run, source, dt)
+/// The quasi-static longitudinal load transfer `∓ m a_x h / (2 l)` (front −, rear +) from the
+/// measured speed `meas_speed_mps`: the car (mass, CG height, wheelbase) and the low-pass
+/// corner of the speed before it is differentiated. The DKF-UI's `load_transfer` and the
+/// LSTMs' load-transfer option.
+#[derive(Debug, Clone)]
+pub struct LoadTransfer {
+    pub vehicle: VehicleParams,
+    /// Corner of the speed's low-pass, Hz (`load_transfer_lowpass_hz`).
+    pub lowpass_hz: f64,
+}
+
+impl LoadTransfer {
+    /// For `vehicle` with the default DKF-UI's corner (`configs/dkfui/default.json`).
+    pub fn with_default_lowpass(vehicle: VehicleParams) -> LoadTransfer {
+        LoadTransfer {
+            vehicle,
+            lowpass_hz: DkfUiConfig::strongest().load_transfer_lowpass_hz,
+        }
+    }
+
+    /// Add the load transfer to the estimated forces of `run`.
+    pub fn add(&self, run: &Table, source: &str, out: &mut Estimates) -> Result<()> {
+        let dt = sample_time_s(run, source)?;
+        self.add_with(out, run, source, dt)
+    }
+
+    fn add_with(&self, out: &mut Estimates, run: &Table, source: &str, dt: f64) -> Result<()> {
+        let speed = run.get("meas_speed_mps").ok_or_else(|| {
+            Error::Invalid(format!(
+                "{source}: DKF-UI load_transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the DKF-UI config"
+            ))
+        })?;
+        super::check_measurement("meas_speed_mps", speed, source)?;
+        let h = self
+            .vehicle
+            .nonlinear
+            .as_ref()
+            .and_then(|n| n.longitudinal.as_ref())
+            .map(|l| l.cg_height_m)
+            .ok_or_else(|| {
+                Error::Invalid(
+                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
+                        .into(),
+                )
+            })?;
+        let lp =
+            crate::signal::Biquad::butterworth(crate::signal::Pass::Low, self.lowpass_hz, 1.0 / dt);
+        let smooth = lp.run(speed);
+        let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
+        for k in 0..smooth.len() {
+            let ax = if k == 0 {
+                0.0
+            } else {
+                (smooth[k] - smooth[k - 1]) / dt
+            };
+            for w in Wheel::ALL {
+                let sign = if w.is_front() { -1.0 } else { 1.0 };
+                out.fz_n[w][k] += sign * gain * ax;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The payload option for any estimator that assumes the nominal car's static load (the
@@ -1223,39 +1291,11 @@ impl DkfUi {
         source: &str,
         dt: f64,
     ) -> Result<()> {
-        let speed = run.get("meas_speed_mps").ok_or_else(|| {
-            Error::Invalid(format!(
-                "{source}: DKF-UI load_transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the DKF-UI config"
-            ))
-        })?;
-        super::check_measurement("meas_speed_mps", speed, source)?;
-        let h = self
-            .vehicle
-            .nonlinear
-            .as_ref()
-            .and_then(|n| n.longitudinal.as_ref())
-            .map(|l| l.cg_height_m)
-            .ok_or_else(|| {
-                Error::Invalid(
-                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
-                        .into(),
-                )
-            })?;
-        let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, 1.0, 1.0 / dt);
-        let smooth = lp.run(speed);
-        let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
-        for k in 0..smooth.len() {
-            let ax = if k == 0 {
-                0.0
-            } else {
-                (smooth[k] - smooth[k - 1]) / dt
-            };
-            for w in Wheel::ALL {
-                let sign = if w.is_front() { -1.0 } else { 1.0 };
-                out.fz_n[w][k] += sign * gain * ax;
-            }
+        LoadTransfer {
+            vehicle: self.vehicle.clone(),
+            lowpass_hz: self.config.load_transfer_lowpass_hz,
         }
-        Ok(())
+        .add_with(out, run, source, dt)
     }
 
     /// The sprung mass after each sample from the body's heave balance

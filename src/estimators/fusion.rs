@@ -35,7 +35,7 @@ pub struct FusionConfig {
     /// The LSTM's weight for the road heights, in [0, 1].
     pub lstm_weight_road: f64,
     /// Add the longitudinal load transfer from the measured speed `meas_speed_mps` to the
-    /// LSTM's forces ([`super::dkf_ui::add_load_transfer_estimate`], with the DKF-UI member's
+    /// LSTM's forces ([`super::dkf_ui::LoadTransfer`], with the DKF-UI member's
     /// car): an LSTM trained at constant speed has never seen it; default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub load_transfer: bool,
@@ -96,7 +96,11 @@ impl Fusion {
             ),
         };
         if c.load_transfer {
-            lstm.load_transfer = Some(vehicle.clone());
+            // The DKF-UI member's car and low-pass.
+            lstm.load_transfer = Some(super::dkf_ui::LoadTransfer {
+                vehicle: vehicle.clone(),
+                lowpass_hz: config.load_transfer_lowpass_hz,
+            });
         }
         Ok(Fusion {
             lstm,

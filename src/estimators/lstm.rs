@@ -46,9 +46,9 @@ pub struct LstmRunner {
     pub payload: Option<crate::vehicle::VehicleParams>,
     /// The load-transfer option: the car whose CG height and wheelbase give the longitudinal
     /// load transfer from the measured speed `meas_speed_mps`
-    /// ([`super::dkf_ui::add_load_transfer_estimate`]); default none (the constant speed the
+    /// ([`super::dkf_ui::LoadTransfer`]); default none (the constant speed the
     /// checkpoints were trained at).
-    pub load_transfer: Option<crate::vehicle::VehicleParams>,
+    pub load_transfer: Option<super::dkf_ui::LoadTransfer>,
 }
 
 impl LstmRunner {
@@ -314,8 +314,8 @@ impl Estimator for LstmRunner {
         if let Some(vehicle) = &self.payload {
             super::dkf_ui::add_payload_estimate(vehicle, run, source, &mut out)?;
         }
-        if let Some(vehicle) = &self.load_transfer {
-            super::dkf_ui::add_load_transfer_estimate(vehicle, run, source, &mut out)?;
+        if let Some(lt) = &self.load_transfer {
+            lt.add(run, source, &mut out)?;
         }
         Ok(out)
     }

@@ -335,8 +335,11 @@ pub fn load_estimators(
                             runner.enable_payload(crate::vehicle::VehicleParams::paper_sedan())?;
                         }
                         if e.load_transfer {
-                            runner.load_transfer =
-                                Some(crate::vehicle::VehicleParams::paper_sedan());
+                            runner.load_transfer = Some(
+                                crate::estimators::dkf_ui::LoadTransfer::with_default_lowpass(
+                                    crate::vehicle::VehicleParams::paper_sedan(),
+                                ),
+                            );
                         }
                         Loaded::Lstm(Box::new(runner))
                     }
