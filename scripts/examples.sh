@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 block=examples
 [ "${1:-}" = "--full" ] && block="examples recipes"
 cargo build --release --quiet
-bin="$PWD/target/release"
+bin="${CARGO_TARGET_DIR:-$PWD/target}/release"
 export PATH="$bin:$PATH"
 for b in $block; do
   cmds=$(awk "/<!-- $b:begin -->/{on=1; next} /<!-- $b:end -->/{on=0} on && /^roadsense /" README.md)
