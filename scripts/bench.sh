@@ -26,10 +26,10 @@ files=()
 for ((i = 1; i <= rounds; i++)); do
     "$venv/bin/python" scripts/bench_pytorch.py --out "$tmp/pytorch-$i.json" --threads "$threads"
     if ((i < rounds)); then
-        target/release/roadsense bench --only lstm --pytorch "$tmp/pytorch-$i.json" --out "$tmp/round-$i.md"
+        "${CARGO_TARGET_DIR:-target}/release/roadsense" bench --only lstm --pytorch "$tmp/pytorch-$i.json" --out "$tmp/round-$i.md"
         files+=("$tmp/pytorch-$i.json" "$tmp/round-$i.json")
     else
-        target/release/roadsense bench --pytorch "$tmp/pytorch-$i.json" --out "$out" "$@"
+        "${CARGO_TARGET_DIR:-target}/release/roadsense" bench --pytorch "$tmp/pytorch-$i.json" --out "$out" "$@"
         files+=("$tmp/pytorch-$i.json" "${out%.md}.json")
         cp "$tmp/pytorch-$i.json" BENCHMARKS.pytorch.json
     fi

@@ -18,7 +18,7 @@ if [ -n "$keep" ] && [ -e "$keep" ]; then
   exit 2
 fi
 cargo build --release --quiet
-bin=target/release/roadsense
+bin="${CARGO_TARGET_DIR:-target}/release/roadsense"
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 t0=$(date +%s.%N)
