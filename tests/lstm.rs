@@ -1286,14 +1286,7 @@ fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
     lt.load_transfer =
         Some(roadsense::estimators::dkf_ui::LoadTransfer::with_default_lowpass(car.clone()));
     let out = lt.estimate(&run, "40-100").unwrap();
-    let h = car
-        .nonlinear
-        .as_ref()
-        .unwrap()
-        .longitudinal
-        .as_ref()
-        .unwrap()
-        .cg_height_m;
+    let h = car.cg_height_m().unwrap();
     // The true forward acceleration of the plant around mid-run.
     let ax = run.get("ax_mps2").unwrap();
     let k = run.rows() / 2;

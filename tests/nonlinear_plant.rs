@@ -596,14 +596,7 @@ fn the_load_transfer_lowpass_trades_lag_for_noise_and_is_checked() {
     );
     let run = sim::simulate(&c, &flat(100.0)).unwrap();
     let car = VehicleParams::paper_sedan();
-    let h = car
-        .nonlinear
-        .as_ref()
-        .unwrap()
-        .longitudinal
-        .as_ref()
-        .unwrap()
-        .cg_height_m;
+    let h = car.cg_height_m().unwrap();
     let gain = car.total_mass_kg() * h / (2.0 * car.wheelbase_m());
     let ax = col(&run, "ax_mps2");
     let error = |lowpass_hz: f64| {

@@ -1215,18 +1215,12 @@ impl LoadTransfer {
             ))
         })?;
         super::check_measurement("meas_speed_mps", speed, source)?;
-        let h = self
-            .vehicle
-            .nonlinear
-            .as_ref()
-            .and_then(|n| n.longitudinal.as_ref())
-            .map(|l| l.cg_height_m)
-            .ok_or_else(|| {
-                Error::Invalid(
-                    "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
-                        .into(),
-                )
-            })?;
+        let h = self.vehicle.cg_height_m().ok_or_else(|| {
+            Error::Invalid(
+                "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
+                    .into(),
+            )
+        })?;
         let lp =
             crate::signal::Biquad::butterworth(crate::signal::Pass::Low, self.lowpass_hz, 1.0 / dt);
         let smooth = lp.run(speed);

@@ -312,6 +312,15 @@ impl VehicleParams {
         self.a1_m + self.a2_m
     }
 
+    /// Height of the centre of gravity (`nonlinear.longitudinal.cg_height_m`), m; None for a
+    /// car without the longitudinal model.
+    pub fn cg_height_m(&self) -> Option<f64> {
+        self.nonlinear
+            .as_ref()
+            .and_then(|n| n.longitudinal.as_ref())
+            .map(|l| l.cg_height_m)
+    }
+
     /// Parameters of the axle carrying `wheel`.
     pub fn axle(&self, wheel: Wheel) -> &AxleParams {
         if wheel.is_front() {
