@@ -1104,25 +1104,17 @@ impl<'a> Views<'a> {
         let mut views = Views {
             config,
             normalization,
-            ds: Dataset {
-                manifest: ds.manifest.clone(),
-                runs: Vec::new(),
-            },
+            ds: seen_by(config, normalization, ds)?,
             raw,
             validation_noisy: None,
         };
-        views.ds = views.seen(ds)?;
         views.validation_noisy = views.noisy(augment::Draw::Validation)?;
         Ok(views)
     }
 
     /// A dataset as the LSTM sees it.
     fn seen(&self, d: Dataset) -> Result<Dataset> {
-        if self.config.model.memory.is_empty() {
-            Ok(d)
-        } else {
-            through_memory(d, &self.config.model.memory, self.normalization)
-        }
+        seen_by(self.config, self.normalization, d)
     }
 
     /// A draw of noise on the clean runs, as the LSTM sees it (None without augmentation).
@@ -1136,6 +1128,15 @@ impl<'a> Views<'a> {
     /// The runs validation scores on (noisy with augmentation).
     fn validation(&self) -> &Dataset {
         self.validation_noisy.as_ref().unwrap_or(&self.ds)
+    }
+}
+
+/// A dataset as the LSTM of `config` sees it: through its memory front-end, when it has one.
+fn seen_by(config: &TrainConfig, normalization: &Normalization, d: Dataset) -> Result<Dataset> {
+    if config.model.memory.is_empty() {
+        Ok(d)
+    } else {
+        through_memory(d, &config.model.memory, normalization)
     }
 }
 
