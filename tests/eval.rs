@@ -193,3 +193,47 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The speed expert's gate: shut at the first LSTM's training speed (also under the speed
+/// signal's noise), open away from it and while accelerating, shut again below the expert's
+/// training range; a bad gate field is refused by name.
+#[test]
+fn the_speed_gate_opens_only_away_from_the_training_speed() {
+    use roadsense::estimators::fusion::{SpeedExpertConfig, SpeedGate};
+    let c: SpeedExpertConfig = serde_json::from_str(r#"{"checkpoint": "x"}"#).unwrap();
+    let gate = SpeedGate {
+        config: c,
+        lowpass_hz: 2.0,
+    };
+    let run_at = |kmh: &dyn Fn(f64) -> f64, noise: &str| {
+        let mut t = roadsense::io::Table::new();
+        let n = 9000;
+        let ts: Vec<f64> = (0..n).map(|k| k as f64 / 1000.0).collect();
+        let truth: Vec<f64> = ts.iter().map(|&s| kmh(s) / 3.6).collect();
+        let variance = if noise == "case2" {
+            4e-4 * 4.0 / 3.0
+        } else {
+            0.0
+        };
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
+        let v = roadsense::sensors::measure_speed(&truth, 1e-3, variance, &mut rng);
+        t.push("t_s", ts);
+        t.push("meas_speed_mps", v);
+        gate.weights(&t, "run").unwrap()
+    };
+    for noise in ["none", "case2"] {
+        let g = run_at(&|_| 60.0, noise);
+        assert!(g.iter().all(|&w| w == 0.0), "{noise}: open at 60 km/h");
+    }
+    // 60 → 70 km/h over 1 s from t = 1 s: open while accelerating and at 70 km/h.
+    let g = run_at(&|s| 60.0 + 10.0 * (s - 1.0).clamp(0.0, 1.0), "none");
+    assert_eq!(g[900], 0.0);
+    assert!(g[1500] > 0.99 && g[6000] > 0.99, "{} {}", g[1500], g[6000]);
+    // 20 km/h is below the expert's 30 km/h: shut although far from 60.
+    let g = run_at(&|_| 20.0, "none");
+    assert!(g.iter().all(|&w| w == 0.0));
+    let e = serde_json::from_str::<SpeedExpertConfig>(r#"{"checkpoint": "x", "hold": 1}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("hold"), "{e}");
+}

@@ -39,17 +39,125 @@ pub struct FusionConfig {
     /// car): an LSTM trained at constant speed has never seen it; default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub load_transfer: bool,
+    /// A second LSTM trained over changing speeds (`checkpoints/wheels-speed`) that takes over
+    /// the LSTM's share where the car is away from the first one's training speed or
+    /// accelerating ([`SpeedGate`]); default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_expert: Option<SpeedExpertConfig>,
     /// How the weights were chosen (free text, for the reader).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub chosen: String,
 }
 
-/// The two members and the LSTM's weight for the forces and for the roads (in [0, 1]).
+/// The speed expert of a fusion config and its gate (speeds in km/h, accelerations in m/s²).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedExpertConfig {
+    /// The expert's checkpoint folder (relative to the fusion config).
+    pub checkpoint: String,
+    /// The speed the first LSTM was trained at; default 60.
+    #[serde(default = "sixty")]
+    pub training_speed_kmh: f64,
+    /// |v − training speed| below which the first LSTM keeps its share; default 1.
+    #[serde(default = "one")]
+    pub speed_deadband_kmh: f64,
+    /// Beyond the dead band, the speed difference over which the expert takes over; default 3.
+    #[serde(default = "three")]
+    pub speed_ramp_kmh: f64,
+    /// |a_x| below which the first LSTM keeps its share (above the speed signal's noise after
+    /// the load transfer's low-pass); default 0.3.
+    #[serde(default = "point_three")]
+    pub accel_deadband_mps2: f64,
+    /// Beyond the dead band, the acceleration over which the expert takes over; default 0.5.
+    #[serde(default = "point_five")]
+    pub accel_ramp_mps2: f64,
+    /// Time constant of the gate's release (it opens at once and closes with this decay, as
+    /// the body settles after a change of speed), s; default 0.5.
+    #[serde(default = "point_five")]
+    pub hold_s: f64,
+    /// The lowest speed of the expert's training data: below it (over a 5 km/h ramp) the
+    /// expert would extrapolate and the first LSTM keeps its share; default 30.
+    #[serde(default = "thirty")]
+    pub expert_min_speed_kmh: f64,
+}
+
+fn thirty() -> f64 {
+    30.0
+}
+
+fn sixty() -> f64 {
+    60.0
+}
+fn one() -> f64 {
+    1.0
+}
+fn three() -> f64 {
+    3.0
+}
+fn point_three() -> f64 {
+    0.3
+}
+fn point_five() -> f64 {
+    0.5
+}
+
+/// The gate of a speed expert: its weight at every sample, from the measured speed
+/// `meas_speed_mps` low-passed (the load transfer's corner) and its derivative — 0 at the
+/// first LSTM's training speed and at constant speed, 1 away from it or while accelerating.
+/// Causal: the weight at sample k uses samples up to k.
+#[derive(Debug, Clone)]
+pub struct SpeedGate {
+    pub config: SpeedExpertConfig,
+    /// Corner of the speed's low-pass, Hz.
+    pub lowpass_hz: f64,
+}
+
+impl SpeedGate {
+    /// The expert's weight at every sample of `run`.
+    pub fn weights(&self, run: &Table, source: &str) -> Result<Vec<f64>> {
+        let dt = super::sample_time_s(run, source)?;
+        let speed = run.get("meas_speed_mps").ok_or_else(|| {
+            Error::Invalid(format!(
+                "{source}: a fusion with a speed expert needs the column meas_speed_mps (the car's measured speed)"
+            ))
+        })?;
+        super::check_measurement("meas_speed_mps", speed, source)?;
+        let c = &self.config;
+        let lp =
+            crate::signal::Biquad::butterworth(crate::signal::Pass::Low, self.lowpass_hz, 1.0 / dt);
+        let smooth = lp.run(speed);
+        let ramp = |x: f64, dead: f64, width: f64| ((x - dead) / width).clamp(0.0, 1.0);
+        let release = (-dt / c.hold_s).exp();
+        let mut held = 0.0f64;
+        Ok((0..smooth.len())
+            .map(|k| {
+                let ax = if k == 0 {
+                    0.0
+                } else {
+                    (smooth[k] - smooth[k - 1]) / dt
+                };
+                let kmh = smooth[k] * 3.6;
+                let off = (kmh - c.training_speed_kmh).abs();
+                let g = ramp(off, c.speed_deadband_kmh, c.speed_ramp_kmh).max(ramp(
+                    ax.abs(),
+                    c.accel_deadband_mps2,
+                    c.accel_ramp_mps2,
+                ));
+                held = g.max(held * release);
+                held * ramp(kmh, c.expert_min_speed_kmh - 5.0, 5.0)
+            })
+            .collect())
+    }
+}
+
+/// The two members and the LSTM's weight for the forces and for the roads (in [0, 1]); with
+/// a speed expert, the LSTM's share is the gated mix of the two LSTMs.
 pub struct Fusion {
     pub lstm: LstmRunner,
     pub dkf: DkfUi,
     pub lstm_weight_force: f64,
     pub lstm_weight_road: f64,
+    pub speed_expert: Option<(LstmRunner, SpeedGate)>,
 }
 
 fn streaming() -> String {
@@ -95,6 +203,37 @@ impl Fusion {
                 crate::vehicle::VehicleParams::paper_sedan(),
             ),
         };
+        let speed_expert = match &c.speed_expert {
+            None => None,
+            Some(e) => {
+                for (name, v, lo, hi) in [
+                    ("training_speed_kmh", e.training_speed_kmh, 1.0, 300.0),
+                    ("speed_deadband_kmh", e.speed_deadband_kmh, 0.0, 100.0),
+                    ("speed_ramp_kmh", e.speed_ramp_kmh, 1e-3, 100.0),
+                    ("accel_deadband_mps2", e.accel_deadband_mps2, 0.0, 20.0),
+                    ("accel_ramp_mps2", e.accel_ramp_mps2, 1e-3, 20.0),
+                    ("hold_s", e.hold_s, 1e-3, 60.0),
+                    ("expert_min_speed_kmh", e.expert_min_speed_kmh, 0.0, 300.0),
+                ] {
+                    if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                        return Err(Error::field(
+                            format!("{place}: field speed_expert.{name}"),
+                            format!("must lie in [{lo}, {hi}], got {v}"),
+                        ));
+                    }
+                }
+                let runner = LstmRunner::load(
+                    &crate::io::normalize(&dir.join(&e.checkpoint)),
+                    crate::train::Backend::Flex,
+                    mode,
+                )?;
+                let gate = SpeedGate {
+                    config: e.clone(),
+                    lowpass_hz: config.load_transfer_lowpass_hz,
+                };
+                Some((runner, gate))
+            }
+        };
         if c.load_transfer {
             // The DKF-UI member's car and low-pass.
             lstm.load_transfer = Some(super::dkf_ui::LoadTransfer {
@@ -112,7 +251,30 @@ impl Fusion {
             },
             lstm_weight_force: c.lstm_weight_force,
             lstm_weight_road: c.lstm_weight_road,
+            speed_expert,
         })
+    }
+
+    /// The LSTM member's estimates: the first LSTM's, or with a speed expert the per-sample
+    /// mix `(1 − g)·first + g·expert` of forces and roads by the gate's weight g (the extra
+    /// columns are the first LSTM's).
+    fn lstm_estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+        let mut a = self.lstm.estimate(run, source)?;
+        if let Some((expert, gate)) = &mut self.speed_expert {
+            let b = expert.estimate(run, source)?;
+            let g = gate.weights(run, source)?;
+            for w in crate::wheel::Wheel::ALL {
+                for (series, other) in [
+                    (&mut a.fz_n[w], &b.fz_n[w]),
+                    (&mut a.road_m[w], &b.road_m[w]),
+                ] {
+                    for ((x, y), gk) in series.iter_mut().zip(other).zip(&g) {
+                        *x = (1.0 - gk) * *x + gk * y;
+                    }
+                }
+            }
+        }
+        Ok(a)
     }
 
     /// The convex combination of two estimates of one run, member by member.
@@ -141,8 +303,12 @@ impl Fusion {
 
 impl Estimator for Fusion {
     fn label(&self) -> String {
+        let expert = match &self.speed_expert {
+            Some((e, _)) => format!(", {} away from its speed", e.label()),
+            None => String::new(),
+        };
         format!(
-            "fusion of {} ({} force, {} road) and {}",
+            "fusion of {}{expert} ({} force, {} road) and {}",
             self.lstm.label(),
             self.lstm_weight_force,
             self.lstm_weight_road,
@@ -151,7 +317,7 @@ impl Estimator for Fusion {
     }
 
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
-        let a = self.lstm.estimate(run, source)?;
+        let a = self.lstm_estimate(run, source)?;
         let b = self.dkf.estimate(run, source)?;
         Ok(self.combine(a, b))
     }
