@@ -233,6 +233,17 @@ fn claimed_trials_are_not_run_twice_and_interrupted_ones_resume() {
         .args(["-c", "exec -a roadsense-holder sleep 120"])
         .spawn()
         .unwrap();
+    // Until bash has exec'd, the holder's name is still bash's: wait for it (a busy machine
+    // may take a while), or the claim would rightly look stale.
+    let cmdline = format!("/proc/{}/cmdline", holder.id());
+    let named = (0..500).any(|_| {
+        let is = std::fs::read(&cmdline).is_ok_and(|c| c.starts_with(b"roadsense-holder"));
+        if !is {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        is
+    });
+    assert!(named, "the stand-in holder never took its name");
     std::fs::write(&claim, format!("{} {}\n", host.trim(), holder.id())).unwrap();
     let one = roadsense(&["search", "--config", s, "--out", o, "--trial-index", "1"]);
     assert_eq!(one.status.code(), Some(1));
