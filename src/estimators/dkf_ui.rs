@@ -1157,7 +1157,7 @@ impl Estimator for DkfUi {
         let mut out =
             self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
         if self.config.load_transfer {
-            self.add_load_transfer(&mut out, run, source, dt)?;
+            self.add_load_transfer(&mut out, run, source)?;
         }
         if let Some(m) = payload {
             push_payload_columns(&self.vehicle, m, &mut out);
@@ -1204,36 +1204,22 @@ impl LoadTransfer {
 
     /// Add the load transfer to the estimated forces of `run`.
     pub fn add(&self, run: &Table, source: &str, out: &mut Estimates) -> Result<()> {
-        let dt = sample_time_s(run, source)?;
-        self.add_with(out, run, source, dt)
-    }
-
-    fn add_with(&self, out: &mut Estimates, run: &Table, source: &str, dt: f64) -> Result<()> {
-        let speed = run.get("meas_speed_mps").ok_or_else(|| {
-            Error::Invalid(format!(
+        let (_, ax) = super::smoothed_speed(run, source, self.lowpass_hz, || {
+            format!(
                 "{source}: DKF-UI load_transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the DKF-UI config"
-            ))
+            )
         })?;
-        super::check_measurement("meas_speed_mps", speed, source)?;
         let h = self.vehicle.cg_height_m().ok_or_else(|| {
             Error::Invalid(
                 "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
                     .into(),
             )
         })?;
-        let lp =
-            crate::signal::Biquad::butterworth(crate::signal::Pass::Low, self.lowpass_hz, 1.0 / dt);
-        let smooth = lp.run(speed);
         let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
-        for k in 0..smooth.len() {
-            let ax = if k == 0 {
-                0.0
-            } else {
-                (smooth[k] - smooth[k - 1]) / dt
-            };
+        for (k, a) in ax.iter().enumerate() {
             for w in Wheel::ALL {
                 let sign = if w.is_front() { -1.0 } else { 1.0 };
-                out.fz_n[w][k] += sign * gain * ax;
+                out.fz_n[w][k] += sign * gain * a;
             }
         }
         Ok(())
@@ -1278,18 +1264,12 @@ impl DkfUi {
 
     /// The quasi-static longitudinal load transfer from the measured speed (config field
     /// `load_transfer`).
-    fn add_load_transfer(
-        &self,
-        out: &mut Estimates,
-        run: &Table,
-        source: &str,
-        dt: f64,
-    ) -> Result<()> {
+    fn add_load_transfer(&self, out: &mut Estimates, run: &Table, source: &str) -> Result<()> {
         LoadTransfer {
             vehicle: self.vehicle.clone(),
             lowpass_hz: self.config.load_transfer_lowpass_hz,
         }
-        .add_with(out, run, source, dt)
+        .add(run, source, out)
     }
 
     /// The sprung mass after each sample from the body's heave balance

@@ -116,30 +116,23 @@ impl SpeedGate {
     /// The expert's weight at every sample of `run`.
     pub fn weights(&self, run: &Table, source: &str) -> Result<Vec<f64>> {
         let dt = super::sample_time_s(run, source)?;
-        let speed = run.get("meas_speed_mps").ok_or_else(|| {
-            Error::Invalid(format!(
+        let (smooth, ax) = super::smoothed_speed(run, source, self.lowpass_hz, || {
+            format!(
                 "{source}: a fusion with a speed expert needs the column meas_speed_mps (the car's measured speed)"
-            ))
+            )
         })?;
-        super::check_measurement("meas_speed_mps", speed, source)?;
         let c = &self.config;
-        let lp =
-            crate::signal::Biquad::butterworth(crate::signal::Pass::Low, self.lowpass_hz, 1.0 / dt);
-        let smooth = lp.run(speed);
         let ramp = |x: f64, dead: f64, width: f64| ((x - dead) / width).clamp(0.0, 1.0);
         let release = (-dt / c.hold_s).exp();
         let mut held = 0.0f64;
-        Ok((0..smooth.len())
-            .map(|k| {
-                let ax = if k == 0 {
-                    0.0
-                } else {
-                    (smooth[k] - smooth[k - 1]) / dt
-                };
-                let kmh = smooth[k] * 3.6;
+        Ok(smooth
+            .iter()
+            .zip(&ax)
+            .map(|(v, a)| {
+                let kmh = v * 3.6;
                 let off = (kmh - c.training_speed_kmh).abs();
                 let g = ramp(off, c.speed_deadband_kmh, c.speed_ramp_kmh).max(ramp(
-                    ax.abs(),
+                    a.abs(),
                     c.accel_deadband_mps2,
                     c.accel_ramp_mps2,
                 ));

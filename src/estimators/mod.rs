@@ -95,3 +95,31 @@ pub fn check_measurement(column: &str, values: &[f64], source: &str) -> Result<(
     }
     Ok(())
 }
+
+/// The run's measured speed `meas_speed_mps` low-passed (2nd-order Butterworth at
+/// `lowpass_hz`) and its backward difference, the longitudinal acceleration (0 at the first
+/// sample), per sample; `missing` is the error when the column is absent.
+pub fn smoothed_speed(
+    run: &Table,
+    source: &str,
+    lowpass_hz: f64,
+    missing: impl FnOnce() -> String,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let dt = sample_time_s(run, source)?;
+    let speed = run
+        .get("meas_speed_mps")
+        .ok_or_else(|| Error::Invalid(missing()))?;
+    check_measurement("meas_speed_mps", speed, source)?;
+    let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, lowpass_hz, 1.0 / dt);
+    let smooth = lp.run(speed);
+    let ax = (0..smooth.len())
+        .map(|k| {
+            if k == 0 {
+                0.0
+            } else {
+                (smooth[k] - smooth[k - 1]) / dt
+            }
+        })
+        .collect();
+    Ok((smooth, ax))
+}
