@@ -563,3 +563,57 @@ fn the_default_filter_is_exact_on_the_linear_plant_without_its_prior_and_reports
         mass[mass.len() - 1]
     );
 }
+
+#[test]
+fn the_wheelbase_preview_recovers_the_force_warp_the_zero_prior_loses() {
+    // Reference: the nonlinear plant's own tyre forces. Their warp component
+    // (fz_lf − fz_lr − fz_rf + fz_rr)/4 is invisible to body sensors below ≈ 1 Hz
+    // (CONVENTIONS.md); a zero prior on the wheels' warp loses it, the preview from the
+    // front wheels' road (src/estimators/warp_preview.rs) brings most of it back.
+    let config: SimConfig = serde_json::from_str(
+        r#"{"speed_kmh": 60, "plant": "nonlinear", "seed": 31, "duration_s": 9}"#,
+    )
+    .unwrap();
+    config.validate("test").unwrap();
+    let road = sim::road_for(&config, None).unwrap();
+    let run = sim::simulate(&config, &road).unwrap();
+    let warp = |fz: &dyn Fn(Wheel) -> Vec<f64>| -> Vec<f64> {
+        let [lf, lr, rf, rr] = Wheel::ALL.map(fz);
+        (0..lf.len())
+            .map(|k| (lf[k] - lr[k] - rf[k] + rr[k]) / 4.0)
+            .collect()
+    };
+    let truth = warp(&|w| run.get(&wheel_column("fz", w, "n")).unwrap().to_vec());
+    let warp_error = |preview: bool| {
+        let mut config = DkfUiConfig::strongest();
+        config.warp_preview = preview;
+        let mut f = DkfUi {
+            config,
+            vehicle: VehicleParams::paper_sedan(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let est = f.estimate(&run, "test run").unwrap();
+        let e = warp(&|w| est.fz_n[w].clone());
+        let from = 1000;
+        (e[from..]
+            .iter()
+            .zip(&truth[from..])
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / (e.len() - from) as f64)
+            .sqrt()
+    };
+    let rms = |x: &[f64]| (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+    let (with, without) = (warp_error(true), warp_error(false));
+    // Measured at writing: 126 N of the true warp's 380 N RMS lost without, 54 N with.
+    assert!(
+        without > 0.2 * rms(&truth),
+        "zero prior: warp error {without:.0} N of {:.0} N",
+        rms(&truth)
+    );
+    assert!(
+        with < 0.6 * without,
+        "preview {with:.0} N, zero prior {without:.0} N"
+    );
+}

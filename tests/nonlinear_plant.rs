@@ -545,17 +545,19 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
     {
         bare.push(name.clone(), col(&run, name).to_vec());
     }
-    let mut f = DkfUi {
-        config: DkfUiConfig::strongest(),
-        vehicle: VehicleParams::paper_sedan(),
-        noise: NoiseCase::None,
-        plant_is_linear: false,
-    };
-    let e = f.estimate(&bare, "log.csv").unwrap_err().to_string();
-    assert!(
-        e.contains("meas_speed_mps") && e.contains("load_transfer"),
-        "{e}"
-    );
+    // Both options that read it name it and themselves (the warp preview is read first).
+    for (preview, option) in [(false, "load_transfer"), (true, "warp_preview")] {
+        let mut config = DkfUiConfig::strongest();
+        config.warp_preview = preview;
+        let mut f = DkfUi {
+            config,
+            vehicle: VehicleParams::paper_sedan(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let e = f.estimate(&bare, "log.csv").unwrap_err().to_string();
+        assert!(e.contains("meas_speed_mps") && e.contains(option), "{e}");
+    }
 }
 
 /// The plant settles where solving every coordinate and the wheel spins at once stalled

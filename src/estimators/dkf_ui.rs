@@ -35,6 +35,7 @@
 //! produce no output (invariant zeros at s = 0), so the road estimate drifts at low
 //! frequency and depends on the initial state; reports give band-limited road errors.
 
+use super::warp_preview::{WarpPreview, warp_signs};
 use super::{Estimates, Estimator, sample_time_s};
 use crate::error::{Error, Result};
 use crate::io::Table;
@@ -213,6 +214,14 @@ pub struct DkfUiConfig {
     /// in it. Absent: no prior (the paper).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warp_prior_m: Option<f64>,
+    /// Give the warp prior the road warp the wheelbase preview implies instead of zero
+    /// ([`super::warp_preview`]): the rear wheels meet the front wheels' road `a1 + a2` later,
+    /// so the road's warp is the filter's own front cross-level now minus one wheelbase back
+    /// (distance from the measured speed `meas_speed_mps`), scaled to the wheels' warp by the
+    /// car's static response. Needs `warp_prior_m` (then the prior's standard deviation
+    /// around that value); default false (the plain zero prior).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub warp_preview: bool,
     /// Estimate the sprung mass online from the body's heave balance (needs the body and
     /// wheel accelerometers and the gyros, [`super::payload`]) and carry its static load in
     /// the forces; default false (the vehicle's nominal mass).
@@ -327,6 +336,12 @@ impl DkfUiConfig {
             return Err(Error::field(
                 format!("{place}: field warp_prior_m"),
                 format!("must be a positive standard deviation in m, got {v}"),
+            ));
+        }
+        if self.warp_preview && self.warp_prior_m.is_none() {
+            return Err(Error::field(
+                format!("{place}: field warp_preview"),
+                "needs warp_prior_m (the prior's standard deviation around the previewed warp)",
             ));
         }
         for m in &self.measurements {
@@ -881,15 +896,8 @@ impl DkfUi {
         }
         if let Some(sigma) = self.config.warp_prior_m {
             let i = p - 1;
-            for (w, sign) in Wheel::ALL.into_iter().zip(warp_signs()) {
-                let t = crate::vehicle::linear::corner_row(
-                    self.vehicle.corner_x_m(w),
-                    self.vehicle.corner_y_m(w),
-                );
-                for j in 0..3 {
-                    c[(i, j)] -= sign * t[j];
-                }
-                c[(i, zu_index(w))] += sign;
+            for (j, v) in warp_travel_row(&self.vehicle).iter().enumerate() {
+                c[(i, j)] = *v;
             }
             r[i] = sigma * sigma;
         }
@@ -972,17 +980,31 @@ impl DkfUi {
     }
 }
 
-/// Signs of the warp combination in wheel order (lf, lr, rf, rr): `lf − lr − rf + rr`.
-fn warp_signs() -> [f64; 4] {
-    let mut s = [0.0; 4];
-    for w in Wheel::ALL {
-        s[w.index()] = if w.is_front() == w.is_left() {
-            1.0
-        } else {
-            -1.0
-        };
+/// The warp prior's row over the car's displacements `q`: the wheels' warp relative to the
+/// body, `Σ ± (z_u − z_c)` with the signs of `lf − lr − rf + rr` (the body's corners, a plane,
+/// have no warp of their own).
+pub fn warp_travel_row(vehicle: &VehicleParams) -> SVector<f64, NQ> {
+    let mut row = SVector::<f64, NQ>::zeros();
+    for (w, sign) in Wheel::ALL.into_iter().zip(warp_signs()) {
+        let t = crate::vehicle::linear::corner_row(vehicle.corner_x_m(w), vehicle.corner_y_m(w));
+        for j in 0..3 {
+            row[j] -= sign * t[j];
+        }
+        row[zu_index(w)] += sign;
     }
-    s
+    row
+}
+
+/// What [`DkfUi::filter_run`] reads of a run: the measurement columns with their factors to
+/// SI, the measured speed (for the warp preview), the sprung mass track (for the payload),
+/// the sample time and the number of samples.
+#[derive(Clone, Copy)]
+struct RunSignals<'a> {
+    columns: &'a [(&'a [f64], f64)],
+    speed: Option<&'a [f64]>,
+    sprung_mass_kg: Option<&'a [f64]>,
+    dt: f64,
+    n: usize,
 }
 
 /// The filter of a run, on its [`FilterSystem`].
@@ -1154,8 +1176,26 @@ impl Estimator for DkfUi {
         } else {
             None
         };
-        let mut out =
-            self.filter_run(&self.vehicle, &columns, x0, d0, dt, n, payload.as_deref())?;
+        // The preview gives the warp prior its value: without the prior's row it has none.
+        let speed = if self.config.warp_preview && self.config.warp_prior_m.is_some() {
+            let v = run.get("meas_speed_mps").ok_or_else(|| {
+                Error::Invalid(format!(
+                    "{source}: DKF-UI warp_preview needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"warp_preview\": false in the DKF-UI config"
+                ))
+            })?;
+            super::check_measurement("meas_speed_mps", v, source)?;
+            Some(v)
+        } else {
+            None
+        };
+        let signals = RunSignals {
+            columns: &columns,
+            speed,
+            sprung_mass_kg: payload.as_deref(),
+            dt,
+            n,
+        };
+        let mut out = self.filter_run(&self.vehicle, &signals, x0, d0)?;
         if self.config.load_transfer {
             self.add_load_transfer(&mut out, run, source)?;
         }
@@ -1332,14 +1372,21 @@ impl DkfUi {
     fn filter_run(
         &self,
         vehicle: &VehicleParams,
-        columns: &[(&[f64], f64)],
+        signals: &RunSignals,
         x0: SVector<f64, NX>,
         d0: SVector<f64, 4>,
-        dt: f64,
-        n: usize,
-        sprung_mass_kg: Option<&[f64]>,
     ) -> Result<Estimates> {
+        let RunSignals {
+            columns,
+            speed,
+            sprung_mass_kg,
+            dt,
+            n,
+        } = *signals;
         let car = self.car_of(vehicle)?;
+        let mut preview =
+            speed.map(|_| WarpPreview::new(&car, &warp_travel_row(vehicle), vehicle.wheelbase_m()));
+        let mut previous_road: [f64; 4] = d0.into();
         let system = self.system_of(&car, dt)?;
         let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         let steady = self.config.covariance == CovarianceMode::SteadyState;
@@ -1393,7 +1440,12 @@ impl DkfUi {
                     tuned_r = Some(r);
                 }
             }
+            if let (Some(p), Some(v)) = (&mut preview, speed) {
+                let last = y.len() - 1;
+                y[last] = p.target(v[k], dt, &previous_road).unwrap_or(0.0);
+            }
             let FilterStep { x, road, road_rate } = filter.step(&y);
+            previous_road = road.into();
             for w in Wheel::ALL {
                 let i = w.index();
                 let (zu, road) = (x[zu_index(w)], road[i]);
@@ -1534,14 +1586,15 @@ mod tests {
             residual.amax(),
             pd.amax()
         );
-        // The recursion (measurements play no part in the covariance) until its gain settles.
+        // The recursion (measurements play no part in the covariance) until its gain settles
+        // (≈ 10⁵ steps with the default's warp prior of 1 m).
         let mut recursive = SquareRootGdm::new(&sys, SVector::zeros(), 1e-6)
             .unwrap()
             .without_covariances()
             .with_steady_state();
         let y = DVector::zeros(recursive.measurements());
         let mut steps = 0;
-        while recursive.steady_gain.is_none() && steps < 50_000 {
+        while recursive.steady_gain.is_none() && steps < 400_000 {
             recursive.step(&y);
             steps += 1;
         }
@@ -1566,9 +1619,20 @@ mod tests {
         assert_eq!(c.r_si, NoiseSpec::Named("from-data".into()));
         let bad = DkfUiConfig {
             r_si: NoiseSpec::Named("from-sidecar".into()),
-            ..c
+            ..c.clone()
         };
         let e = bad.validate("x.json").unwrap_err().to_string();
         assert!(e.contains("r_si") && e.contains("from-data"), "{e}");
+        // The preview gives the warp prior its value: no prior, no preview.
+        assert!(c.warp_preview);
+        let bad = DkfUiConfig {
+            warp_prior_m: None,
+            ..c
+        };
+        let e = bad.validate("x.json").unwrap_err().to_string();
+        assert!(
+            e.contains("x.json") && e.contains("warp_preview") && e.contains("warp_prior_m"),
+            "{e}"
+        );
     }
 }

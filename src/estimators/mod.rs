@@ -4,6 +4,7 @@ pub mod dkf_ui;
 pub mod fusion;
 pub mod lstm;
 pub mod payload;
+pub mod warp_preview;
 
 use crate::error::{Error, Result};
 use crate::io::Table;
