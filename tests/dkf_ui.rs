@@ -617,3 +617,60 @@ fn the_wheelbase_preview_recovers_the_force_warp_the_zero_prior_loses() {
         "preview {with:.0} N, zero prior {without:.0} N"
     );
 }
+
+#[test]
+fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
+    // Reference: the nonlinear plant's tyre forces (its dampers: bump 2100, rebound
+    // 3900 N·s/m; the linear model's effective rate 3000). The law at the estimated travel
+    // rate carries the asymmetry; its rectified mean, which the plant balances by settling on
+    // its springs, would bias the force by ≈ −110 N without the high-pass.
+    let config: SimConfig = serde_json::from_str(
+        r#"{"speed_kmh": 60, "plant": "nonlinear", "seed": 32, "duration_s": 9}"#,
+    )
+    .unwrap();
+    let road = sim::road_for(&config, None).unwrap();
+    let run = sim::simulate(&config, &road).unwrap();
+    let from = 1000;
+    let stats = |hz: Option<f64>| {
+        let mut config = DkfUiConfig::strongest();
+        config.asymmetric_dampers_hz = hz;
+        let mut f = DkfUi {
+            config,
+            vehicle: VehicleParams::paper_sedan(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let est = f.estimate(&run, "test run").unwrap();
+        let (mut rms, mut mean) = (0.0f64, 0.0f64);
+        for w in Wheel::ALL {
+            let truth = run.get(&wheel_column("fz", w, "n")).unwrap();
+            let e: Vec<f64> = est.fz_n[w][from..]
+                .iter()
+                .zip(&truth[from..])
+                .map(|(a, b)| a - b)
+                .collect();
+            let n = e.len() as f64;
+            rms = rms.max((e.iter().map(|v| v * v).sum::<f64>() / n).sqrt());
+            mean = mean.max((e.iter().sum::<f64>() / n).abs());
+        }
+        (rms, mean)
+    };
+    // Measured at writing: 83 N with the effective rate, 63 N with the law, mean 0.5 N.
+    let (effective, _) = stats(None);
+    let (law, bias) = stats(Some(2.0));
+    assert!(
+        law < 0.85 * effective,
+        "worst-wheel RMS: the law {law:.0} N, the effective rate {effective:.0} N"
+    );
+    assert!(bias < 15.0, "mean force error {bias:.1} N");
+    // The option is refused where it has no meaning, by field.
+    let bad = DkfUiConfig {
+        force_formula: roadsense::estimators::dkf_ui::ForceFormula::Consistent,
+        ..DkfUiConfig::strongest()
+    };
+    let e = bad.validate("x.json").unwrap_err().to_string();
+    assert!(
+        e.contains("asymmetric_dampers_hz") && e.contains("wheel-balance"),
+        "{e}"
+    );
+}

@@ -136,9 +136,9 @@ fn relative_error_is_eq_35() {
 }
 
 /// A fusion (`configs/fusion/wheels.json`) is the convex combination of its members' own
-/// estimates, computed here from the members run alone: forces by the LSTM's weight 1 (with
-/// its load transfer from the measured speed, as the config asks), roads 0.3 · LSTM +
-/// 0.7 · DKF-UI. A weight outside [0, 1] is refused by field.
+/// estimates, computed here from the members run alone (the LSTM with its load transfer from
+/// the measured speed, as the config asks), forces and roads with the config's weights,
+/// `w·LSTM + (1 − w)·DKF-UI`. A weight outside [0, 1] is refused by field.
 #[test]
 fn a_fusion_is_the_weighted_mean_of_its_members() {
     use roadsense::estimators::Estimator;
@@ -172,10 +172,19 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
         plant_is_linear: false,
     };
     let b = dkf.estimate(&run, "run").unwrap();
+    let weights: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root.join("configs/fusion/wheels.json")).unwrap(),
+    )
+    .unwrap();
+    let (wf, wr) = (
+        weights["lstm_weight_force"].as_f64().unwrap(),
+        weights["lstm_weight_road"].as_f64().unwrap(),
+    );
     for w in roadsense::wheel::Wheel::ALL {
         for k in (0..run.rows()).step_by(37) {
-            assert_eq!(fused.fz_n[w][k], a.fz_n[w][k], "force {w:?} {k}");
-            let want = 0.3 * a.road_m[w][k] + 0.7 * b.road_m[w][k];
+            let want = wf * a.fz_n[w][k] + (1.0 - wf) * b.fz_n[w][k];
+            assert!((fused.fz_n[w][k] - want).abs() < 1e-9, "force {w:?} {k}");
+            let want = wr * a.road_m[w][k] + (1.0 - wr) * b.road_m[w][k];
             assert!((fused.road_m[w][k] - want).abs() < 1e-12, "road {w:?} {k}");
         }
     }

@@ -222,6 +222,16 @@ pub struct DkfUiConfig {
     /// around that value); default false (the plain zero prior).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub warp_preview: bool,
+    /// In the wheel-balance force, the dampers' own law (bump rate while the suspension
+    /// compresses, rebound rate while it extends: the vehicle's `nonlinear.{front,rear}_damper`)
+    /// at the estimated travel rate instead of the linear model's effective rate
+    /// `(c_bump + c_rebound)/2`; the filter itself stays linear. The law's difference from the
+    /// effective rate is passed through a first-order causal high-pass at this corner (Hz):
+    /// its rectified mean, which the plant balances by settling on its springs (a state the
+    /// linear model does not hold), is taken out. Needs `"force_formula": "wheel-balance"`; a
+    /// vehicle without asymmetric dampers is unchanged. Absent: the effective rate (default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub asymmetric_dampers_hz: Option<f64>,
     /// Estimate the sprung mass online from the body's heave balance (needs the body and
     /// wheel accelerometers and the gyros, [`super::payload`]) and carry its static load in
     /// the forces; default false (the vehicle's nominal mass).
@@ -337,6 +347,20 @@ impl DkfUiConfig {
                 format!("{place}: field warp_prior_m"),
                 format!("must be a positive standard deviation in m, got {v}"),
             ));
+        }
+        if let Some(hz) = self.asymmetric_dampers_hz {
+            if !(hz.is_finite() && hz > 0.0 && hz <= 100.0) {
+                return Err(Error::field(
+                    format!("{place}: field asymmetric_dampers_hz"),
+                    format!("must lie in (0, 100] Hz, got {hz}"),
+                ));
+            }
+            if self.force_formula != ForceFormula::WheelBalance {
+                return Err(Error::field(
+                    format!("{place}: field asymmetric_dampers_hz"),
+                    "applies to the wheel-balance force only; set \"force_formula\": \"wheel-balance\"",
+                ));
+            }
         }
         if self.warp_preview && self.warp_prior_m.is_none() {
             return Err(Error::field(
@@ -1417,6 +1441,34 @@ impl DkfUi {
                 "DKF-UI: force_formula \"wheel-balance\" needs all four wheel accelerometers among the measurements".into(),
             ));
         }
+        // The dampers' own law for the wheel-balance force (`asymmetric_dampers`), beside the
+        // effective rate the model's damping matrix holds.
+        let (modelled, _) = self.modelled(vehicle)?;
+        let dampers: Vec<Option<crate::vehicle::params::DamperParams>> = Wheel::ALL
+            .iter()
+            .map(|w| {
+                let n = vehicle.nonlinear.as_ref()?;
+                let d = if w.is_front() {
+                    &n.front_damper
+                } else {
+                    &n.rear_damper
+                };
+                d.clone().filter(|_| {
+                    self.config.asymmetric_dampers_hz.is_some() && !self.plant_is_linear
+                })
+            })
+            .collect();
+        let car_axle_damping: Vec<f64> = Wheel::ALL
+            .iter()
+            .map(|w| modelled.axle(*w).damping_nspm)
+            .collect();
+        // The damper law's part beyond the effective rate, high-passed: `[input, output]` of
+        // the last sample per wheel, and the first-order high-pass's α = RC/(RC + T).
+        let hp_alpha = self.config.asymmetric_dampers_hz.map_or(0.0, |hz| {
+            let rc = 1.0 / (std::f64::consts::TAU * hz);
+            rc / (rc + dt)
+        });
+        let mut rectified = [[0.0f64; 2]; 4];
         let mut floor = matches!(&self.config.r_si, NoiseSpec::Named(n) if n == "from-data")
             .then(|| NoiseFloor::new(columns.len(), (1.0 / dt).round() as usize));
         let mut tuned_r: Option<Vec<f64>> = None;
@@ -1469,6 +1521,21 @@ impl DkfUi {
                         for j in 0..NQ {
                             suspension +=
                                 car.stiffness[(u, j)] * x[j] + car.damping[(u, j)] * x[NQ + j];
+                        }
+                        if let Some(d) = dampers[i].as_ref() {
+                            // The effective rate's share of the row, replaced by the law's.
+                            let rate = x[NQ + u]
+                                - corner_height(&x.as_slice()[NQ..2 * NQ], corner_x, corner_y);
+                            let law = if rate > 0.0 {
+                                d.bump_nspm
+                            } else {
+                                d.rebound_nspm
+                            };
+                            let extra = (law - car_axle_damping[i]) * rate;
+                            let [last_in, last_out] = rectified[i];
+                            let out = hp_alpha * (last_out + extra - last_in);
+                            rectified[i] = [extra, out];
+                            suspension += out;
                         }
                         car.static_force_n[w] + car.mass[(u, u)] * col[k] * scale + suspension
                     }
