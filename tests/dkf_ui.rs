@@ -623,7 +623,8 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
     // Reference: the nonlinear plant's tyre forces (its dampers: bump 2100, rebound
     // 3900 N·s/m; the linear model's effective rate 3000). The law at the estimated travel
     // rate carries the asymmetry; its rectified mean, which the plant balances by settling on
-    // its springs, would bias the force by ≈ −110 N without the high-pass.
+    // its springs, would bias the force by ≈ −110 N without the high-pass and the heave
+    // projection.
     let config: SimConfig = serde_json::from_str(
         r#"{"speed_kmh": 60, "plant": "nonlinear", "seed": 32, "duration_s": 9}"#,
     )
@@ -631,7 +632,7 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
     let road = sim::road_for(&config, None).unwrap();
     let run = sim::simulate(&config, &road).unwrap();
     let from = 1000;
-    let stats = |hz: Option<f64>| {
+    let estimate = |hz: Option<f64>| {
         let mut config = DkfUiConfig::strongest();
         config.asymmetric_dampers_hz = hz;
         let mut f = DkfUi {
@@ -640,7 +641,9 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
             noise: NoiseCase::None,
             plant_is_linear: false,
         };
-        let est = f.estimate(&run, "test run").unwrap();
+        f.estimate(&run, "test run").unwrap()
+    };
+    let stats = |est: &roadsense::estimators::Estimates| {
         let (mut rms, mut mean) = (0.0f64, 0.0f64);
         for w in Wheel::ALL {
             let truth = run.get(&wheel_column("fz", w, "n")).unwrap();
@@ -655,14 +658,27 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
         }
         (rms, mean)
     };
-    // Measured at writing: 83 N with the effective rate, 63 N with the law, mean 0.5 N.
-    let (effective, _) = stats(None);
-    let (law, bias) = stats(Some(2.0));
+    let (plain, with_law) = (estimate(None), estimate(Some(1.0)));
+    // Measured at writing: 83 N with the effective rate, 42 N with the law, mean 0.7 N.
+    let ((effective, _), (law, bias)) = (stats(&plain), stats(&with_law));
     assert!(
-        law < 0.85 * effective,
+        law < 0.7 * effective,
         "worst-wheel RMS: the law {law:.0} N, the effective rate {effective:.0} N"
     );
     assert!(bias < 15.0, "mean force error {bias:.1} N");
+    // The body's heave balance is measured: the law moves force between the wheels and
+    // leaves the four wheels' sum as it was, sample by sample.
+    for k in (0..run.rows()).step_by(7) {
+        let sum = |e: &roadsense::estimators::Estimates| -> f64 {
+            Wheel::ALL.iter().map(|w| e.fz_n[*w][k]).sum()
+        };
+        assert!(
+            (sum(&with_law) - sum(&plain)).abs() < 1e-6 * sum(&plain),
+            "sample {k}: {} vs {}",
+            sum(&with_law),
+            sum(&plain)
+        );
+    }
     // The option is refused where it has no meaning, by field.
     let bad = DkfUiConfig {
         force_formula: roadsense::estimators::dkf_ui::ForceFormula::Consistent,

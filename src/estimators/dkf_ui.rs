@@ -228,7 +228,10 @@ pub struct DkfUiConfig {
     /// `(c_bump + c_rebound)/2`; the filter itself stays linear. The law's difference from the
     /// effective rate is passed through a first-order causal high-pass at this corner (Hz):
     /// its rectified mean, which the plant balances by settling on its springs (a state the
-    /// linear model does not hold), is taken out. Needs `"force_formula": "wheel-balance"`; a
+    /// linear model does not hold), is taken out; and so is its heave component (the four
+    /// wheels' mean), since the body's heave balance is measured and the linear model's
+    /// suspension forces keep it: the law moves force between the wheels, not their sum.
+    /// Needs `"force_formula": "wheel-balance"`; a
     /// vehicle without asymmetric dampers is unchanged. Absent: the effective rate (default).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub asymmetric_dampers_hz: Option<f64>,
@@ -1498,6 +1501,36 @@ impl DkfUi {
             }
             let FilterStep { x, road, road_rate } = filter.step(&y);
             previous_road = road.into();
+            // The dampers' law beyond the effective rate, per wheel, high-passed.
+            let mut damper_law = [0.0f64; 4];
+            for w in Wheel::ALL {
+                let i = w.index();
+                if let Some(d) = dampers[i].as_ref() {
+                    let rate = x[NQ + zu_index(w)]
+                        - corner_height(
+                            &x.as_slice()[NQ..2 * NQ],
+                            vehicle.corner_x_m(w),
+                            vehicle.corner_y_m(w),
+                        );
+                    let law = if rate > 0.0 {
+                        d.bump_nspm
+                    } else {
+                        d.rebound_nspm
+                    };
+                    let extra = (law - car_axle_damping[i]) * rate;
+                    let [last_in, last_out] = rectified[i];
+                    let out = hp_alpha * (last_out + extra - last_in);
+                    rectified[i] = [extra, out];
+                    damper_law[i] = out;
+                }
+            }
+            // The body's heave balance m_s z̈_s = Σ F_susp is measured (the body accelerometer)
+            // and the linear model's suspension forces keep it: the law moves force between
+            // the wheels, not their sum.
+            let heave = damper_law.iter().sum::<f64>() / 4.0;
+            for v in &mut damper_law {
+                *v -= heave;
+            }
             for w in Wheel::ALL {
                 let i = w.index();
                 let (zu, road) = (x[zu_index(w)], road[i]);
@@ -1522,21 +1555,7 @@ impl DkfUi {
                             suspension +=
                                 car.stiffness[(u, j)] * x[j] + car.damping[(u, j)] * x[NQ + j];
                         }
-                        if let Some(d) = dampers[i].as_ref() {
-                            // The effective rate's share of the row, replaced by the law's.
-                            let rate = x[NQ + u]
-                                - corner_height(&x.as_slice()[NQ..2 * NQ], corner_x, corner_y);
-                            let law = if rate > 0.0 {
-                                d.bump_nspm
-                            } else {
-                                d.rebound_nspm
-                            };
-                            let extra = (law - car_axle_damping[i]) * rate;
-                            let [last_in, last_out] = rectified[i];
-                            let out = hp_alpha * (last_out + extra - last_in);
-                            rectified[i] = [extra, out];
-                            suspension += out;
-                        }
+                        suspension += damper_law[i];
                         car.static_force_n[w] + car.mass[(u, u)] * col[k] * scale + suspension
                     }
                     ForceFormula::PaperPrinted => {
