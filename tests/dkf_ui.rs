@@ -434,6 +434,13 @@ fn an_extreme_measurement_noise_is_refused_by_field() {
 /// The sprung-mass estimate of `vehicle` × `scale` driven by the linear plant (no prior, so
 /// nothing pulls it to the nominal mass): its value at the end of a 9 s run.
 fn estimated_mass(scale: f64) -> (f64, f64) {
+    let (m, truth) = mass_track(scale, false);
+    (*m.last().unwrap(), truth)
+}
+
+/// The sprung-mass estimate after each sample of a linear-plant run (see [`estimated_mass`]),
+/// the balance's damping linear or as a damper law with equal bump and rebound rates.
+fn mass_track(scale: f64, law: bool) -> (Vec<f64>, f64) {
     use roadsense::estimators::payload::{HeaveBalance, HeaveSignals, Tracking, track_sprung_mass};
     use roadsense::sim::{self, PlantKind, SimConfig, VehicleSource};
     let mut sim = SimConfig::load(std::path::Path::new(concat!(
@@ -481,6 +488,10 @@ fn estimated_mass(scale: f64) -> (f64, f64) {
         corner_x_m: [nominal.a1_m, -nominal.a2_m, nominal.a1_m, -nominal.a2_m],
         corner_y_m: [nominal.b1_m, nominal.b2_m, -nominal.b1_m, -nominal.b2_m],
         nominal_mass_kg: nominal.sprung_mass_kg,
+        damper_law_nspm: law.then(|| {
+            [&nominal.front, &nominal.rear, &nominal.front, &nominal.rear]
+                .map(|a| [a.damping_nspm, a.damping_nspm])
+        }),
     };
     let signals = HeaveSignals {
         body_acc: &body,
@@ -493,7 +504,17 @@ fn estimated_mass(scale: f64) -> (f64, f64) {
         ..Tracking::default()
     };
     let m = track_sprung_mass(&car, &signals, 1e-3, tracking);
-    (*m.last().unwrap(), nominal.sprung_mass_kg * scale)
+    (m, nominal.sprung_mass_kg * scale)
+}
+
+#[test]
+fn a_damper_law_with_equal_rates_is_the_linear_heave_balance() {
+    // Independent reference: the linear form c·s·L²[δ̈] and the law's form HP[c·L[δ̈]] are the
+    // same filter (bilinear transform: HP = 1 − ω·L), so the two estimates agree to rounding.
+    let ((linear, _), (law, _)) = (mass_track(1.15, false), mass_track(1.15, true));
+    for (k, (a, b)) in linear.iter().zip(&law).enumerate().step_by(11) {
+        assert!((a - b).abs() < 1e-9 * a.abs(), "sample {k}: {a} vs {b}");
+    }
 }
 
 #[test]

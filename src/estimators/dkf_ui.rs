@@ -1362,6 +1362,16 @@ impl DkfUi {
             corner_x_m: std::array::from_fn(|i| params.corner_x_m(Wheel::ALL[i])),
             corner_y_m: std::array::from_fn(|i| params.corner_y_m(Wheel::ALL[i])),
             nominal_mass_kg: params.sprung_mass_kg,
+            // The dampers' own law as the force formula takes it (`asymmetric_dampers_hz`).
+            damper_law_nspm: {
+                let laws = self.damper_laws(&self.vehicle);
+                laws.iter().all(Option::is_some).then(|| {
+                    std::array::from_fn(|i| {
+                        let d = laws[i].as_ref().expect("all four checked");
+                        [d.bump_nspm, d.rebound_nspm]
+                    })
+                })
+            },
         };
         let signals = super::payload::HeaveSignals {
             body_acc: &body,
@@ -1375,6 +1385,24 @@ impl DkfUi {
             dt,
             super::payload::Tracking::default(),
         ))
+    }
+
+    /// The dampers' own law per wheel where the config asks for it (`asymmetric_dampers_hz`)
+    /// and the vehicle has one (never for a run of the linear plant).
+    fn damper_laws(
+        &self,
+        vehicle: &VehicleParams,
+    ) -> [Option<crate::vehicle::params::DamperParams>; 4] {
+        Wheel::ALL.map(|w| {
+            let n = vehicle.nonlinear.as_ref()?;
+            let d = if w.is_front() {
+                &n.front_damper
+            } else {
+                &n.rear_damper
+            };
+            d.clone()
+                .filter(|_| self.config.asymmetric_dampers_hz.is_some() && !self.plant_is_linear)
+        })
     }
 
     /// The car of `vehicle` as the config models it.
@@ -1447,20 +1475,7 @@ impl DkfUi {
         // The dampers' own law for the wheel-balance force (`asymmetric_dampers`), beside the
         // effective rate the model's damping matrix holds.
         let (modelled, _) = self.modelled(vehicle)?;
-        let dampers: Vec<Option<crate::vehicle::params::DamperParams>> = Wheel::ALL
-            .iter()
-            .map(|w| {
-                let n = vehicle.nonlinear.as_ref()?;
-                let d = if w.is_front() {
-                    &n.front_damper
-                } else {
-                    &n.rear_damper
-                };
-                d.clone().filter(|_| {
-                    self.config.asymmetric_dampers_hz.is_some() && !self.plant_is_linear
-                })
-            })
-            .collect();
+        let dampers = self.damper_laws(vehicle);
         let car_axle_damping: Vec<f64> = Wheel::ALL
             .iter()
             .map(|w| modelled.axle(*w).damping_nspm)

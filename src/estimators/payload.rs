@@ -10,7 +10,10 @@
 //! the running least-squares ratio with exponential forgetting, `m̂ = (Σ a f + ε m₀)/(Σ a² + ε)`,
 //! a = HP²[z̈_s], f the right-hand side; ε a prior of `prior_s` seconds at the nominal mass m₀.
 //! Roll and pitch accelerations are the gyro rates' backward differences (their noise is
-//! integrated twice by L², i.e. once).
+//! integrated twice by L², i.e. once). With the dampers' own law (bump and rebound rates,
+//! [`HeaveBalance::damper_law_nspm`]) the damping term is `HP[Σ_w c_w(r_w)·r_w]` with the
+//! travel rate `r_w = L[δ̈_w] = HP[δ̇_w]`: for `c_w(r) = c_w` the same as the linear form,
+//! since `c·s·L²[x] = HP[c·L[x]]`.
 
 /// Bilinear first-order sections at corner ω: leaky integrator `1/(s + ω)` and high-pass
 /// `s/(s + ω)`.
@@ -61,6 +64,9 @@ pub struct HeaveBalance {
     pub corner_x_m: [f64; 4],
     pub corner_y_m: [f64; 4],
     pub nominal_mass_kg: f64,
+    /// The dampers' own law per wheel, `[bump, rebound]` N·s/m, in place of `damping_nspm`
+    /// (the travel rate's sign from its leaky integral); none: the linear rate.
+    pub damper_law_nspm: Option<[[f64; 2]; 4]>,
 }
 
 /// Measured signals in SI: body heave acceleration (m/s²), roll and pitch rates (rad/s),
@@ -85,13 +91,15 @@ pub struct Tracking {
 
 impl Default for Tracking {
     fn default() -> Self {
-        // Chosen on road seeds 1001–1005 (configs/dkfui/README.md): a longer memory or a
-        // heavier prior trades the payload's correction for the nominal accuracy.
+        // Chosen on road seeds 1001–1005 (configs/dkfui/README.md), with the dampers' own law
+        // in the balance (2026-12-21; before it: corner 0.2 Hz, low-pass 15 Hz, prior 3 s): a
+        // heavier prior or a lower low-pass trades the payload's correction for the nominal
+        // and noisy accuracy.
         Tracking {
-            corner_hz: 0.2,
-            lowpass_hz: 15.0,
+            corner_hz: 0.5,
+            lowpass_hz: 40.0,
             memory_s: 30.0,
-            prior_s: 3.0,
+            prior_s: 0.1,
         }
     }
 }
@@ -121,6 +129,10 @@ pub fn track_sprung_mass(
         crate::signal::Biquad::butterworth(crate::signal::Pass::Low, tracking.lowpass_hz, 1.0 / dt);
     let (mut lpa, mut lpf) = (BiquadState::default(), BiquadState::default());
     let mut out = Vec::with_capacity(n);
+    // With the dampers' law: each wheel's travel rate HP[δ̇] = L[δ̈], the law's force, and one
+    // more high-pass (in the linear case c·s·L²[δ̈] = HP[c·L[δ̈]] exactly).
+    let mut rates = [Section::default(); 4];
+    let mut law_hp = Section::default();
     for k in 0..n {
         let (roll_acc, pitch_acc) = if k == 0 {
             (0.0, 0.0)
@@ -136,13 +148,25 @@ pub fn track_sprung_mass(
                 s.body_acc[k] + car.corner_y_m[w] * roll_acc - car.corner_x_m[w] * pitch_acc;
             let travel = s.wheel_acc[w][k] - corner;
             gk += car.stiffness_npm[w] * travel;
-            gc += car.damping_nspm[w] * travel;
+            match &car.damper_law_nspm {
+                Some(law) => {
+                    let rate = rates[w].integrate(&f, travel);
+                    let c = if rate > 0.0 { law[w][0] } else { law[w][1] };
+                    gc += c * rate;
+                }
+                None => gc += car.damping_nspm[w] * travel,
+            }
         }
         let a = hp2.highpass(&f, hp1.highpass(&f, s.body_acc[k]));
         let u = lk2.integrate(&f, lk1.integrate(&f, gk));
-        let v_c = lc1.integrate(&f, gc);
-        let u_c = lc2.integrate(&f, v_c);
-        let force = lpf.step(&lp, u + (v_c - omega * u_c));
+        let damping = if car.damper_law_nspm.is_some() {
+            law_hp.highpass(&f, gc)
+        } else {
+            let v_c = lc1.integrate(&f, gc);
+            let u_c = lc2.integrate(&f, v_c);
+            v_c - omega * u_c
+        };
+        let force = lpf.step(&lp, u + damping);
         let a = lpa.step(&lp, a);
         saf = forget * saf + a * force;
         saa = forget * saa + a * a;
