@@ -532,13 +532,14 @@ fn the_heave_balance_finds_the_sprung_mass_of_the_linear_car() {
 }
 
 #[test]
-fn the_default_filter_is_exact_on_the_linear_plant_without_its_prior_and_reports_the_payload() {
+fn the_default_filter_is_exact_on_the_linear_plant_and_reports_the_payload() {
     // The plant's own linearisation of a linear-plant run is the Table 2 car; FOH is exact
     // there up to the discretisation (issue goal: ≤ 5 N, ≤ 0.05 mm). The warp prior is a
-    // regulariser for a nonlinear plant and costs accuracy here, so it is taken out.
+    // regulariser for a plant the model does not match, so the filter leaves it out on a run
+    // of the linear plant (with it: 21 N / 0.62 mm at writing).
     let run = linear_run("none");
-    let mut config = DkfUiConfig::strongest();
-    config.warp_prior_m = None;
+    let config = DkfUiConfig::strongest();
+    assert!(config.warp_prior_m.is_some(), "the default has the prior");
     let mut f = DkfUi {
         config: config.clone(),
         vehicle: VehicleParams::paper_sedan(),

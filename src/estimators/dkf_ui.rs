@@ -881,10 +881,18 @@ impl DkfUi {
         self.car_of(&self.vehicle)
     }
 
+    /// The warp prior's standard deviation, if the filter takes it: the prior holds the drift
+    /// that the plant's mismatch with the linear model integrates along the invisible warp, so
+    /// on a run of the linear plant — whose own linearisation is the model itself — it is
+    /// left out (and with it the preview).
+    fn warp_prior(&self) -> Option<f64> {
+        self.config.warp_prior_m.filter(|_| !self.plant_is_linear)
+    }
+
     /// Number of rows of the filter's measurement: the measurements, then the priors'
     /// pseudo-measurements.
     fn rows(&self) -> usize {
-        self.config.measurements.len() + usize::from(self.config.warp_prior_m.is_some())
+        self.config.measurements.len() + usize::from(self.warp_prior().is_some())
     }
 
     /// Measurement rows `y = C [x; r] + H d`: C over the car's states and the road heights
@@ -921,7 +929,7 @@ impl DkfUi {
                 }
             };
         }
-        if let Some(sigma) = self.config.warp_prior_m {
+        if let Some(sigma) = self.warp_prior() {
             let i = p - 1;
             for (j, v) in warp_travel_row(&self.vehicle).iter().enumerate() {
                 c[(i, j)] = *v;
@@ -1204,7 +1212,7 @@ impl Estimator for DkfUi {
             None
         };
         // The preview gives the warp prior its value: without the prior's row it has none.
-        let speed = if self.config.warp_preview && self.config.warp_prior_m.is_some() {
+        let speed = if self.config.warp_preview && self.warp_prior().is_some() {
             let v = run.get("meas_speed_mps").ok_or_else(|| {
                 Error::Invalid(format!(
                     "{source}: DKF-UI warp_preview needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"warp_preview\": false in the DKF-UI config"
