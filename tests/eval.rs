@@ -188,6 +188,29 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
             assert!((fused.road_m[w][k] - want).abs() < 1e-12, "road {w:?} {k}");
         }
     }
+    // Below `dkf_force_below_kmh` (30 km/h in the config) the forces are the DKF-UI's alone:
+    // the same run with its measured speed at 10 km/h.
+    assert_eq!(weights["dkf_force_below_kmh"].as_f64(), Some(30.0));
+    let mut slow = roadsense::io::Table::new();
+    for name in run.names() {
+        let column = run.get(name).unwrap();
+        let column = if name == "meas_speed_mps" {
+            vec![10.0 / 3.6; column.len()]
+        } else {
+            column.to_vec()
+        };
+        slow.push(name.clone(), column);
+    }
+    let fused = fusion.estimate(&slow, "slow run").unwrap();
+    let b = dkf.estimate(&slow, "slow run").unwrap();
+    for w in roadsense::wheel::Wheel::ALL {
+        for k in (0..slow.rows()).step_by(37) {
+            assert!(
+                (fused.fz_n[w][k] - b.fz_n[w][k]).abs() < 1e-9,
+                "slow force {w:?} {k}"
+            );
+        }
+    }
     let dir = scratch("fusion");
     let bad = dir.join("bad.json");
     std::fs::write(

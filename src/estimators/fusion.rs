@@ -44,6 +44,12 @@ pub struct FusionConfig {
     /// accelerating ([`SpeedGate`]); default none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed_expert: Option<SpeedExpertConfig>,
+    /// Below this measured speed (km/h; over a 5 km/h ramp, from `meas_speed_mps` low-passed
+    /// at the DKF-UI member's corner) the forces are the DKF-UI's alone: the LSTMs were
+    /// trained at 30 km/h and above and extrapolate below; the roads keep their weights.
+    /// Default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dkf_force_below_kmh: Option<f64>,
     /// How the weights were chosen (free text, for the reader).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub chosen: String,
@@ -151,6 +157,8 @@ pub struct Fusion {
     pub lstm_weight_force: f64,
     pub lstm_weight_road: f64,
     pub speed_expert: Option<(LstmRunner, SpeedGate)>,
+    /// [`FusionConfig::dkf_force_below_kmh`].
+    pub dkf_force_below_kmh: Option<f64>,
 }
 
 fn streaming() -> String {
@@ -196,6 +204,14 @@ impl Fusion {
                 crate::vehicle::VehicleParams::paper_sedan(),
             ),
         };
+        if let Some(v) = c.dkf_force_below_kmh
+            && !(v.is_finite() && (5.0..=300.0).contains(&v))
+        {
+            return Err(Error::field(
+                format!("{place}: field dkf_force_below_kmh"),
+                format!("must lie in [5, 300] km/h, got {v}"),
+            ));
+        }
         let speed_expert = match &c.speed_expert {
             None => None,
             Some(e) => {
@@ -245,6 +261,7 @@ impl Fusion {
             lstm_weight_force: c.lstm_weight_force,
             lstm_weight_road: c.lstm_weight_road,
             speed_expert,
+            dkf_force_below_kmh: c.dkf_force_below_kmh,
         })
     }
 
@@ -270,12 +287,37 @@ impl Fusion {
         Ok(a)
     }
 
-    /// The convex combination of two estimates of one run, member by member.
-    pub fn combine(&self, lstm: Estimates, dkf: Estimates) -> Estimates {
-        let mix = |a: &[f64], b: &[f64], w: f64| -> Vec<f64> {
+    /// The LSTM's force weight at each sample of `run`: `lstm_weight_force`, going to 0 below
+    /// `dkf_force_below_kmh` of the measured speed (over 5 km/h).
+    fn force_weights(&self, run: &Table, source: &str) -> Result<Vec<f64>> {
+        let w = self.lstm_weight_force;
+        let Some(below) = self.dkf_force_below_kmh else {
+            return Ok(vec![w; run.rows()]);
+        };
+        let (smooth, _) = super::smoothed_speed(
+            run,
+            source,
+            self.dkf.config.load_transfer_lowpass_hz,
+            || {
+                format!(
+                    "{source}: a fusion with dkf_force_below_kmh needs the column meas_speed_mps (the car's measured speed)"
+                )
+            },
+        )?;
+        Ok(smooth
+            .iter()
+            .map(|v| w * ((v * 3.6 - (below - 5.0)) / 5.0).clamp(0.0, 1.0))
+            .collect())
+    }
+
+    /// The convex combination of two estimates of one run, member by member, with the LSTM's
+    /// force weight per sample.
+    pub fn combine(&self, lstm: Estimates, dkf: Estimates, force_weights: &[f64]) -> Estimates {
+        let mix = |a: &[f64], b: &[f64], w: &dyn Fn(usize) -> f64| -> Vec<f64> {
             a.iter()
                 .zip(b)
-                .map(|(x, y)| w * x + (1.0 - w) * y)
+                .enumerate()
+                .map(|(k, (x, y))| w(k) * x + (1.0 - w(k)) * y)
                 .collect()
         };
         let mut extra = lstm.extra;
@@ -285,9 +327,9 @@ impl Fusion {
                 .map(|(name, v)| (name.replacen("est_", "est_dkf_", 1), v)),
         );
         Estimates {
-            fz_n: PerWheel::from_fn(|w| mix(&lstm.fz_n[w], &dkf.fz_n[w], self.lstm_weight_force)),
+            fz_n: PerWheel::from_fn(|w| mix(&lstm.fz_n[w], &dkf.fz_n[w], &|k| force_weights[k])),
             road_m: PerWheel::from_fn(|w| {
-                mix(&lstm.road_m[w], &dkf.road_m[w], self.lstm_weight_road)
+                mix(&lstm.road_m[w], &dkf.road_m[w], &|_| self.lstm_weight_road)
             }),
             extra,
         }
@@ -312,6 +354,7 @@ impl Estimator for Fusion {
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
         let a = self.lstm_estimate(run, source)?;
         let b = self.dkf.estimate(run, source)?;
-        Ok(self.combine(a, b))
+        let weights = self.force_weights(run, source)?;
+        Ok(self.combine(a, b, &weights))
     }
 }
