@@ -1030,6 +1030,67 @@ pub fn warp_travel_row(vehicle: &VehicleParams) -> SVector<f64, NQ> {
     row
 }
 
+/// The dampers' own law in the wheel-balance force (`asymmetric_dampers_hz`): per wheel, the
+/// law's force beyond the linear model's effective rate at the estimated travel rate,
+/// through a first-order high-pass (its rectified mean is the plant's settling on its
+/// springs), less the four wheels' mean (the body's heave balance is measured and the linear
+/// model's suspension forces keep it: the law moves force between the wheels, not their sum).
+struct DamperLaw {
+    laws: [Option<crate::vehicle::params::DamperParams>; 4],
+    /// The model's effective rate per wheel, N·s/m.
+    effective_nspm: [f64; 4],
+    corners_m: [(f64, f64); 4],
+    /// The high-pass's α = RC/(RC + T).
+    alpha: f64,
+    /// `[input, output]` of the last sample per wheel.
+    state: [[f64; 2]; 4],
+}
+
+impl DamperLaw {
+    fn new(
+        laws: [Option<crate::vehicle::params::DamperParams>; 4],
+        modelled: &VehicleParams,
+        dt: f64,
+        corner_hz: Option<f64>,
+    ) -> Self {
+        DamperLaw {
+            laws,
+            effective_nspm: Wheel::ALL.map(|w| modelled.axle(w).damping_nspm),
+            corners_m: Wheel::ALL.map(|w| (modelled.corner_x_m(w), modelled.corner_y_m(w))),
+            alpha: corner_hz.map_or(0.0, |hz| {
+                let rc = 1.0 / (std::f64::consts::TAU * hz);
+                rc / (rc + dt)
+            }),
+            state: [[0.0; 2]; 4],
+        }
+    }
+
+    /// The correction to each wheel's suspension force for the car's state `x` (zero where
+    /// a wheel has no law).
+    fn forces(&mut self, x: &SVector<f64, NX>) -> [f64; 4] {
+        let mut out = [0.0f64; 4];
+        for w in Wheel::ALL {
+            let i = w.index();
+            let Some(d) = self.laws[i].as_ref() else {
+                continue;
+            };
+            let (cx, cy) = self.corners_m[i];
+            let rate = x[NQ + zu_index(w)] - corner_height(&x.as_slice()[NQ..2 * NQ], cx, cy);
+            let law = if rate > 0.0 {
+                d.bump_nspm
+            } else {
+                d.rebound_nspm
+            };
+            let extra = (law - self.effective_nspm[i]) * rate;
+            let [last_in, last_out] = self.state[i];
+            out[i] = self.alpha * (last_out + extra - last_in);
+            self.state[i] = [extra, out[i]];
+        }
+        let heave = out.iter().sum::<f64>() / 4.0;
+        out.map(|v| v - heave)
+    }
+}
+
 /// What [`DkfUi::filter_run`] reads of a run: the measurement columns with their factors to
 /// SI, the measured speed (for the warp preview), the sprung mass track (for the payload),
 /// the sample time and the number of samples.
@@ -1446,7 +1507,8 @@ impl DkfUi {
             dt,
             n,
         } = *signals;
-        let car = self.car_of(vehicle)?;
+        let (modelled, extras) = self.modelled(vehicle)?;
+        let car = LinearFullCar::with_extras(&modelled, extras);
         let mut preview =
             speed.map(|_| WarpPreview::new(&car, &warp_travel_row(vehicle), vehicle.wheelbase_m()));
         let mut previous_road: [f64; 4] = d0.into();
@@ -1482,19 +1544,12 @@ impl DkfUi {
         }
         // The dampers' own law for the wheel-balance force (`asymmetric_dampers`), beside the
         // effective rate the model's damping matrix holds.
-        let (modelled, _) = self.modelled(vehicle)?;
-        let dampers = self.damper_laws(vehicle);
-        let car_axle_damping: Vec<f64> = Wheel::ALL
-            .iter()
-            .map(|w| modelled.axle(*w).damping_nspm)
-            .collect();
-        // The damper law's part beyond the effective rate, high-passed: `[input, output]` of
-        // the last sample per wheel, and the first-order high-pass's α = RC/(RC + T).
-        let hp_alpha = self.config.asymmetric_dampers_hz.map_or(0.0, |hz| {
-            let rc = 1.0 / (std::f64::consts::TAU * hz);
-            rc / (rc + dt)
-        });
-        let mut rectified = [[0.0f64; 2]; 4];
+        let mut dampers = DamperLaw::new(
+            self.damper_laws(vehicle),
+            &modelled,
+            dt,
+            self.config.asymmetric_dampers_hz,
+        );
         let mut floor = matches!(&self.config.r_si, NoiseSpec::Named(n) if n == "from-data")
             .then(|| NoiseFloor::new(columns.len(), (1.0 / dt).round() as usize));
         let mut tuned_r: Option<Vec<f64>> = None;
@@ -1524,36 +1579,7 @@ impl DkfUi {
             }
             let FilterStep { x, road, road_rate } = filter.step(&y);
             previous_road = road.into();
-            // The dampers' law beyond the effective rate, per wheel, high-passed.
-            let mut damper_law = [0.0f64; 4];
-            for w in Wheel::ALL {
-                let i = w.index();
-                if let Some(d) = dampers[i].as_ref() {
-                    let rate = x[NQ + zu_index(w)]
-                        - corner_height(
-                            &x.as_slice()[NQ..2 * NQ],
-                            vehicle.corner_x_m(w),
-                            vehicle.corner_y_m(w),
-                        );
-                    let law = if rate > 0.0 {
-                        d.bump_nspm
-                    } else {
-                        d.rebound_nspm
-                    };
-                    let extra = (law - car_axle_damping[i]) * rate;
-                    let [last_in, last_out] = rectified[i];
-                    let out = hp_alpha * (last_out + extra - last_in);
-                    rectified[i] = [extra, out];
-                    damper_law[i] = out;
-                }
-            }
-            // The body's heave balance m_s z̈_s = Σ F_susp is measured (the body accelerometer)
-            // and the linear model's suspension forces keep it: the law moves force between
-            // the wheels, not their sum.
-            let heave = damper_law.iter().sum::<f64>() / 4.0;
-            for v in &mut damper_law {
-                *v -= heave;
-            }
+            let damper_law = dampers.forces(&x);
             for w in Wheel::ALL {
                 let i = w.index();
                 let (zu, road) = (x[zu_index(w)], road[i]);
