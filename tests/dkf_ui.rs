@@ -586,19 +586,40 @@ fn the_default_filter_is_exact_on_the_linear_plant_and_reports_the_payload() {
     );
 }
 
+/// A 9 s run of the nonlinear plant at 60 km/h on a class C road of `seed`.
+fn nonlinear_run(seed: u64) -> roadsense::io::Table {
+    let config: SimConfig = serde_json::from_str(&format!(
+        r#"{{"speed_kmh": 60, "plant": "nonlinear", "seed": {seed}, "duration_s": 9}}"#
+    ))
+    .unwrap();
+    config.validate("test").unwrap();
+    let road = sim::road_for(&config, None).unwrap();
+    sim::simulate(&config, &road).unwrap()
+}
+
+/// The default DKF-UI with `change` made to its config, on `run`.
+fn default_dkf_ui(
+    run: &roadsense::io::Table,
+    change: impl FnOnce(&mut DkfUiConfig),
+) -> roadsense::estimators::Estimates {
+    let mut config = DkfUiConfig::strongest();
+    change(&mut config);
+    let mut f = DkfUi {
+        config,
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    f.estimate(run, "test run").unwrap()
+}
+
 #[test]
 fn the_wheelbase_preview_recovers_the_force_warp_the_zero_prior_loses() {
     // Reference: the nonlinear plant's own tyre forces. Their warp component
     // (fz_lf − fz_lr − fz_rf + fz_rr)/4 is invisible to body sensors below ≈ 1 Hz
     // (CONVENTIONS.md); a zero prior on the wheels' warp loses it, the preview from the
     // front wheels' road (src/estimators/warp_preview.rs) brings most of it back.
-    let config: SimConfig = serde_json::from_str(
-        r#"{"speed_kmh": 60, "plant": "nonlinear", "seed": 31, "duration_s": 9}"#,
-    )
-    .unwrap();
-    config.validate("test").unwrap();
-    let road = sim::road_for(&config, None).unwrap();
-    let run = sim::simulate(&config, &road).unwrap();
+    let run = nonlinear_run(31);
     let warp = |fz: &dyn Fn(Wheel) -> Vec<f64>| -> Vec<f64> {
         let [lf, lr, rf, rr] = Wheel::ALL.map(fz);
         (0..lf.len())
@@ -607,15 +628,7 @@ fn the_wheelbase_preview_recovers_the_force_warp_the_zero_prior_loses() {
     };
     let truth = warp(&|w| run.get(&wheel_column("fz", w, "n")).unwrap().to_vec());
     let warp_error = |preview: bool| {
-        let mut config = DkfUiConfig::strongest();
-        config.warp_preview = preview;
-        let mut f = DkfUi {
-            config,
-            vehicle: VehicleParams::paper_sedan(),
-            noise: NoiseCase::None,
-            plant_is_linear: false,
-        };
-        let est = f.estimate(&run, "test run").unwrap();
+        let est = default_dkf_ui(&run, |c| c.warp_preview = preview);
         let e = warp(&|w| est.fz_n[w].clone());
         let from = 1000;
         (e[from..]
@@ -647,24 +660,9 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
     // rate carries the asymmetry; its rectified mean, which the plant balances by settling on
     // its springs, would bias the force by ≈ −110 N without the high-pass and the heave
     // projection.
-    let config: SimConfig = serde_json::from_str(
-        r#"{"speed_kmh": 60, "plant": "nonlinear", "seed": 32, "duration_s": 9}"#,
-    )
-    .unwrap();
-    let road = sim::road_for(&config, None).unwrap();
-    let run = sim::simulate(&config, &road).unwrap();
+    let run = nonlinear_run(32);
     let from = 1000;
-    let estimate = |hz: Option<f64>| {
-        let mut config = DkfUiConfig::strongest();
-        config.asymmetric_dampers_hz = hz;
-        let mut f = DkfUi {
-            config,
-            vehicle: VehicleParams::paper_sedan(),
-            noise: NoiseCase::None,
-            plant_is_linear: false,
-        };
-        f.estimate(&run, "test run").unwrap()
-    };
+    let estimate = |hz: Option<f64>| default_dkf_ui(&run, |c| c.asymmetric_dampers_hz = hz);
     let stats = |est: &roadsense::estimators::Estimates| {
         let (mut rms, mut mean) = (0.0f64, 0.0f64);
         for w in Wheel::ALL {
