@@ -710,3 +710,40 @@ fn the_dampers_own_law_lowers_the_force_error_without_biasing_it() {
         "{e}"
     );
 }
+
+#[test]
+fn a_logged_run_without_truth_needs_the_log_preset_and_runs_with_it() {
+    // A test car's log has the measurements and no truth: the default's "x0": "from-run"
+    // refuses it by name and points to configs/dkfui/log.json, which runs on it.
+    let run = nonlinear_run(33);
+    let mut log = roadsense::io::Table::new();
+    for name in run.names() {
+        if name == "t_s" || name.starts_with("meas_") {
+            log.push(name.clone(), run.get(name).unwrap().to_vec());
+        }
+    }
+    let mut f = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: VehicleParams::paper_sedan(),
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    let e = f.estimate(&log, "log.csv").unwrap_err().to_string();
+    assert!(
+        e.contains("log.csv") && e.contains("zs_m") && e.contains("configs/dkfui/log.json"),
+        "{e}"
+    );
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/dkfui/log.json");
+    let (config, vehicle) = DkfUiConfig::load(&path).unwrap();
+    let mut f = DkfUi {
+        config,
+        vehicle,
+        noise: NoiseCase::None,
+        plant_is_linear: false,
+    };
+    let est = f.estimate(&log, "log.csv").unwrap();
+    for w in Wheel::ALL {
+        assert_eq!(est.fz_n[w].len(), log.rows());
+        assert!(est.fz_n[w].iter().all(|v| v.is_finite()));
+    }
+}

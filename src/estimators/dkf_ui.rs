@@ -1254,7 +1254,14 @@ impl Estimator for DkfUi {
         let mut x0 = SVector::<f64, NX>::zeros();
         let mut d0 = SVector::<f64, 4>::zeros();
         if self.config.x0 == InitialState::FromRun {
-            let first = |name: &str| -> Result<f64> { Ok(run.column(name, source)?[0]) };
+            let first = |name: &str| -> Result<f64> {
+                let column = run.get(name).ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "{source}: missing column `{name}`: the DKF-UI's \"x0\": \"from-run\" starts the filter at the run's true initial state, which only a simulated run has; for a logged run use configs/dkfui/log.json (\"x0\": \"zero\"), or configs/fusion/wheels-log.json for the fusion"
+                    ))
+                })?;
+                Ok(column[0])
+            };
             x0[ZS] = first("zs_m")?;
             x0[ROLL] = first("roll_rad")?;
             x0[PITCH] = first("pitch_rad")?;
