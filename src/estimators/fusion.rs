@@ -39,6 +39,11 @@ pub struct FusionConfig {
     /// car): an LSTM trained at constant speed has never seen it; default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub load_transfer: bool,
+    /// The payload option for both members: the sprung mass tracked online from the measured
+    /// heave balance and its static load carried in the forces (the LSTMs' `--payload`, the
+    /// DKF-UI's `estimate_payload`; one estimate, the same in both); default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub payload: bool,
     /// A second LSTM trained over changing speeds (`checkpoints/wheels-speed`) that takes over
     /// the LSTM's share where the car is away from the first one's training speed or
     /// accelerating ([`SpeedGate`]); default none.
@@ -197,7 +202,7 @@ impl Fusion {
             crate::train::Backend::Flex,
             mode,
         )?;
-        let (config, vehicle) = match &c.dkf_ui {
+        let (mut config, vehicle) = match &c.dkf_ui {
             Some(rel) => DkfUiConfig::load(&crate::io::normalize(&dir.join(rel)))?,
             None => (
                 DkfUiConfig::strongest(),
@@ -211,6 +216,10 @@ impl Fusion {
                 format!("{place}: field dkf_force_below_kmh"),
                 format!("must lie in [5, 300] km/h, got {v}"),
             ));
+        }
+        if c.payload {
+            lstm.enable_payload(vehicle.clone())?;
+            config.estimate_payload = true;
         }
         let speed_expert = match &c.speed_expert {
             None => None,
@@ -231,11 +240,14 @@ impl Fusion {
                         ));
                     }
                 }
-                let runner = LstmRunner::load(
+                let mut runner = LstmRunner::load(
                     &crate::io::normalize(&dir.join(&e.checkpoint)),
                     crate::train::Backend::Flex,
                     mode,
                 )?;
+                if c.payload {
+                    runner.enable_payload(vehicle.clone())?;
+                }
                 let gate = SpeedGate {
                     config: e.clone(),
                     lowpass_hz: config.load_transfer_lowpass_hz,
