@@ -269,3 +269,35 @@ fn the_speed_gate_opens_only_away_from_the_training_speed() {
         .to_string();
     assert!(e.contains("hold"), "{e}");
 }
+
+/// The fusion's payload option gives both members the same sprung-mass estimate (one heave
+/// balance), reported once per member in CONVENTIONS.md's columns.
+#[test]
+fn a_fusion_with_the_payload_option_carries_one_mass_estimate_in_both_members() {
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::fusion::Fusion;
+    use roadsense::sim::{self, SimConfig};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+    config.seed = 43;
+    config.duration_s = 2.0;
+    let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
+    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels-payload.json")).unwrap();
+    let est = fusion.estimate(&run, "run").unwrap();
+    let column = |name: &str| {
+        est.extra
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.clone())
+            .unwrap_or_else(|| panic!("no column {name}"))
+    };
+    let (lstm, dkf) = (
+        column("est_sprung_mass_kg"),
+        column("est_dkf_sprung_mass_kg"),
+    );
+    assert_eq!(lstm.len(), run.rows());
+    assert_eq!(lstm, dkf);
+    // The nominal car: the estimate stays near its 1370 kg.
+    let last = *lstm.last().unwrap();
+    assert!((last / 1370.0 - 1.0).abs() < 0.05, "{last} kg");
+}
