@@ -50,8 +50,9 @@ pub struct FusionConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed_expert: Option<SpeedExpertConfig>,
     /// Below this measured speed (km/h; over a 5 km/h ramp, from `meas_speed_mps` low-passed
-    /// at the DKF-UI member's corner) the forces are the DKF-UI's alone: the LSTMs were
-    /// trained at 30 km/h and above and extrapolate below; the roads keep their weights.
+    /// at the DKF-UI member's corner) the forces are the DKF-UI's alone: no LSTM was trained
+    /// there (`wheels` at 60 km/h, the speed expert from 30 km/h up); the roads keep their
+    /// weights.
     /// Default none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dkf_force_below_kmh: Option<f64>,
