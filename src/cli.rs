@@ -48,6 +48,9 @@ pub enum EstimatorArg {
     Lstm,
     /// An LSTM and a DKF-UI combined by a fusion config (`--config configs/fusion/*.json`).
     Fusion,
+    /// A wheelbase read-out (`--checkpoint`, a folder `roadsense fit` wrote): taps that follow
+    /// the measured speed.
+    Wheelbase,
 }
 
 /// `--mode`: LSTM inference mode.
@@ -151,6 +154,11 @@ pub enum Command {
         after_help = "Examples:\n  roadsense search --config configs/search/table5.json --out search/table5\n  roadsense search --config configs/search/table5.json --out search/table5 --trial-index 7\n  roadsense search --summarize search/table5 other-machine/table5"
     )]
     Search(SearchArgs),
+    /// Fit a wheelbase read-out (linear, its history taps following the measured speed) on a dataset.
+    #[command(
+        after_help = "Example:\n  roadsense fit --config configs/readout/paper-speed.json --checkpoint runs/paper-speed"
+    )]
+    Fit(FitArgs),
     /// Export a checkpoint's weights as safetensors in PyTorch's nn.LSTM layout (+ normalisation JSON).
     #[command(
         after_help = "Example:\n  roadsense export --checkpoint checkpoints/paper --out model.safetensors"
@@ -287,7 +295,7 @@ pub struct InferArgs {
     /// config (configs/fusion/wheels.json).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// LSTM checkpoint folder.
+    /// LSTM checkpoint folder, or a wheelbase read-out's folder.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// Run CSV (as `simulate` writes, or imported); its sidecar, if present, gives the noise case.
@@ -312,6 +320,19 @@ pub struct InferArgs {
     /// saw it).
     #[arg(long)]
     pub load_transfer: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct FitArgs {
+    /// Read-out config (configs/readout/*.json).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Output folder (model.json, weights.bin).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Replace a read-out already in the folder.
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Debug, Args)]

@@ -301,3 +301,70 @@ fn a_fusion_with_the_payload_option_carries_one_mass_estimate_in_both_members() 
     let last = *lstm.last().unwrap();
     assert!((last / 1370.0 - 1.0).abs() < 0.05, "{last} kg");
 }
+
+/// The paper sensor set's fusion (`configs/fusion/paper.json`) needs no wheel accelerometer:
+/// its DKF-UI has no share and is not run. Away from 60 km/h its estimates are the wheelbase
+/// read-out's (`checkpoints/paper-speed`), at 60 km/h the `paper` LSTM's with the load transfer.
+#[test]
+fn the_paper_fusion_runs_on_the_paper_sensors_and_hands_over_away_from_60_kmh() {
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::fusion::Fusion;
+    use roadsense::estimators::lstm::{LstmMode, LstmRunner};
+    use roadsense::estimators::wheelbase::WheelbaseReadout;
+    use roadsense::sim::{self, SimConfig};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let without_wheels = |speed_kmh: f64| {
+        let mut config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+        config.seed = 43;
+        config.duration_s = 3.0;
+        config.speed_kmh = Some(speed_kmh);
+        let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
+        let mut t = roadsense::io::Table::new();
+        for name in run.names() {
+            if !name.starts_with("meas_zu_ddot_") && name != "meas_zs_m" {
+                t.push(name.clone(), run.get(name).unwrap().to_vec());
+            }
+        }
+        t
+    };
+    let mut fusion = Fusion::load(&root.join("configs/fusion/paper.json")).unwrap();
+    assert!(!fusion.runs_dkf_ui());
+    let mut readout = WheelbaseReadout::load(&root.join("checkpoints/paper-speed")).unwrap();
+    let fast = without_wheels(75.0);
+    let fused = fusion.estimate(&fast, "run").unwrap();
+    let alone = readout.estimate(&fast, "run").unwrap();
+    for w in roadsense::wheel::Wheel::ALL {
+        for k in (1000..fast.rows()).step_by(41) {
+            assert!(
+                (fused.fz_n[w][k] - alone.fz_n[w][k]).abs() < 1e-9,
+                "force {w:?} {k}"
+            );
+            assert!(
+                (fused.road_m[w][k] - alone.road_m[w][k]).abs() < 1e-12,
+                "road {w:?} {k}"
+            );
+        }
+    }
+    let nominal = without_wheels(60.0);
+    let fused = fusion.estimate(&nominal, "run").unwrap();
+    let mut lstm = LstmRunner::load(
+        &root.join("checkpoints/paper"),
+        roadsense::train::Backend::Flex,
+        LstmMode::Streaming,
+    )
+    .unwrap();
+    lstm.load_transfer = Some(
+        roadsense::estimators::dkf_ui::LoadTransfer::with_default_lowpass(
+            roadsense::vehicle::VehicleParams::paper_sedan(),
+        ),
+    );
+    let a = lstm.estimate(&nominal, "run").unwrap();
+    for w in roadsense::wheel::Wheel::ALL {
+        for k in (1500..nominal.rows()).step_by(41) {
+            assert!(
+                (fused.fz_n[w][k] - a.fz_n[w][k]).abs() < 1e-6,
+                "force {w:?} {k}"
+            );
+        }
+    }
+}

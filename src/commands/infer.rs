@@ -30,6 +30,20 @@ pub fn run(args: InferArgs) -> anyhow::Result<ExitCode> {
         }
         return estimate_and_write(&mut runner, &args);
     }
+    if args.estimator == EstimatorArg::Wheelbase {
+        let Some(dir) = &args.checkpoint else {
+            anyhow::bail!(
+                "--checkpoint: `infer --estimator wheelbase` needs a read-out folder (checkpoints/paper-speed)"
+            );
+        };
+        if args.config.is_some() || args.payload || args.load_transfer {
+            anyhow::bail!(
+                "--config/--payload/--load-transfer: a wheelbase read-out takes none of them"
+            );
+        }
+        let mut readout = roadsense::estimators::wheelbase::WheelbaseReadout::load(dir)?;
+        return estimate_and_write(&mut readout, &args);
+    }
     if args.estimator == EstimatorArg::Fusion {
         let Some(path) = &args.config else {
             anyhow::bail!(

@@ -4,6 +4,7 @@ mod bench;
 mod dataset;
 mod eval;
 mod export;
+mod fit;
 mod infer;
 mod road;
 mod search;
@@ -23,6 +24,7 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Dataset(args) => dataset::run(args),
         Command::Train(args) => train::run(args),
         Command::Export(args) => export::run(args),
+        Command::Fit(args) => fit::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Infer(args) => infer::run(args),
         Command::Eval(args) => eval::run(args),

@@ -44,9 +44,10 @@ pub struct FusionConfig {
     /// DKF-UI's `estimate_payload`; one estimate, the same in both); default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub payload: bool,
-    /// A second LSTM trained over changing speeds (`checkpoints/wheels-speed`) that takes over
-    /// the LSTM's share where the car is away from the first one's training speed or
-    /// accelerating ([`SpeedGate`]); default none.
+    /// A second estimator for changing speeds that takes over the LSTM's share where the car
+    /// is away from the first one's training speed or accelerating ([`SpeedGate`]): an LSTM
+    /// trained over changing speeds (`checkpoints/wheels-speed`) or a wheelbase read-out
+    /// (`checkpoints/paper-speed`, a folder `roadsense fit` wrote); default none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed_expert: Option<SpeedExpertConfig>,
     /// Below this measured speed (km/h; over a 5 km/h ramp, from `meas_speed_mps` low-passed
@@ -65,7 +66,8 @@ pub struct FusionConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SpeedExpertConfig {
-    /// The expert's checkpoint folder (relative to the fusion config).
+    /// The expert's folder (relative to the fusion config): an LSTM checkpoint, or a
+    /// wheelbase read-out (recognised by its `model.json`).
     pub checkpoint: String,
     /// The speed the first LSTM was trained at; default 60.
     #[serde(default = "sixty")]
@@ -156,13 +158,15 @@ impl SpeedGate {
 }
 
 /// The two members and the LSTM's weight for the forces and for the roads (in [0, 1]); with
-/// a speed expert, the LSTM's share is the gated mix of the two LSTMs.
+/// a speed expert, the LSTM's share is the gated mix of the LSTM and the expert. With both
+/// weights 1 and no `dkf_force_below_kmh` the DKF-UI has no share and is not run (a sensor
+/// set without the wheel accelerometers it needs: `configs/fusion/paper.json`).
 pub struct Fusion {
     pub lstm: LstmRunner,
     pub dkf: DkfUi,
     pub lstm_weight_force: f64,
     pub lstm_weight_road: f64,
-    pub speed_expert: Option<(LstmRunner, SpeedGate)>,
+    pub speed_expert: Option<(Box<dyn Estimator + Send>, SpeedGate)>,
     /// [`FusionConfig::dkf_force_below_kmh`].
     pub dkf_force_below_kmh: Option<f64>,
 }
@@ -241,19 +245,30 @@ impl Fusion {
                         ));
                     }
                 }
-                let mut runner = LstmRunner::load(
-                    &crate::io::normalize(&dir.join(&e.checkpoint)),
-                    crate::train::Backend::Flex,
-                    mode,
-                )?;
-                if c.payload {
-                    runner.enable_payload(vehicle.clone())?;
-                }
+                let folder = crate::io::normalize(&dir.join(&e.checkpoint));
+                let expert: Box<dyn Estimator + Send> = if folder
+                    .join(super::wheelbase::MODEL_FILE)
+                    .exists()
+                {
+                    if c.payload {
+                        return Err(Error::field(
+                            format!("{place}: field payload"),
+                            "the payload option needs LSTM members; the speed expert is a wheelbase read-out",
+                        ));
+                    }
+                    Box::new(super::wheelbase::WheelbaseReadout::load(&folder)?)
+                } else {
+                    let mut runner = LstmRunner::load(&folder, crate::train::Backend::Flex, mode)?;
+                    if c.payload {
+                        runner.enable_payload(vehicle.clone())?;
+                    }
+                    Box::new(runner)
+                };
                 let gate = SpeedGate {
                     config: e.clone(),
                     lowpass_hz: config.load_transfer_lowpass_hz,
                 };
-                Some((runner, gate))
+                Some((expert, gate))
             }
         };
         if c.load_transfer {
@@ -298,6 +313,13 @@ impl Fusion {
             }
         }
         Ok(a)
+    }
+
+    /// Has the DKF-UI a share anywhere (else it is not run)?
+    pub fn runs_dkf_ui(&self) -> bool {
+        self.lstm_weight_force < 1.0
+            || self.lstm_weight_road < 1.0
+            || self.dkf_force_below_kmh.is_some()
     }
 
     /// The LSTM's force weight at each sample of `run`: `lstm_weight_force`, going to 0 below
@@ -355,6 +377,9 @@ impl Estimator for Fusion {
             Some((e, _)) => format!(", {} away from its speed", e.label()),
             None => String::new(),
         };
+        if !self.runs_dkf_ui() {
+            return format!("{}{expert}", self.lstm.label());
+        }
         format!(
             "fusion of {}{expert} ({} force, {} road) and {}",
             self.lstm.label(),
@@ -366,6 +391,9 @@ impl Estimator for Fusion {
 
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
         let a = self.lstm_estimate(run, source)?;
+        if !self.runs_dkf_ui() {
+            return Ok(a);
+        }
         let b = self.dkf.estimate(run, source)?;
         let weights = self.force_weights(run, source)?;
         Ok(self.combine(a, b, &weights))

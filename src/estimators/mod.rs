@@ -5,6 +5,7 @@ pub mod fusion;
 pub mod lstm;
 pub mod payload;
 pub mod warp_preview;
+pub mod wheelbase;
 
 use crate::error::{Error, Result};
 use crate::io::Table;

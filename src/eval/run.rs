@@ -66,6 +66,9 @@ pub enum EstimatorKind {
     /// `fusion`: an LSTM and a DKF-UI on the same run, combined by the weights of a fusion
     /// config (`config`, `configs/fusion/*.json`; [`crate::estimators::fusion`]).
     Fusion,
+    /// `wheelbase`: a wheelbase read-out (`checkpoint`: a folder `roadsense fit` wrote;
+    /// [`crate::estimators::wheelbase`]).
+    Wheelbase,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -200,6 +203,7 @@ pub enum Loaded {
     Dkf(DkfUi),
     Lstm(Box<LstmRunner>),
     Fusion(Box<crate::estimators::fusion::Fusion>),
+    Wheelbase(Box<crate::estimators::wheelbase::WheelbaseReadout>),
     Missing(String),
 }
 
@@ -246,6 +250,21 @@ impl EvalConfig {
                     format!("{place}: field estimators"),
                     format!(
                         "`{}`: a fusion takes its members and weights from its `config` (configs/fusion/*.json) and nothing else",
+                        e.label
+                    ),
+                ));
+            }
+            if e.kind == EstimatorKind::Wheelbase
+                && (e.checkpoint.is_none()
+                    || e.config.is_some()
+                    || e.mode.is_some()
+                    || e.payload
+                    || e.load_transfer)
+            {
+                return Err(Error::field(
+                    format!("{place}: field estimators"),
+                    format!(
+                        "`{}`: a wheelbase read-out takes a `checkpoint` (a folder `roadsense fit` wrote) and nothing else",
                         e.label
                     ),
                 ));
@@ -312,6 +331,16 @@ pub fn load_estimators(
                 EstimatorKind::Fusion => {
                     let file = beside(path, e.config.as_deref().unwrap_or_default());
                     Loaded::Fusion(Box::new(crate::estimators::fusion::Fusion::load(&file)?))
+                }
+                EstimatorKind::Wheelbase => {
+                    let dir = beside(path, e.checkpoint.as_deref().unwrap_or_default());
+                    if !dir.join(crate::estimators::wheelbase::MODEL_FILE).exists() && e.optional {
+                        Loaded::Missing(format!("{}: no read-out at {}", e.label, dir.display()))
+                    } else {
+                        Loaded::Wheelbase(Box::new(
+                            crate::estimators::wheelbase::WheelbaseReadout::load(&dir)?,
+                        ))
+                    }
                 }
                 EstimatorKind::Lstm => {
                     let dir = match (checkpoint_override, first_lstm) {
@@ -434,6 +463,7 @@ pub fn run_estimator(
             d.estimate(run, "evaluation run")?
         }
         Loaded::Lstm(l) => l.estimate(run, "evaluation run")?,
+        Loaded::Wheelbase(w) => w.estimate(run, "evaluation run")?,
         Loaded::Fusion(f) => {
             f.dkf.noise = sim.noise;
             f.dkf.plant_is_linear = sim.plant == crate::sim::PlantKind::Linear;

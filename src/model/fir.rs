@@ -38,6 +38,21 @@ pub struct TapSpan {
     pub until_samples: usize,
 }
 
+/// The lags of tap spans (newest first), samples, ascending.
+pub fn span_lags(spans: &[TapSpan]) -> Vec<usize> {
+    let mut lags = Vec::new();
+    let mut last = 0;
+    for s in spans {
+        let mut l = last + s.every_samples;
+        while l <= s.until_samples {
+            lags.push(l);
+            l += s.every_samples;
+        }
+        last = lags.last().copied().unwrap_or(last);
+    }
+    lags
+}
+
 /// Means of consecutive blocks of past samples: the coarse history.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -216,17 +231,7 @@ impl FirConfig {
 
     /// The tap lags, samples, ascending.
     pub fn lags(&self) -> Vec<usize> {
-        let mut lags = Vec::new();
-        let mut last = 0;
-        for s in &self.taps {
-            let mut l = last + s.every_samples;
-            while l <= s.until_samples {
-                lags.push(l);
-                l += s.every_samples;
-            }
-            last = lags.last().copied().unwrap_or(last);
-        }
-        lags
+        span_lags(&self.taps)
     }
 
     /// The shape of the features for `inputs` raw input channels.

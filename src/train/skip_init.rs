@@ -326,7 +326,7 @@ impl super::lag_gram::LagSource for FirLagSource<'_> {
 /// Rows per block of the normal equations, and blocks computed side by side (a fixed
 /// number, so the sums run in the same order on any machine: deterministic).
 const BLOCK_ROWS: usize = 2048;
-const GROUP: usize = 4;
+const PARTS: usize = 4;
 
 /// The ridge fit over `count` rows with shrinkage `ridge·count` (the bias is not shrunk);
 /// `fill(r, x, y)` writes row `r`'s inputs into `x` (length `n_in`) and its targets into
@@ -346,7 +346,7 @@ fn fit_rows(
 /// The normal equations of a set of rows: `AᵀA`, `AᵀY` and `Σ y²` per output, where `A`
 /// holds the inputs and a 1 for the bias.
 #[derive(Clone)]
-struct Gram {
+pub(crate) struct Gram {
     n_in: usize,
     n_out: usize,
     count: usize,
@@ -358,7 +358,7 @@ struct Gram {
 impl Gram {
     /// Sum the normal equations over `count` rows; `fill` as in `fit_rows`. `progress(rows)`
     /// is told each group of rows summed and stops the sums (an error) by returning false.
-    fn of_rows(
+    pub(crate) fn of_rows(
         n_in: usize,
         n_out: usize,
         count: usize,
@@ -367,91 +367,120 @@ impl Gram {
     ) -> Result<Gram> {
         use rayon::prelude::*;
         let p = n_in + 1;
-        // One block: AᵀA (p × p), Aᵀ[Y] (p × n_out) row-major by matrixmultiply, and Σ y².
-        let block = |start: usize| -> Result<(Vec<f64>, Vec<f64>, Vec<f64>)> {
-            let len = BLOCK_ROWS.min(count - start);
-            let mut a = vec![0.0f64; len * p];
-            let mut t = vec![0.0f64; len * n_out];
-            let mut yy = vec![0.0f64; n_out];
-            let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
-            for r in 0..len {
-                y.clear();
-                fill(start + r, &mut x, &mut y);
-                if y.len() != n_out {
-                    return Err(Error::Invalid(format!(
-                        "least-squares fit: a sample has {} targets, expected {n_out}",
-                        y.len()
-                    )));
-                }
-                for (j, v) in x.iter().enumerate() {
-                    a[r * p + j] = *v as f64;
-                }
-                a[r * p + n_in] = 1.0;
-                for (j, v) in y.iter().enumerate() {
-                    t[r * n_out + j] = *v as f64;
-                    yy[j] += (*v as f64) * (*v as f64);
-                }
+        // The rows in a fixed number of contiguous parts (the same on any machine), each
+        // summed block by block into its own AᵀA, Aᵀ[Y] and Σ y² (buffers allocated once:
+        // a fresh p × p product per block was a page fault per entry at ≈ 4000 features),
+        // the parts added in order at the end: deterministic on any thread count.
+        let parts = PARTS.min(count.div_ceil(BLOCK_ROWS)).max(1);
+        let bound = |k: usize| k * count / parts;
+        struct Part {
+            ata: Vec<f64>,
+            aty: Vec<f64>,
+            yy: Vec<f64>,
+            a: Vec<f64>,
+            t: Vec<f64>,
+        }
+        let mut accs: Vec<Part> = (0..parts)
+            .map(|_| Part {
+                ata: vec![0.0; p * p],
+                aty: vec![0.0; p * n_out],
+                yy: vec![0.0; n_out],
+                a: vec![0.0; BLOCK_ROWS * p],
+                t: vec![0.0; BLOCK_ROWS * n_out],
+            })
+            .collect();
+        let rounds = (0..parts)
+            .map(|k| (bound(k + 1) - bound(k)).div_ceil(BLOCK_ROWS))
+            .max()
+            .unwrap_or(0);
+        for round in 0..rounds {
+            let done: Vec<Result<usize>> = accs
+                .par_iter_mut()
+                .enumerate()
+                .map(|(k, acc)| {
+                    let start = bound(k) + round * BLOCK_ROWS;
+                    let end = bound(k + 1);
+                    if start >= end {
+                        return Ok(0);
+                    }
+                    let len = BLOCK_ROWS.min(end - start);
+                    let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
+                    for r in 0..len {
+                        y.clear();
+                        fill(start + r, &mut x, &mut y);
+                        if y.len() != n_out {
+                            return Err(Error::Invalid(format!(
+                                "least-squares fit: a sample has {} targets, expected {n_out}",
+                                y.len()
+                            )));
+                        }
+                        for (j, v) in x.iter().enumerate() {
+                            acc.a[r * p + j] = *v as f64;
+                        }
+                        acc.a[r * p + n_in] = 1.0;
+                        for (j, v) in y.iter().enumerate() {
+                            acc.t[r * n_out + j] = *v as f64;
+                            acc.yy[j] += (*v as f64) * (*v as f64);
+                        }
+                    }
+                    // SAFETY: the buffers hold exactly the shapes and strides passed (the
+                    // first `len` rows of `a` and `t`).
+                    unsafe {
+                        let ap = acc.a.as_ptr();
+                        matrixmultiply::dgemm(
+                            p,
+                            len,
+                            p,
+                            1.0,
+                            ap,
+                            1,
+                            p as isize,
+                            ap,
+                            p as isize,
+                            1,
+                            1.0,
+                            acc.ata.as_mut_ptr(),
+                            p as isize,
+                            1,
+                        );
+                        matrixmultiply::dgemm(
+                            p,
+                            len,
+                            n_out,
+                            1.0,
+                            ap,
+                            1,
+                            p as isize,
+                            acc.t.as_ptr(),
+                            n_out as isize,
+                            1,
+                            1.0,
+                            acc.aty.as_mut_ptr(),
+                            n_out as isize,
+                            1,
+                        );
+                    }
+                    Ok(len)
+                })
+                .collect();
+            let mut rows = 0;
+            for d in done {
+                rows += d?;
             }
-            let mut ata = vec![0.0f64; p * p];
-            let mut aty = vec![0.0f64; p * n_out];
-            // SAFETY: the buffers hold exactly the shapes and strides passed.
-            unsafe {
-                let ap = a.as_ptr();
-                matrixmultiply::dgemm(
-                    p,
-                    len,
-                    p,
-                    1.0,
-                    ap,
-                    1,
-                    p as isize,
-                    ap,
-                    p as isize,
-                    1,
-                    0.0,
-                    ata.as_mut_ptr(),
-                    p as isize,
-                    1,
-                );
-                matrixmultiply::dgemm(
-                    p,
-                    len,
-                    n_out,
-                    1.0,
-                    ap,
-                    1,
-                    p as isize,
-                    t.as_ptr(),
-                    n_out as isize,
-                    1,
-                    0.0,
-                    aty.as_mut_ptr(),
-                    n_out as isize,
-                    1,
-                );
-            }
-            Ok((ata, aty, yy))
-        };
-        let starts: Vec<usize> = (0..count).step_by(BLOCK_ROWS).collect();
-        let mut ata = DMatrix::<f64>::zeros(p, p);
-        let mut aty = DMatrix::<f64>::zeros(p, n_out);
-        let mut yty = vec![0.0f64; n_out];
-        for group in starts.chunks(GROUP) {
-            let parts: Vec<Result<(Vec<f64>, Vec<f64>, Vec<f64>)>> =
-                group.par_iter().map(|&s| block(s)).collect();
-            for part in parts {
-                let (ba, by, yy) = part?;
-                ata += DMatrix::from_row_slice(p, p, &ba);
-                aty += DMatrix::from_row_slice(p, n_out, &by);
-                for (s, v) in yty.iter_mut().zip(yy) {
-                    *s += v;
-                }
-            }
-            let rows = group.iter().map(|&s| BLOCK_ROWS.min(count - s)).sum();
             if !progress(rows) {
                 return Err(Error::Invalid(
                     "stopped during the read-out's least-squares fit".into(),
                 ));
+            }
+        }
+        let mut ata = DMatrix::<f64>::zeros(p, p);
+        let mut aty = DMatrix::<f64>::zeros(p, n_out);
+        let mut yty = vec![0.0f64; n_out];
+        for acc in &accs {
+            ata += DMatrix::from_row_slice(p, p, &acc.ata);
+            aty += DMatrix::from_row_slice(p, n_out, &acc.aty);
+            for (s, v) in yty.iter_mut().zip(&acc.yy) {
+                *s += v;
             }
         }
         Ok(Gram {
@@ -464,11 +493,17 @@ impl Gram {
         })
     }
 
+    /// The second moments of the inputs per row, `AᵀA / count` without the bias: the
+    /// covariance of zero-mean features (e.g. the features of pure sensor noise).
+    pub(crate) fn second_moments(&self) -> DMatrix<f64> {
+        self.ata.view((0, 0), (self.n_in, self.n_in)).into_owned() / self.count.max(1) as f64
+    }
+
     /// The normal equations of the same rows with white sensor noise of `level` × case 1 on
     /// the inputs, in expectation: `AᵀA + count·level·Σ` (`sigma`: the noise covariance of
     /// every feature at case 1; `keep[i]`: the feature of this Gram's input `i`). The noise
     /// is independent of the targets: `AᵀY` and `Σ y²` stay.
-    fn with_noise(&self, sigma: &DMatrix<f64>, keep: &[usize], level: f64) -> Gram {
+    pub(crate) fn with_noise(&self, sigma: &DMatrix<f64>, keep: &[usize], level: f64) -> Gram {
         let mut g = self.clone();
         let s = self.count as f64 * level;
         for (i, &fi) in keep.iter().enumerate() {
@@ -481,7 +516,7 @@ impl Gram {
 
     /// The coefficients (`p × n_out`, the bias last) with shrinkage `ridge[o]·count` for
     /// output `o`; one Cholesky factor per distinct ridge.
-    fn solve(&self, ridge: &[f64]) -> Result<DMatrix<f64>> {
+    pub(crate) fn solve(&self, ridge: &[f64]) -> Result<DMatrix<f64>> {
         let p = self.n_in + 1;
         if self.count < p {
             return Err(Error::Invalid(format!(
@@ -530,7 +565,7 @@ impl Gram {
 
     /// Mean squared error per output of `coef` over these rows, from the sums alone:
     /// `(yᵀy − 2 cᵀAᵀy + cᵀAᵀA c) / count`.
-    fn mse(&self, coef: &DMatrix<f64>) -> Vec<f64> {
+    pub(crate) fn mse(&self, coef: &DMatrix<f64>) -> Vec<f64> {
         (0..self.n_out)
             .map(|o| {
                 let c = coef.column(o);

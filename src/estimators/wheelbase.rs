@@ -1,0 +1,986 @@
+//! The **wheelbase read-out** (`roadsense fit`, `infer --estimator wheelbase`): a linear
+//! estimator of the four normal forces and road heights from the body signals whose history
+//! taps follow the car's measured speed.
+//!
+//! Why (CONVENTIONS.md, "what body sensors cannot see"): with body sensors only, the force
+//! warp is visible through the road the front wheels met one wheelbase `l = a1 + a2` earlier,
+//! which the rear wheels meet now — and that road reached the body mixed with the rear
+//! road of one wheelbase before. For a body response `Y = (H_f + H_r e^{−iωl/v}) R_f` the
+//! inverse is `Σ_n (−H_r/H_f)ⁿ e^{−iωnl/v} / H_f`: kernels in **time** (the body's own
+//! dynamics, the same at every speed) at shifts of `n` wheelbases in **distance**. The FIR
+//! read-out of `checkpoints/paper` holds those shifts in time taps fitted at 60 km/h and
+//! fails 5 km/h away (BENCHMARKS.md, "The speed sweep"); here the features are the inputs
+//! at time lags from now and at time lags from where the car was `n` wheelbases back
+//! (`shifts`), the distance integrated from `meas_speed_mps`, linearly interpolated between
+//! samples — so one fit over many speeds serves all of them.
+//!
+//! Features at sample `i` (inputs normalised by the training split's mean and std; zero
+//! before the run's start and, for a shifted tap, beyond `max_history_s`): for every lag `L`
+//! of `{0} ∪ taps`, `x[i − L]`; for `n = 1 … shifts` and every lag `L` of `{0} ∪
+//! shifted_taps`, `x(p_n − L)` with `p_n` the (fractional) sample at which the distance
+//! travelled was `S_i − n·l` (`S_k = Σ_{m<k} max(v_m, 0)·dt`); then block means as the FIR
+//! read-out's. Each estimate uses its own and earlier samples only.
+//!
+//! **Fit** (ridge regression on the training runs of a dataset): one read-out per start-up
+//! band of the sample's age (as the FIR read-out's start-up gains) and per sensor-noise level:
+//! the clean normal equations plus `count·level·Σ_n`, `Σ_n` the features' covariance under
+//! noise case 1 measured on features of drawn white noise (Monte Carlo over every
+//! `noise_runs_every`-th training run with that run's speed, so the interpolation between
+//! samples is in it). The ridge per band and output is the candidate of least error on the
+//! validation runs. At run time the noise level is measured from the inputs (the FIR
+//! read-out's noise meter) and the read-outs of the two nearest levels are blended.
+
+use super::{Estimates, Estimator, check_measurement, sample_time_s};
+use crate::dataset::{Dataset, Split};
+use crate::error::{Error, Result};
+use crate::io::Table;
+use crate::model::fir::{Blocks, TapSpan, span_lags};
+use crate::model::noise_level::{NoiseMeter, blend};
+use crate::sensors::NoiseCase;
+use crate::train::skip_init::Gram;
+use crate::wheel::{PerWheel, Wheel};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The measured speed column the distance is integrated from.
+pub const SPEED_COLUMN: &str = "meas_speed_mps";
+/// The model file of a wheelbase read-out folder.
+pub const MODEL_FILE: &str = "model.json";
+/// Its weights: little-endian f64, `readouts × outputs × (features + 1)` (bias last).
+pub const WEIGHTS_FILE: &str = "weights.bin";
+/// Version of `model.json`.
+const FORMAT_VERSION: u32 = 1;
+
+fn paper_inputs() -> Vec<String> {
+    crate::dataset::input_names(crate::dataset::InputSet::Paper)
+}
+fn default_levels() -> Vec<f64> {
+    vec![0.0]
+}
+fn four() -> usize {
+    4
+}
+fn three() -> usize {
+    3
+}
+fn eleven() -> usize {
+    11
+}
+fn default_ridges() -> Vec<f64> {
+    vec![1e-8, 1e-7, 1e-6, 1e-5]
+}
+fn ten() -> f64 {
+    10.0
+}
+
+/// A wheelbase read-out's config (`configs/readout/*.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WheelbaseConfig {
+    /// Training dataset folder, relative to the config file; it must hold `inputs` and
+    /// `meas_speed_mps` among its inputs and the eight outputs.
+    pub dataset: String,
+    /// Input columns tapped; default the paper's five (Table 1).
+    #[serde(default = "paper_inputs")]
+    pub inputs: Vec<String>,
+    /// Distance between the axles a1 + a2, m.
+    pub wheelbase_m: f64,
+    /// Wheelbases back whose history is tapped (0 to 8).
+    pub shifts: usize,
+    /// Tap spans of the history from now (lag 0 is always in).
+    pub taps: Vec<TapSpan>,
+    /// Tap spans of the history from each wheelbase back (lag 0 is always in).
+    #[serde(default)]
+    pub shifted_taps: Vec<TapSpan>,
+    /// Block means of the history from now; default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blocks: Option<Blocks>,
+    /// Start-up band edges, samples since the run's start, ascending; default none.
+    #[serde(default)]
+    pub startup_edges_samples: Vec<usize>,
+    /// Noise levels of the read-outs, multiples of case 1's variances, from 0 ascending;
+    /// default `[0]` (not noise-adaptive).
+    #[serde(default = "default_levels")]
+    pub noise_levels: Vec<f64>,
+    /// The noise covariance is measured on every n-th training run; default 4.
+    #[serde(default = "four")]
+    pub noise_runs_every: usize,
+    /// The fit uses every n-th sample of each run from the last start-up edge on; default 11.
+    #[serde(default = "eleven")]
+    pub fit_every_samples: usize,
+    /// … and every n-th sample in the start-up bands; default 3.
+    #[serde(default = "three")]
+    pub startup_fit_every_samples: usize,
+    /// Ridge candidates per row (the features are standardised); default 1e-8 … 1e-5.
+    #[serde(default = "default_ridges")]
+    pub ridge_candidates: Vec<f64>,
+    /// Oldest sample a shifted tap may reach, s (a car standing still); default 10.
+    #[serde(default = "ten")]
+    pub max_history_s: f64,
+    /// Seed of the noise drawn for the noise covariance.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl WheelbaseConfig {
+    /// Read and check a config file.
+    pub fn load(path: &Path) -> Result<WheelbaseConfig> {
+        let c: WheelbaseConfig = crate::io::read_json(path)?;
+        c.validate(&path.display().to_string())?;
+        Ok(c)
+    }
+
+    /// Check every field; `place` names the file.
+    pub fn validate(&self, place: &str) -> Result<()> {
+        let bad = |f: &str, m: String| Error::field(format!("{place}: field {f}"), m);
+        if self.inputs.is_empty() {
+            return Err(bad("inputs", "name at least one input column".into()));
+        }
+        if self.inputs.iter().any(|n| n == SPEED_COLUMN) {
+            return Err(bad(
+                "inputs",
+                format!("{SPEED_COLUMN} is the distance's source, not a tapped input"),
+            ));
+        }
+        if !(self.wheelbase_m > 0.5 && self.wheelbase_m < 10.0) {
+            return Err(bad(
+                "wheelbase_m",
+                format!("must lie in (0.5, 10) m, got {}", self.wheelbase_m),
+            ));
+        }
+        if self.shifts > 8 {
+            return Err(bad(
+                "shifts",
+                format!("must be 0 to 8, got {}", self.shifts),
+            ));
+        }
+        check_spans(&self.taps, "taps", &bad)?;
+        check_spans(&self.shifted_taps, "shifted_taps", &bad)?;
+        if let Some(b) = &self.blocks
+            && (b.length_samples == 0 || b.count == 0 || b.length_samples * b.count > 60_000)
+        {
+            return Err(bad(
+                "blocks",
+                "length_samples and count must be at least 1 and span at most 60000 samples".into(),
+            ));
+        }
+        let e = &self.startup_edges_samples;
+        if e.first() == Some(&0) || e.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(bad(
+                "startup_edges_samples",
+                format!("must ascend from at least 1, got {e:?}"),
+            ));
+        }
+        let l = &self.noise_levels;
+        if l.is_empty()
+            || l.len() > 12
+            || l[0] != 0.0
+            || l.windows(2).any(|w| !(w[1] > w[0]))
+            || l.iter().any(|v| !v.is_finite() || *v > 1e4)
+        {
+            return Err(bad(
+                "noise_levels",
+                format!("must start at 0 and ascend (at most 12 levels), got {l:?}"),
+            ));
+        }
+        for (f, v) in [
+            ("noise_runs_every", self.noise_runs_every),
+            ("fit_every_samples", self.fit_every_samples),
+            ("startup_fit_every_samples", self.startup_fit_every_samples),
+        ] {
+            if v == 0 {
+                return Err(bad(f, "must be at least 1".into()));
+            }
+        }
+        if self.ridge_candidates.is_empty()
+            || self
+                .ridge_candidates
+                .iter()
+                .any(|r| !(r.is_finite() && *r > 0.0))
+        {
+            return Err(bad(
+                "ridge_candidates",
+                format!(
+                    "give at least one positive value, got {:?}",
+                    self.ridge_candidates
+                ),
+            ));
+        }
+        if !(self.max_history_s > 0.0 && self.max_history_s <= 60.0) {
+            return Err(bad(
+                "max_history_s",
+                format!("must lie in (0, 60] s, got {}", self.max_history_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn check_spans(spans: &[TapSpan], field: &str, bad: &dyn Fn(&str, String) -> Error) -> Result<()> {
+    let mut last = 0;
+    for (i, s) in spans.iter().enumerate() {
+        if s.every_samples == 0 || s.until_samples <= last || s.until_samples > 60_000 {
+            return Err(bad(
+                &format!("{field}[{i}]"),
+                format!(
+                    "every_samples must be at least 1 and until_samples lie in ({last}, 60000], got {} / {}",
+                    s.every_samples, s.until_samples
+                ),
+            ));
+        }
+        last = s.until_samples;
+    }
+    Ok(())
+}
+
+/// The feature layout a config implies, at sample rate `rate_hz`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    pub inputs: usize,
+    /// Lags from now, samples (0 first).
+    pub present: Vec<usize>,
+    /// Lags from each wheelbase back, samples (0 first).
+    pub shifted: Vec<usize>,
+    pub shifts: usize,
+    pub wheelbase_m: f64,
+    pub block: usize,
+    pub blocks: usize,
+    pub max_history: usize,
+    pub edges: Vec<usize>,
+    pub levels: Vec<f64>,
+}
+
+impl Layout {
+    pub fn new(c: &WheelbaseConfig, rate_hz: f64) -> Layout {
+        let with_zero = |spans: &[TapSpan]| {
+            let mut l = vec![0];
+            l.extend(span_lags(spans));
+            l
+        };
+        let (block, blocks) = c
+            .blocks
+            .as_ref()
+            .map_or((1, 0), |b| (b.length_samples, b.count));
+        Layout {
+            inputs: c.inputs.len(),
+            present: with_zero(&c.taps),
+            shifted: with_zero(&c.shifted_taps),
+            shifts: c.shifts,
+            wheelbase_m: c.wheelbase_m,
+            block,
+            blocks,
+            max_history: (c.max_history_s * rate_hz).round() as usize,
+            edges: c.startup_edges_samples.clone(),
+            levels: c.noise_levels.clone(),
+        }
+    }
+
+    /// Features per sample (without the bias).
+    pub fn features(&self) -> usize {
+        self.inputs * (self.present.len() + self.shifts * self.shifted.len() + self.blocks)
+    }
+
+    pub fn bands(&self) -> usize {
+        self.edges.len() + 1
+    }
+
+    /// The start-up band of a sample `age` samples after the start.
+    pub fn band(&self, age: usize) -> usize {
+        self.edges.partition_point(|&e| e <= age)
+    }
+
+    pub fn readouts(&self) -> usize {
+        self.bands() * self.levels.len()
+    }
+
+    /// The features of sample `i` of `run` into `out` (`features()` values).
+    pub fn fill(&self, run: &Prepared, i: usize, out: &mut [f32]) {
+        let n = self.inputs;
+        let x = |k: usize| &run.x[k * n..(k + 1) * n];
+        let mut o = 0;
+        for &lag in &self.present {
+            let dst = &mut out[o..o + n];
+            if i >= lag {
+                for (d, v) in dst.iter_mut().zip(x(i - lag)) {
+                    *d = *v as f32;
+                }
+            } else {
+                dst.fill(0.0);
+            }
+            o += n;
+        }
+        for s in 1..=self.shifts {
+            let p = position(&run.distance, i, s as f64 * self.wheelbase_m)
+                .filter(|p| i as f64 - p <= self.max_history as f64);
+            for &lag in &self.shifted {
+                let dst = &mut out[o..o + n];
+                match p {
+                    Some(p) => {
+                        let q = p - lag as f64;
+                        let k0 = q.floor();
+                        let f = q - k0;
+                        let k0 = k0 as isize;
+                        for (j, d) in dst.iter_mut().enumerate() {
+                            let at = |k: isize| {
+                                if k >= 0 {
+                                    run.x[k as usize * n + j]
+                                } else {
+                                    0.0
+                                }
+                            };
+                            *d = (at(k0) * (1.0 - f) + at(k0 + 1) * f) as f32;
+                        }
+                    }
+                    None => dst.fill(0.0),
+                }
+                o += n;
+            }
+        }
+        let b = self.block as isize;
+        for j in 0..self.blocks as isize {
+            let hi = (i as isize + 1 - j * b).max(0) as usize;
+            let lo = (i as isize + 1 - (j + 1) * b).max(0) as usize;
+            for c in 0..n {
+                out[o + c] = ((run.sums[hi * n + c] - run.sums[lo * n + c]) / b as f64) as f32;
+            }
+            o += n;
+        }
+    }
+}
+
+/// The fractional sample at which the distance travelled was `distance[i] − back`, or
+/// `None` before the start of the run.
+fn position(distance: &[f64], i: usize, back: f64) -> Option<f64> {
+    let target = distance[i] - back;
+    if target < 0.0 {
+        return None;
+    }
+    // The latest sample at or before the target.
+    let k = distance[..=i].partition_point(|d| *d <= target) - 1;
+    if k >= i {
+        return Some(i as f64);
+    }
+    let step = distance[k + 1] - distance[k];
+    Some(
+        k as f64
+            + if step > 0.0 {
+                (target - distance[k]) / step
+            } else {
+                0.0
+            },
+    )
+}
+
+/// A run ready for the features: normalised inputs, the distance travelled, the inputs'
+/// prefix sums.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// samples × inputs, normalised.
+    pub x: Vec<f64>,
+    /// Distance travelled before each sample, m.
+    pub distance: Vec<f64>,
+    /// (samples + 1) × inputs: `Σ_{m<k} x_m`.
+    pub sums: Vec<f64>,
+}
+
+impl Prepared {
+    /// From normalised inputs (samples × `inputs`) and the measured speed, m/s.
+    pub fn new(x: Vec<f64>, inputs: usize, speed_mps: &[f64], dt: f64) -> Prepared {
+        let mut distance = Vec::with_capacity(speed_mps.len());
+        let mut s = 0.0;
+        for v in speed_mps {
+            distance.push(s);
+            s += v.max(0.0) * dt;
+        }
+        Prepared::with_distance(x, inputs, distance)
+    }
+
+    /// From normalised inputs and the distance travelled before each sample, m.
+    pub fn with_distance(x: Vec<f64>, inputs: usize, distance: Vec<f64>) -> Prepared {
+        let samples = distance.len();
+        let mut sums = vec![0.0; (samples + 1) * inputs];
+        for k in 0..samples {
+            for c in 0..inputs {
+                sums[(k + 1) * inputs + c] = sums[k * inputs + c] + x[k * inputs + c];
+            }
+        }
+        Prepared { x, distance, sums }
+    }
+
+    pub fn samples(&self) -> usize {
+        self.distance.len()
+    }
+}
+
+/// What the fit reports as it goes.
+#[derive(Debug, Clone)]
+pub enum FitProgress {
+    /// A new stage with this many steps (rows, or solves).
+    Stage(String, usize),
+    /// Steps done in the current stage.
+    Advance(usize),
+}
+
+/// The saved model (`model.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelMeta {
+    pub format_version: u32,
+    pub roadsense_version: String,
+    pub git_revision: String,
+    pub config: WheelbaseConfig,
+    /// The training dataset's fingerprint (SHA-256 over its run checksums).
+    pub dataset_fingerprint: String,
+    pub sample_rate_hz: f64,
+    pub input_names: Vec<String>,
+    pub input_mean: Vec<f64>,
+    pub input_std: Vec<f64>,
+    pub output_names: Vec<String>,
+    pub output_mean: Vec<f64>,
+    pub output_std: Vec<f64>,
+    /// Noise case 1's variance of each input in normalised units (the noise meter's reference).
+    pub noise_reference: Vec<f64>,
+    pub features: usize,
+    pub readouts: usize,
+    /// The ridge chosen per start-up band and output.
+    pub ridge: Vec<Vec<f64>>,
+    /// The clean read-out's RMSE per band and output on the validation rows (normalised).
+    pub validation_rmse: Vec<Vec<f64>>,
+    pub weights_sha256: String,
+}
+
+/// A fitted wheelbase read-out.
+#[derive(Debug, Clone)]
+pub struct WheelbaseModel {
+    pub meta: ModelMeta,
+    /// readouts × outputs × (features + 1).
+    pub weights: Vec<f64>,
+}
+
+const OUTPUTS: usize = 8;
+
+impl WheelbaseModel {
+    /// Fit on the dataset the config names (`config_path`: the config's file, for relative
+    /// paths and messages).
+    pub fn fit(
+        config: &WheelbaseConfig,
+        config_path: &Path,
+        progress: &(dyn Fn(FitProgress) + Sync),
+    ) -> Result<WheelbaseModel> {
+        let place = config_path.display().to_string();
+        let dir = beside(config_path, &config.dataset);
+        let ds = Dataset::load(&dir)?;
+        let m = &ds.manifest;
+        let column = |name: &str| {
+            m.input_names.iter().position(|n| n == name).ok_or_else(|| {
+                Error::field(
+                    format!("{place}: field inputs"),
+                    format!(
+                        "the dataset {} has no input `{name}` (it has {})",
+                        dir.display(),
+                        m.input_names.join(", ")
+                    ),
+                )
+            })
+        };
+        let cols: Vec<usize> = config
+            .inputs
+            .iter()
+            .map(|n| column(n))
+            .collect::<Result<_>>()?;
+        let speed = column(SPEED_COLUMN)?;
+        if m.output_names.len() != OUTPUTS {
+            return Err(Error::Invalid(format!(
+                "{}: a wheelbase read-out needs the eight outputs (forces and roads), the dataset has {}",
+                dir.display(),
+                m.output_names.len()
+            )));
+        }
+        let norm = &m.normalization;
+        let input_mean: Vec<f64> = cols.iter().map(|&c| norm.input_mean[c]).collect();
+        let input_std: Vec<f64> = cols.iter().map(|&c| norm.input_std[c]).collect();
+        let noise_reference = noise_reference(&config.inputs, &input_std)?;
+        let rate = m.sample_rate_hz;
+        let dt = 1.0 / rate;
+        let layout = Layout::new(config, rate);
+        let nf = layout.features();
+        let prepare = |r: usize| {
+            let run = &ds.runs[r];
+            let mut x = Vec::with_capacity(run.samples * cols.len());
+            let mut v = Vec::with_capacity(run.samples);
+            for k in 0..run.samples {
+                let row = run.input(k);
+                for (j, &c) in cols.iter().enumerate() {
+                    x.push((row[c] as f64 - input_mean[j]) / input_std[j]);
+                }
+                v.push(row[speed] as f64);
+            }
+            Prepared::new(x, cols.len(), &v, dt)
+        };
+        let split_runs = |s: Split| -> Vec<usize> {
+            m.runs
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| e.split == s)
+                .map(|(i, _)| i)
+                .collect()
+        };
+        let (train, validation) = (split_runs(Split::Train), split_runs(Split::Validation));
+        if train.is_empty() || validation.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{}: the fit needs training and validation runs ({} and {})",
+                dir.display(),
+                train.len(),
+                validation.len()
+            )));
+        }
+        let prepared: Vec<Option<Prepared>> = {
+            use rayon::prelude::*;
+            (0..ds.runs.len())
+                .into_par_iter()
+                .map(|r| {
+                    (m.runs[r].split == Split::Train || m.runs[r].split == Split::Validation)
+                        .then(|| prepare(r))
+                })
+                .collect()
+        };
+        let last_edge = layout.edges.last().copied().unwrap_or(0);
+        // Rows (run, sample) per band: a per-run phase keeps the rows off the tap grid.
+        let rows_of = |runs: &[usize]| -> Vec<Vec<(usize, usize)>> {
+            let mut rows = vec![Vec::new(); layout.bands()];
+            for &r in runs {
+                let samples = ds.runs[r].samples;
+                let early = config.startup_fit_every_samples;
+                let mut i = r % early;
+                while i < last_edge.min(samples) {
+                    rows[layout.band(i)].push((r, i));
+                    i += early;
+                }
+                let every = config.fit_every_samples;
+                let mut i = last_edge + r % every;
+                while i < samples {
+                    rows[layout.band(i)].push((r, i));
+                    i += every;
+                }
+            }
+            rows
+        };
+        let (train_rows, validation_rows) = (rows_of(&train), rows_of(&validation));
+        let targets = |r: usize, i: usize, y: &mut Vec<f32>| {
+            for (j, v) in ds.runs[r].output(i).iter().enumerate() {
+                y.push(((*v as f64 - norm.output_mean[j]) / norm.output_std[j]) as f32);
+            }
+        };
+        let gram_of = |label: &str, rows: &[(usize, usize)]| -> Result<Gram> {
+            progress(FitProgress::Stage(label.to_string(), rows.len()));
+            Gram::of_rows(
+                nf,
+                OUTPUTS,
+                rows.len(),
+                |row, x, y| {
+                    let (r, i) = rows[row];
+                    let run = prepared[r].as_ref().expect("prepared");
+                    layout.fill(run, i, x);
+                    targets(r, i, y);
+                },
+                &|n| {
+                    progress(FitProgress::Advance(n));
+                    true
+                },
+            )
+        };
+        // The noise covariance per band: features of white noise of case 1's variances
+        // (normalised) with the speed of every `noise_runs_every`-th training run.
+        let noise_runs: Vec<usize> = train
+            .iter()
+            .copied()
+            .step_by(config.noise_runs_every)
+            .collect();
+        let noisy: Vec<Option<Prepared>> = if layout.levels.len() > 1 {
+            (0..ds.runs.len())
+                .map(|r| {
+                    noise_runs.contains(&r).then(|| {
+                        let run = prepared[r].as_ref().expect("prepared");
+                        let x = white_noise(
+                            &noise_reference,
+                            run.samples(),
+                            crate::dataset::store::splitmix64(&mut (config.seed ^ r as u64)),
+                        );
+                        Prepared::with_distance(x, cols.len(), run.distance.clone())
+                    })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let mut weights = Vec::with_capacity(layout.readouts() * OUTPUTS * (nf + 1));
+        let (mut ridges, mut rmse) = (Vec::new(), Vec::new());
+        for band in 0..layout.bands() {
+            let g = gram_of(
+                &format!("band {}/{}: training rows", band + 1, layout.bands()),
+                &train_rows[band],
+            )?;
+            let v = gram_of(
+                &format!("band {}/{}: validation rows", band + 1, layout.bands()),
+                &validation_rows[band],
+            )?;
+            // The ridge of least validation error per output.
+            let mut best = vec![(f64::INFINITY, 0.0); OUTPUTS];
+            for &lambda in &config.ridge_candidates {
+                let coef = g.solve(&[lambda; OUTPUTS])?;
+                for (o, e) in v.mse(&coef).into_iter().enumerate() {
+                    if e < best[o].0 {
+                        best[o] = (e, lambda);
+                    }
+                }
+            }
+            let ridge: Vec<f64> = best.iter().map(|b| b.1).collect();
+            rmse.push(best.iter().map(|b| b.0.sqrt()).collect());
+            let sigma = if layout.levels.len() > 1 {
+                let rows: Vec<(usize, usize)> = train_rows[band]
+                    .iter()
+                    .copied()
+                    .filter(|(r, _)| noisy[*r].is_some())
+                    .collect();
+                progress(FitProgress::Stage(
+                    format!("band {}/{}: noise covariance", band + 1, layout.bands()),
+                    rows.len(),
+                ));
+                let n = Gram::of_rows(
+                    nf,
+                    1,
+                    rows.len(),
+                    |row, x, y| {
+                        let (r, i) = rows[row];
+                        layout.fill(noisy[r].as_ref().expect("drawn"), i, x);
+                        y.push(0.0);
+                    },
+                    &|k| {
+                        progress(FitProgress::Advance(k));
+                        true
+                    },
+                )?;
+                Some(n.second_moments())
+            } else {
+                None
+            };
+            let keep: Vec<usize> = (0..nf).collect();
+            for &level in &layout.levels {
+                let coef = match (&sigma, level > 0.0) {
+                    (Some(s), true) => g.with_noise(s, &keep, level).solve(&ridge)?,
+                    _ => g.solve(&ridge)?,
+                };
+                // coef: (features + 1) × outputs, the bias last → outputs × (features + 1).
+                for o in 0..OUTPUTS {
+                    weights.extend(coef.column(o).iter());
+                }
+            }
+            ridges.push(ridge);
+        }
+        let bytes = weights_bytes(&weights);
+        Ok(WheelbaseModel {
+            meta: ModelMeta {
+                format_version: FORMAT_VERSION,
+                roadsense_version: crate::VERSION.into(),
+                git_revision: crate::GIT_REVISION.into(),
+                config: config.clone(),
+                dataset_fingerprint: ds.fingerprint(),
+                sample_rate_hz: rate,
+                input_names: config.inputs.clone(),
+                input_mean,
+                input_std,
+                output_names: m.output_names.clone(),
+                output_mean: norm.output_mean.clone(),
+                output_std: norm.output_std.clone(),
+                noise_reference,
+                features: nf,
+                readouts: layout.readouts(),
+                ridge: ridges,
+                validation_rmse: rmse,
+                weights_sha256: crate::io::sha256_hex(&bytes),
+            },
+            weights,
+        })
+    }
+
+    /// Write `model.json` and `weights.bin` into `dir` (atomically, the weights first).
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        crate::io::write_atomic(&dir.join(WEIGHTS_FILE), &weights_bytes(&self.weights))?;
+        crate::io::write_atomic(&dir.join(MODEL_FILE), &crate::io::to_json_bytes(&self.meta))
+    }
+
+    /// Read a folder `save` wrote, checking the weights' checksum and shape.
+    pub fn load(dir: &Path) -> Result<WheelbaseModel> {
+        let path = dir.join(MODEL_FILE);
+        let meta: ModelMeta = crate::io::read_json(&path)?;
+        let place = path.display().to_string();
+        if meta.format_version != FORMAT_VERSION {
+            return Err(Error::field(
+                format!("{place}: field format_version"),
+                format!(
+                    "this roadsense reads version {FORMAT_VERSION}, got {}",
+                    meta.format_version
+                ),
+            ));
+        }
+        meta.config.validate(&place)?;
+        let layout = Layout::new(&meta.config, meta.sample_rate_hz);
+        let n = meta.input_names.len();
+        if layout.features() != meta.features
+            || layout.readouts() != meta.readouts
+            || meta.input_mean.len() != n
+            || meta.input_std.len() != n
+            || meta.noise_reference.len() != n
+            || meta.output_mean.len() != OUTPUTS
+            || meta.output_std.len() != OUTPUTS
+            || meta
+                .input_std
+                .iter()
+                .chain(&meta.output_std)
+                .any(|s| !(*s > 0.0))
+        {
+            return Err(Error::Invalid(format!(
+                "{place}: the layout, normalisation or sizes disagree with the config (an edited file?)"
+            )));
+        }
+        let wpath = dir.join(WEIGHTS_FILE);
+        let bytes = std::fs::read(&wpath).map_err(|e| Error::io(&wpath, e))?;
+        crate::io::check_sha256(&wpath, &bytes, &meta.weights_sha256)?;
+        let want = meta.readouts * OUTPUTS * (meta.features + 1);
+        if bytes.len() != 8 * want {
+            return Err(Error::Invalid(format!(
+                "{}: {} bytes, the model promises {}",
+                wpath.display(),
+                bytes.len(),
+                8 * want
+            )));
+        }
+        let weights = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
+        Ok(WheelbaseModel { meta, weights })
+    }
+
+    /// Estimates over a run's measurement columns.
+    pub fn run(&self, run: &Table, source: &str) -> Result<Estimates> {
+        let meta = &self.meta;
+        let dt = sample_time_s(run, source)?;
+        if ((1.0 / dt) / meta.sample_rate_hz - 1.0).abs() > 1e-6 {
+            return Err(Error::Invalid(format!(
+                "{source}: sampled at {:.3} Hz, the wheelbase read-out was fitted at {} Hz",
+                1.0 / dt,
+                meta.sample_rate_hz
+            )));
+        }
+        let n = meta.input_names.len();
+        let mut columns = Vec::with_capacity(n);
+        for name in &meta.input_names {
+            let c = run.column(name, source)?;
+            check_measurement(name, c, source)?;
+            columns.push(c);
+        }
+        let speed = run.get(SPEED_COLUMN).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{source}: the wheelbase read-out needs the column {SPEED_COLUMN} (the car's measured speed)"
+            ))
+        })?;
+        check_measurement(SPEED_COLUMN, speed, source)?;
+        let samples = speed.len();
+        let mut x = Vec::with_capacity(samples * n);
+        for k in 0..samples {
+            for j in 0..n {
+                x.push((columns[j][k] - meta.input_mean[j]) / meta.input_std[j]);
+            }
+        }
+        let prepared = Prepared::new(x, n, speed, dt);
+        let layout = Layout::new(&meta.config, meta.sample_rate_hz);
+        // The noise level in force at each sample (the FIR read-out's meter, causal).
+        let levels: Vec<f64> = {
+            let prior = *layout.levels.last().expect("levels");
+            let mut meter = NoiseMeter::new(&meta.noise_reference, prior);
+            let mut row = vec![0.0f32; n];
+            (0..samples)
+                .map(|k| {
+                    for (r, v) in row.iter_mut().zip(&prepared.x[k * n..(k + 1) * n]) {
+                        *r = *v as f32;
+                    }
+                    meter.step(&row)
+                })
+                .collect()
+        };
+        let nf = layout.features();
+        let per_readout = OUTPUTS * (nf + 1);
+        let out: Vec<[f64; OUTPUTS]> = {
+            use rayon::prelude::*;
+            (0..samples)
+                .into_par_iter()
+                .map_init(
+                    || vec![0.0f32; nf],
+                    |f, k| {
+                        layout.fill(&prepared, k, f);
+                        let base = layout.band(k) * layout.levels.len();
+                        let (j, t) = blend(&layout.levels, levels[k]);
+                        let next = (j + 1).min(layout.levels.len() - 1);
+                        let mut y = [0.0; OUTPUTS];
+                        for (r, w) in [(base + j, 1.0 - t), (base + next, t)] {
+                            if w == 0.0 {
+                                continue;
+                            }
+                            let wr = &self.weights[r * per_readout..(r + 1) * per_readout];
+                            for (o, yo) in y.iter_mut().enumerate() {
+                                let c = &wr[o * (nf + 1)..(o + 1) * (nf + 1)];
+                                let dot: f64 = c[..nf]
+                                    .iter()
+                                    .zip(f.iter())
+                                    .map(|(a, b)| a * *b as f64)
+                                    .sum();
+                                *yo += w * (dot + c[nf]);
+                            }
+                        }
+                        for (o, yo) in y.iter_mut().enumerate() {
+                            *yo = *yo * meta.output_std[o] + meta.output_mean[o];
+                        }
+                        y
+                    },
+                )
+                .collect()
+        };
+        let mut est = Estimates {
+            fz_n: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
+            road_m: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
+            extra: Vec::new(),
+        };
+        for y in &out {
+            for w in Wheel::ALL {
+                est.fz_n[w].push(y[w.index()]);
+                est.road_m[w].push(y[4 + w.index()]);
+            }
+        }
+        Ok(est)
+    }
+}
+
+/// A wheelbase read-out as an [`Estimator`].
+pub struct WheelbaseReadout {
+    pub model: WheelbaseModel,
+    pub dir: PathBuf,
+}
+
+impl WheelbaseReadout {
+    pub fn load(dir: &Path) -> Result<WheelbaseReadout> {
+        Ok(WheelbaseReadout {
+            model: WheelbaseModel::load(dir)?,
+            dir: dir.to_path_buf(),
+        })
+    }
+}
+
+impl Estimator for WheelbaseReadout {
+    fn label(&self) -> String {
+        format!("wheelbase read-out ({})", self.dir.display())
+    }
+    fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+        self.model.run(run, source)
+    }
+}
+
+fn beside(config: &Path, rel: &str) -> PathBuf {
+    config.parent().unwrap_or(Path::new(".")).join(rel)
+}
+
+fn weights_bytes(w: &[f64]) -> Vec<u8> {
+    w.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// Case 1's variance of each input column in normalised units.
+fn noise_reference(names: &[String], std: &[f64]) -> Result<Vec<f64>> {
+    let v = NoiseCase::Case1.variances();
+    names
+        .iter()
+        .zip(std)
+        .map(|(name, s)| {
+            v.of_column(name).map(|var| var / (s * s)).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "input `{name}`: no sensor-noise figure for this column (CONVENTIONS.md, Sensors)"
+                ))
+            })
+        })
+        .collect()
+}
+
+/// White Gaussian noise, `samples × variances.len()`, each column of its variance.
+fn white_noise(variances: &[f64], samples: usize, seed: u64) -> Vec<f64> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let sd: Vec<f64> = variances.iter().map(|v| v.sqrt()).collect();
+    let mut x = Vec::with_capacity(samples * sd.len());
+    for _ in 0..samples {
+        for s in &sd {
+            let z: f64 = StandardNormal.sample(&mut rng);
+            x.push(z * s);
+        }
+    }
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_position_is_where_the_car_was_one_wheelbase_back() {
+        // 10 m/s at 1 kHz: 1 cm per sample; 2.78 m back from sample 1000 is sample 722.
+        let d: Vec<f64> = (0..2000).map(|k| k as f64 * 0.01).collect();
+        let p = position(&d, 1000, 2.78).unwrap();
+        assert!((p - 722.0).abs() < 1e-9, "{p}");
+        let p = position(&d, 1000, 2.785).unwrap();
+        assert!((p - 721.5).abs() < 1e-9, "{p}");
+        assert!(position(&d, 100, 2.78).is_none());
+    }
+
+    #[test]
+    fn a_shifted_tap_interpolates_between_samples() {
+        // x = sample index: the interpolated value is the fractional position itself.
+        let n = 3000;
+        let x: Vec<f64> = (0..n).map(|k| k as f64).collect();
+        let v = vec![10.0; n];
+        let run = Prepared::new(x, 1, &v, 1e-3);
+        let config = WheelbaseConfig {
+            dataset: String::new(),
+            inputs: vec!["meas_zs_ddot_mps2".into()],
+            wheelbase_m: 2.785,
+            shifts: 2,
+            taps: vec![],
+            shifted_taps: vec![TapSpan {
+                every_samples: 10,
+                until_samples: 20,
+            }],
+            blocks: Some(Blocks {
+                length_samples: 4,
+                count: 2,
+            }),
+            startup_edges_samples: vec![],
+            noise_levels: vec![0.0],
+            noise_runs_every: 4,
+            fit_every_samples: 11,
+            startup_fit_every_samples: 3,
+            ridge_candidates: vec![1e-6],
+            max_history_s: 10.0,
+            seed: 0,
+        };
+        let layout = Layout::new(&config, 1000.0);
+        assert_eq!(layout.features(), 1 + 2 * 3 + 2);
+        let mut f = vec![0.0f32; layout.features()];
+        layout.fill(&run, 2000, &mut f);
+        // now; one wheelbase back (1721.5) at lags 0, 10, 20; two back (1443); block means.
+        let want = [
+            2000.0, 1721.5, 1711.5, 1701.5, 1443.0, 1433.0, 1423.0, 1998.5, 1994.5,
+        ];
+        for (a, b) in f.iter().zip(want) {
+            assert!((*a as f64 - b).abs() < 1e-3, "{f:?}");
+        }
+    }
+}

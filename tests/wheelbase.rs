@@ -1,0 +1,195 @@
+//! The wheelbase read-out on tiny data: the same fit from the same config, save and load,
+//! causality, the noise levels, and bad input refused by name.
+
+use roadsense::dataset::{DataConfig, generate};
+use roadsense::estimators::Estimator;
+use roadsense::estimators::wheelbase::{WheelbaseConfig, WheelbaseModel, WheelbaseReadout};
+use roadsense::io::Table;
+use roadsense::sensors::NoiseCase;
+use roadsense::sim::{self, SimConfig};
+use roadsense::wheel::Wheel;
+use std::path::{Path, PathBuf};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir =
+        std::env::temp_dir().join(format!("roadsense-wheelbase-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Ten 1.5 s runs of the paper's inputs and the measured speed, 40–80 km/h.
+fn tiny_dataset(dir: &Path) -> PathBuf {
+    let config: DataConfig = serde_json::from_value(serde_json::json!({
+        "input_set": "paper+speed", "window": 16, "stride": 25,
+        "scenarios": [{"name": "c", "runs": 10, "duration_s": 1.5, "speed_range_kmh": [40, 80]}],
+        "validation_fraction": 0.2, "test_fraction": 0.1, "seed": 5
+    }))
+    .unwrap();
+    let out = dir.join("ds");
+    generate::generate(&config, &out, &|_, _| {}).unwrap();
+    out
+}
+
+fn tiny_config(dir: &Path, ds: &Path, levels: &[f64]) -> PathBuf {
+    let path = dir.join("readout.json");
+    let config = serde_json::json!({
+        "dataset": ds.display().to_string(),
+        "wheelbase_m": 2.78, "shifts": 2,
+        "taps": [{"every_samples": 5, "until_samples": 100}],
+        "shifted_taps": [{"every_samples": 10, "until_samples": 50}],
+        "blocks": {"length_samples": 50, "count": 4},
+        "startup_edges_samples": [200],
+        "fit_every_samples": 7, "startup_fit_every_samples": 3,
+        "noise_levels": levels, "noise_runs_every": 2, "seed": 9
+    });
+    std::fs::write(&path, serde_json::to_vec_pretty(&config).unwrap()).unwrap();
+    path
+}
+
+/// A 1.5 s run of the nonlinear plant at 55 km/h, optionally with noise case 2.
+fn run(noise: NoiseCase) -> Table {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut c = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+    c.duration_s = 1.5;
+    c.speed_kmh = Some(55.0);
+    c.noise = noise;
+    c.seed = 77;
+    sim::simulate(&c, &sim::road_for(&c, None).unwrap()).unwrap()
+}
+
+fn rms_force_error(est: &roadsense::estimators::Estimates, run: &Table) -> f64 {
+    let mut s = 0.0;
+    let mut n = 0;
+    for w in Wheel::ALL {
+        let truth = run
+            .column(&roadsense::wheel::wheel_column("fz", w, "n"), "run")
+            .unwrap();
+        for (a, b) in est.fz_n[w].iter().zip(truth) {
+            s += (a - b) * (a - b);
+            n += 1;
+        }
+    }
+    (s / n as f64).sqrt()
+}
+
+#[test]
+fn the_same_config_fits_the_same_bytes_and_a_loaded_read_out_estimates_the_same() {
+    let dir = scratch("persist");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0]);
+    let config = WheelbaseConfig::load(&path).unwrap();
+    let a = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    let b = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    assert_eq!(a.weights, b.weights, "the fit is deterministic");
+    assert_eq!(a.meta.weights_sha256, b.meta.weights_sha256);
+    a.save(&dir.join("model")).unwrap();
+    let mut loaded = WheelbaseReadout::load(&dir.join("model")).unwrap();
+    let r = run(NoiseCase::None);
+    let direct = a.run(&r, "run").unwrap();
+    let again = loaded.estimate(&r, "run").unwrap();
+    for w in Wheel::ALL {
+        assert_eq!(direct.fz_n[w], again.fz_n[w]);
+        assert_eq!(direct.road_m[w], again.road_m[w]);
+    }
+    // A fit, not noise: the forces' RMS error is well below their spread about the static
+    // load (the car's forces vary by several hundred newtons on class C at 55 km/h).
+    let err = rms_force_error(&direct, &r);
+    let mut spread = 0.0;
+    let mut n = 0;
+    for w in Wheel::ALL {
+        let f = r
+            .column(&roadsense::wheel::wheel_column("fz", w, "n"), "run")
+            .unwrap();
+        let mean = f.iter().sum::<f64>() / f.len() as f64;
+        spread += f.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>();
+        n += f.len();
+    }
+    let spread = (spread / n as f64).sqrt();
+    eprintln!("error {err:.1} N, spread {spread:.1} N");
+    assert!(err < 0.8 * spread, "error {err:.1} N, spread {spread:.1} N");
+    // An edited weights file is refused by name.
+    let weights = dir.join("model").join("weights.bin");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    bytes[100] ^= 1;
+    std::fs::write(&weights, &bytes).unwrap();
+    let e = WheelbaseReadout::load(&dir.join("model"))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("weights.bin"), "{e}");
+}
+
+#[test]
+fn an_estimate_uses_its_own_and_earlier_samples_only() {
+    let dir = scratch("causal");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0, 1.0, 3.0]);
+    let config = WheelbaseConfig::load(&path).unwrap();
+    let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    assert_eq!(model.meta.readouts, 2 * 3);
+    let full = run(NoiseCase::Case2);
+    let whole = model.run(&full, "run").unwrap();
+    // The same run cut at sample 900: every estimate before the cut is the same.
+    let cut = 900;
+    let mut short = Table::new();
+    for name in full.names() {
+        short.push(name, full.column(name, "run").unwrap()[..cut].to_vec());
+    }
+    let part = model.run(&short, "run").unwrap();
+    for w in Wheel::ALL {
+        assert_eq!(&whole.fz_n[w][..cut], &part.fz_n[w][..]);
+        assert_eq!(&whole.road_m[w][..cut], &part.road_m[w][..]);
+    }
+    // Under noise case 2 the noise-adaptive read-out beats the clean one fitted alone.
+    let clean_path = tiny_config(&dir, &ds, &[0.0]);
+    let clean = WheelbaseModel::fit(
+        &WheelbaseConfig::load(&clean_path).unwrap(),
+        &clean_path,
+        &|_| {},
+    )
+    .unwrap();
+    let (adaptive, plain) = (
+        rms_force_error(&whole, &full),
+        rms_force_error(&clean.run(&full, "run").unwrap(), &full),
+    );
+    eprintln!("adaptive {adaptive:.0} N, clean fit {plain:.0} N");
+    assert!(
+        adaptive < plain,
+        "noise case 2: adaptive {adaptive:.0} N, clean fit {plain:.0} N"
+    );
+}
+
+#[test]
+fn a_config_or_run_without_what_the_read_out_needs_is_refused_by_name() {
+    let dir = scratch("refuse");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0]);
+    let mut config = WheelbaseConfig::load(&path).unwrap();
+    config.inputs.push("meas_zs_m".into());
+    let e = WheelbaseModel::fit(&config, &path, &|_| {})
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("inputs") && e.contains("meas_zs_m"), "{e}");
+    config.inputs.pop();
+    config.shifts = 9;
+    let e = config.validate("readout.json").unwrap_err().to_string();
+    assert!(e.contains("shifts"), "{e}");
+    // A log without the measured speed.
+    config.shifts = 2;
+    let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    let full = run(NoiseCase::None);
+    let mut no_speed = Table::new();
+    for name in full.names() {
+        if name != "meas_speed_mps" {
+            no_speed.push(name, full.column(name, "run").unwrap().to_vec());
+        }
+    }
+    let e = model
+        .run(&no_speed, "log.csv")
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("meas_speed_mps") && e.contains("log.csv"), "{e}");
+}
