@@ -45,6 +45,12 @@ fn every_shipped_simulation_data_train_search_and_filter_config_loads() {
     for p in jsons("fusion") {
         ok(&p, Fusion::load(&p));
     }
+    for p in jsons("readout") {
+        ok(
+            &p,
+            roadsense::estimators::wheelbase::WheelbaseConfig::load(&p),
+        );
+    }
     // The compiled-in default is the file.
     let (file, _) = DkfUiConfig::load(&jsons("dkfui")[0].with_file_name("default.json")).unwrap();
     assert_eq!(file, DkfUiConfig::strongest());

@@ -123,7 +123,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitCode> {
         ),
         (
             "speed-sweep",
-            "Extrapolation: constant speeds off the training speed (50, 60, 65, 70 km/h)",
+            "Extrapolation: constant speeds off the training speed (50, 60, 65, 70, 40, 100 km/h)",
         ),
     ];
     let mut index = format!("# roadsense: the paper reproduced\n\nMade by `{command}`.\n\n");

@@ -23,10 +23,10 @@
 //!
 //! **Fit** (ridge regression on the training runs of a dataset): one read-out per start-up
 //! band of the sample's age (as the FIR read-out's start-up gains) and per sensor-noise level:
-//! the clean normal equations plus `count·level·Σ_n`, `Σ_n` the features' covariance under
-//! noise case 1 measured on features of drawn white noise (Monte Carlo over every
-//! `noise_runs_every`-th training run with that run's speed, so the interpolation between
-//! samples is in it). The ridge per band and output is the candidate of least error on the
+//! the clean normal equations plus `count·level·Σ_n`, `Σ_n` the features' covariance per row
+//! under white noise of case 1's variances, exact from the samples each feature reads and
+//! their weights (the interpolation between samples and the block means), averaged over the
+//! rows of every `noise_runs_every`-th training run. The ridge per band and output is the candidate of least error on the
 //! validation runs. At run time the noise level is measured from the inputs (the FIR
 //! read-out's noise meter) and the read-outs of the two nearest levels are blended.
 
@@ -69,6 +69,9 @@ fn eleven() -> usize {
 fn default_ridges() -> Vec<f64> {
     vec![1e-8, 1e-7, 1e-6, 1e-5]
 }
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}
 fn ten() -> f64 {
     10.0
 }
@@ -102,7 +105,7 @@ pub struct WheelbaseConfig {
     /// default `[0]` (not noise-adaptive).
     #[serde(default = "default_levels")]
     pub noise_levels: Vec<f64>,
-    /// The noise covariance is measured on every n-th training run; default 4.
+    /// The noise covariance is averaged over the rows of every n-th training run; default 4.
     #[serde(default = "four")]
     pub noise_runs_every: usize,
     /// The fit uses every n-th sample of each run from the last start-up edge on; default 11.
@@ -117,8 +120,9 @@ pub struct WheelbaseConfig {
     /// Oldest sample a shifted tap may reach, s (a car standing still); default 10.
     #[serde(default = "ten")]
     pub max_history_s: f64,
-    /// Seed of the noise drawn for the noise covariance.
-    #[serde(default)]
+    /// Unused (the noise covariance is exact); kept so that read-outs fitted with a Monte-Carlo
+    /// covariance still load.
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub seed: u64,
 }
 
@@ -294,7 +298,7 @@ impl Layout {
     }
 
     /// The features of sample `i` of `run` into `out` (`features()` values).
-    pub fn fill(&self, run: &Prepared, i: usize, out: &mut [f32]) {
+    pub fn fill<T: Feature>(&self, run: &Prepared, i: usize, out: &mut [T]) {
         let n = self.inputs;
         let x = |k: usize| &run.x[k * n..(k + 1) * n];
         let mut o = 0;
@@ -302,10 +306,10 @@ impl Layout {
             let dst = &mut out[o..o + n];
             if i >= lag {
                 for (d, v) in dst.iter_mut().zip(x(i - lag)) {
-                    *d = *v as f32;
+                    *d = T::of(*v);
                 }
             } else {
-                dst.fill(0.0);
+                dst.fill(T::of(0.0));
             }
             o += n;
         }
@@ -320,18 +324,22 @@ impl Layout {
                         let k0 = q.floor();
                         let f = q - k0;
                         let k0 = k0 as isize;
-                        for (j, d) in dst.iter_mut().enumerate() {
-                            let at = |k: isize| {
-                                if k >= 0 {
-                                    run.x[k as usize * n + j]
-                                } else {
-                                    0.0
-                                }
-                            };
-                            *d = (at(k0) * (1.0 - f) + at(k0 + 1) * f) as f32;
+                        if k0 >= 0 {
+                            // Both samples inside the run (k0 + 1 ≤ i).
+                            let a = &run.x[k0 as usize * n..(k0 as usize + 1) * n];
+                            let b = &run.x[(k0 as usize + 1) * n..(k0 as usize + 2) * n];
+                            for ((d, a), b) in dst.iter_mut().zip(a).zip(b) {
+                                *d = T::of(a * (1.0 - f) + b * f);
+                            }
+                        } else if k0 == -1 {
+                            for (d, b) in dst.iter_mut().zip(&run.x[..n]) {
+                                *d = T::of(b * f);
+                            }
+                        } else {
+                            dst.fill(T::of(0.0));
                         }
                     }
-                    None => dst.fill(0.0),
+                    None => dst.fill(T::of(0.0)),
                 }
                 o += n;
             }
@@ -341,10 +349,125 @@ impl Layout {
             let hi = (i as isize + 1 - j * b).max(0) as usize;
             let lo = (i as isize + 1 - (j + 1) * b).max(0) as usize;
             for c in 0..n {
-                out[o + c] = ((run.sums[hi * n + c] - run.sums[lo * n + c]) / b as f64) as f32;
+                out[o + c] = T::of((run.sums[hi * n + c] - run.sums[lo * n + c]) / b as f64);
             }
             o += n;
         }
+    }
+}
+
+impl Layout {
+    /// Feature slots per input (a slot is one lag or block, repeated for every input).
+    pub fn slots(&self) -> usize {
+        self.present.len() + self.shifts * self.shifted.len() + self.blocks
+    }
+
+    /// The samples each slot of sample `i` reads, with their weights: `(sample, slot,
+    /// weight)` — a feature is `Σ weight·x[sample]` of its input. What white noise on the
+    /// inputs does to the features follows from these alone.
+    pub fn sample_weights(&self, run: &Prepared, i: usize, out: &mut Vec<(usize, usize, f64)>) {
+        out.clear();
+        let mut slot = 0;
+        for &lag in &self.present {
+            if i >= lag {
+                out.push((i - lag, slot, 1.0));
+            }
+            slot += 1;
+        }
+        for s in 1..=self.shifts {
+            let p = position(&run.distance, i, s as f64 * self.wheelbase_m)
+                .filter(|p| i as f64 - p <= self.max_history as f64);
+            for &lag in &self.shifted {
+                if let Some(p) = p {
+                    let q = p - lag as f64;
+                    let k0 = q.floor();
+                    let f = q - k0;
+                    let k0 = k0 as isize;
+                    if k0 >= 0 {
+                        out.push((k0 as usize, slot, 1.0 - f));
+                    }
+                    if k0 + 1 >= 0 && f > 0.0 {
+                        out.push(((k0 + 1) as usize, slot, f));
+                    }
+                }
+                slot += 1;
+            }
+        }
+        let b = self.block as isize;
+        for j in 0..self.blocks as isize {
+            let hi = (i as isize + 1 - j * b).max(0) as usize;
+            let lo = (i as isize + 1 - (j + 1) * b).max(0) as usize;
+            for m in lo..hi {
+                out.push((m, slot, 1.0 / b as f64));
+            }
+            slot += 1;
+        }
+    }
+
+    /// The features' noise covariance per row under white noise of variance `reference[c]`
+    /// on input `c` (independent inputs and samples), averaged over `rows`: exact for the
+    /// interpolated and block-mean features alike (`Σ_m w_u,m w_v,m · σ_c²` per row).
+    pub fn noise_covariance(
+        &self,
+        runs: &[Option<Prepared>],
+        rows: &[(usize, usize)],
+        reference: &[f64],
+    ) -> nalgebra::DMatrix<f64> {
+        use rayon::prelude::*;
+        let slots = self.slots();
+        // Fixed parts summed in order: deterministic on any thread count.
+        let parts = 8.min(rows.len()).max(1);
+        let sums: Vec<Vec<f64>> = (0..parts)
+            .into_par_iter()
+            .map(|k| {
+                let mut s = vec![0.0; slots * slots];
+                let mut w = Vec::new();
+                for &(r, i) in &rows[k * rows.len() / parts..(k + 1) * rows.len() / parts] {
+                    self.sample_weights(runs[r].as_ref().expect("prepared"), i, &mut w);
+                    w.sort_by_key(|e| e.0);
+                    for group in w.chunk_by(|a, b| a.0 == b.0) {
+                        for a in group {
+                            for b in group {
+                                s[a.1 * slots + b.1] += a.2 * b.2;
+                            }
+                        }
+                    }
+                }
+                s
+            })
+            .collect();
+        let mut s = vec![0.0; slots * slots];
+        for part in &sums {
+            for (a, b) in s.iter_mut().zip(part) {
+                *a += b;
+            }
+        }
+        let n = self.inputs;
+        let count = rows.len().max(1) as f64;
+        nalgebra::DMatrix::from_fn(slots * n, slots * n, |u, v| {
+            let (su, cu) = (u / n, u % n);
+            let (sv, cv) = (v / n, v % n);
+            if cu == cv {
+                s[su * slots + sv] / count * reference[cu]
+            } else {
+                0.0
+            }
+        })
+    }
+}
+
+/// A feature value: f32 for the fit's rows, f64 for estimates.
+pub trait Feature: Copy {
+    fn of(v: f64) -> Self;
+}
+impl Feature for f32 {
+    fn of(v: f64) -> f32 {
+        v as f32
+    }
+}
+impl Feature for f64 {
+    fn of(v: f64) -> f64 {
+        v
     }
 }
 
@@ -458,6 +581,8 @@ pub struct WheelbaseModel {
 }
 
 const OUTPUTS: usize = 8;
+/// Samples per chunk of the whole-run estimate.
+const CHUNK: usize = 256;
 
 impl WheelbaseModel {
     /// Fit on the dataset the config names (`config_path`: the config's file, for relative
@@ -589,30 +714,6 @@ impl WheelbaseModel {
                 },
             )
         };
-        // The noise covariance per band: features of white noise of case 1's variances
-        // (normalised) with the speed of every `noise_runs_every`-th training run.
-        let noise_runs: Vec<usize> = train
-            .iter()
-            .copied()
-            .step_by(config.noise_runs_every)
-            .collect();
-        let noisy: Vec<Option<Prepared>> = if layout.levels.len() > 1 {
-            (0..ds.runs.len())
-                .map(|r| {
-                    noise_runs.contains(&r).then(|| {
-                        let run = prepared[r].as_ref().expect("prepared");
-                        let x = white_noise(
-                            &noise_reference,
-                            run.samples(),
-                            crate::dataset::store::splitmix64(&mut (config.seed ^ r as u64)),
-                        );
-                        Prepared::with_distance(x, cols.len(), run.distance.clone())
-                    })
-                })
-                .collect()
-        } else {
-            Vec::new()
-        };
         let mut weights = Vec::with_capacity(layout.readouts() * OUTPUTS * (nf + 1));
         let (mut ridges, mut rmse) = (Vec::new(), Vec::new());
         for band in 0..layout.bands() {
@@ -636,34 +737,14 @@ impl WheelbaseModel {
             }
             let ridge: Vec<f64> = best.iter().map(|b| b.1).collect();
             rmse.push(best.iter().map(|b| b.0.sqrt()).collect());
-            let sigma = if layout.levels.len() > 1 {
+            let sigma = (layout.levels.len() > 1).then(|| {
                 let rows: Vec<(usize, usize)> = train_rows[band]
                     .iter()
                     .copied()
-                    .filter(|(r, _)| noisy[*r].is_some())
+                    .filter(|(r, _)| r % config.noise_runs_every == 0)
                     .collect();
-                progress(FitProgress::Stage(
-                    format!("band {}/{}: noise covariance", band + 1, layout.bands()),
-                    rows.len(),
-                ));
-                let n = Gram::of_rows(
-                    nf,
-                    1,
-                    rows.len(),
-                    |row, x, y| {
-                        let (r, i) = rows[row];
-                        layout.fill(noisy[r].as_ref().expect("drawn"), i, x);
-                        y.push(0.0);
-                    },
-                    &|k| {
-                        progress(FitProgress::Advance(k));
-                        true
-                    },
-                )?;
-                Some(n.second_moments())
-            } else {
-                None
-            };
+                layout.noise_covariance(&prepared, &rows, &noise_reference)
+            });
             let keep: Vec<usize> = (0..nf).collect();
             for &level in &layout.levels {
                 let coef = match (&sigma, level > 0.0) {
@@ -812,40 +893,94 @@ impl WheelbaseModel {
         };
         let nf = layout.features();
         let per_readout = OUTPUTS * (nf + 1);
+        // Chunks of samples: their features as one matrix, times each read-out the chunk's
+        // samples use (their band and the two noise levels nearest their measured level) by
+        // one GEMM each; every sample then takes its own blend. Fixed chunks: the same bits on
+        // any thread count.
         let out: Vec<[f64; OUTPUTS]> = {
             use rayon::prelude::*;
-            (0..samples)
-                .into_par_iter()
-                .map_init(
-                    || vec![0.0f32; nf],
-                    |f, k| {
-                        layout.fill(&prepared, k, f);
+            let chunks: Vec<usize> = (0..samples).step_by(CHUNK).collect();
+            let parts: Vec<Vec<[f64; OUTPUTS]>> = chunks
+                .par_iter()
+                .map(|&start| {
+                    let len = CHUNK.min(samples - start);
+                    // The features in f64 (the fit summed them rounded to f32: ≈ 1e-7 apart).
+                    let mut features = vec![0.0f64; len * nf];
+                    let mut pairs = Vec::with_capacity(len);
+                    for r in 0..len {
+                        let k = start + r;
+                        let row = &mut features[r * nf..(r + 1) * nf];
+                        layout.fill(&prepared, k, row);
                         let base = layout.band(k) * layout.levels.len();
                         let (j, t) = blend(&layout.levels, levels[k]);
                         let next = (j + 1).min(layout.levels.len() - 1);
-                        let mut y = [0.0; OUTPUTS];
-                        for (r, w) in [(base + j, 1.0 - t), (base + next, t)] {
+                        pairs.push([(base + j, 1.0 - t), (base + next, t)]);
+                    }
+                    let mut needed: Vec<usize> = pairs
+                        .iter()
+                        .flatten()
+                        .filter(|(_, w)| *w != 0.0)
+                        .map(|(r, _)| *r)
+                        .collect();
+                    needed.sort_unstable();
+                    needed.dedup();
+                    // The needed read-outs side by side (nf × 8·needed, row-major): one GEMM,
+                    // one packing of the features.
+                    let cols = OUTPUTS * needed.len();
+                    let mut stacked = vec![0.0f64; nf * cols];
+                    for (n, &readout) in needed.iter().enumerate() {
+                        let wr = &self.weights[readout * per_readout..(readout + 1) * per_readout];
+                        for o in 0..OUTPUTS {
+                            for (fi, v) in wr[o * (nf + 1)..o * (nf + 1) + nf].iter().enumerate() {
+                                stacked[fi * cols + n * OUTPUTS + o] = *v;
+                            }
+                        }
+                    }
+                    let mut product = vec![0.0f64; len * cols];
+                    // SAFETY: `features` is len × nf, `stacked` nf × cols, `product` len × cols,
+                    // all row-major.
+                    unsafe {
+                        matrixmultiply::dgemm(
+                            len,
+                            nf,
+                            cols,
+                            1.0,
+                            features.as_ptr(),
+                            nf as isize,
+                            1,
+                            stacked.as_ptr(),
+                            cols as isize,
+                            1,
+                            0.0,
+                            product.as_mut_ptr(),
+                            cols as isize,
+                            1,
+                        );
+                    }
+                    let mut y = vec![[0.0f64; OUTPUTS]; len];
+                    for (r, pair) in pairs.iter().enumerate() {
+                        for &(which, w) in pair {
                             if w == 0.0 {
                                 continue;
                             }
-                            let wr = &self.weights[r * per_readout..(r + 1) * per_readout];
-                            for (o, yo) in y.iter_mut().enumerate() {
-                                let c = &wr[o * (nf + 1)..(o + 1) * (nf + 1)];
-                                let dot: f64 = c[..nf]
-                                    .iter()
-                                    .zip(f.iter())
-                                    .map(|(a, b)| a * *b as f64)
-                                    .sum();
-                                *yo += w * (dot + c[nf]);
+                            let n = needed.binary_search(&which).expect("needed");
+                            let bias = which * per_readout;
+                            for o in 0..OUTPUTS {
+                                y[r][o] += w
+                                    * (product[r * cols + n * OUTPUTS + o]
+                                        + self.weights[bias + o * (nf + 1) + nf]);
                             }
                         }
-                        for (o, yo) in y.iter_mut().enumerate() {
+                    }
+                    for yr in y.iter_mut() {
+                        for (o, yo) in yr.iter_mut().enumerate() {
                             *yo = *yo * meta.output_std[o] + meta.output_mean[o];
                         }
-                        y
-                    },
-                )
-                .collect()
+                    }
+                    y
+                })
+                .collect();
+            parts.into_iter().flatten().collect()
         };
         let mut est = Estimates {
             fz_n: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
@@ -910,22 +1045,6 @@ fn noise_reference(names: &[String], std: &[f64]) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// White Gaussian noise, `samples × variances.len()`, each column of its variance.
-fn white_noise(variances: &[f64], samples: usize, seed: u64) -> Vec<f64> {
-    use rand::SeedableRng;
-    use rand_distr::{Distribution, StandardNormal};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let sd: Vec<f64> = variances.iter().map(|v| v.sqrt()).collect();
-    let mut x = Vec::with_capacity(samples * sd.len());
-    for _ in 0..samples {
-        for s in &sd {
-            let z: f64 = StandardNormal.sample(&mut rng);
-            x.push(z * s);
-        }
-    }
-    x
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -939,6 +1058,89 @@ mod tests {
         let p = position(&d, 1000, 2.785).unwrap();
         assert!((p - 721.5).abs() < 1e-9, "{p}");
         assert!(position(&d, 100, 2.78).is_none());
+    }
+
+    /// The exact noise covariance against the empirical one of features computed from drawn
+    /// white noise (an independent route: [`Layout::fill`] on noise signals).
+    #[test]
+    fn the_noise_covariance_is_that_of_features_of_white_noise() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let n = 4000;
+        // A speed that changes, so the interpolation weights vary from row to row.
+        let v: Vec<f64> = (0..n)
+            .map(|k| 12.0 + 6.0 * (k as f64 / 700.0).sin())
+            .collect();
+        let config = WheelbaseConfig {
+            dataset: String::new(),
+            inputs: vec!["meas_zs_ddot_mps2".into(), "meas_pitch_rate_dps".into()],
+            wheelbase_m: 2.78,
+            shifts: 2,
+            taps: vec![TapSpan {
+                every_samples: 3,
+                until_samples: 30,
+            }],
+            shifted_taps: vec![TapSpan {
+                every_samples: 4,
+                until_samples: 12,
+            }],
+            blocks: Some(Blocks {
+                length_samples: 5,
+                count: 3,
+            }),
+            startup_edges_samples: vec![],
+            noise_levels: vec![0.0, 1.0],
+            noise_runs_every: 1,
+            fit_every_samples: 1,
+            startup_fit_every_samples: 1,
+            ridge_candidates: vec![1e-6],
+            max_history_s: 10.0,
+            seed: 0,
+        };
+        let layout = Layout::new(&config, 1000.0);
+        let reference = [0.5, 2.0];
+        let rows: Vec<(usize, usize)> = (1000..n).step_by(13).map(|i| (0, i)).collect();
+        let clean = Prepared::new(vec![0.0; 2 * n], 2, &v, 1e-3);
+        let exact = layout.noise_covariance(&[Some(clean.clone())], &rows, &reference);
+        let f = layout.features();
+        let mut empirical = nalgebra::DMatrix::<f64>::zeros(f, f);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let draws = 400;
+        let mut x = vec![0.0f32; f];
+        for _ in 0..draws {
+            let noise: Vec<f64> = (0..2 * n)
+                .map(|k| {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    z * reference[k % 2].sqrt()
+                })
+                .collect();
+            let run = Prepared::with_distance(noise, 2, clean.distance.clone());
+            for &(_, i) in &rows {
+                layout.fill(&run, i, &mut x);
+                for u in 0..f {
+                    for w in 0..f {
+                        empirical[(u, w)] += x[u] as f64 * x[w] as f64;
+                    }
+                }
+            }
+        }
+        empirical /= (draws * rows.len()) as f64;
+        // 400 × 231 rows: the empirical entries scatter by ≈ σ²/√(92 400) ≈ 0.3 % of σ².
+        for u in 0..f {
+            for w in 0..f {
+                let scale = (exact[(u, u)] * exact[(w, w)]).sqrt().max(1e-12);
+                assert!(
+                    (exact[(u, w)] - empirical[(u, w)]).abs() < 0.02 * scale,
+                    "({u}, {w}): exact {} empirical {}",
+                    exact[(u, w)],
+                    empirical[(u, w)]
+                );
+            }
+        }
+        // The interpolation shows: a shifted tap's variance lies between ½ and 1 of the input's.
+        let shifted = (layout.present.len()) * 2;
+        let ratio = exact[(shifted, shifted)] / reference[0];
+        assert!(ratio > 0.5 && ratio < 1.0, "{ratio}");
     }
 
     #[test]

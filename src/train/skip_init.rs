@@ -493,12 +493,6 @@ impl Gram {
         })
     }
 
-    /// The second moments of the inputs per row, `AᵀA / count` without the bias: the
-    /// covariance of zero-mean features (e.g. the features of pure sensor noise).
-    pub(crate) fn second_moments(&self) -> DMatrix<f64> {
-        self.ata.view((0, 0), (self.n_in, self.n_in)).into_owned() / self.count.max(1) as f64
-    }
-
     /// The normal equations of the same rows with white sensor noise of `level` × case 1 on
     /// the inputs, in expectation: `AᵀA + count·level·Σ` (`sigma`: the noise covariance of
     /// every feature at case 1; `keep[i]`: the feature of this Gram's input `i`). The noise
