@@ -794,6 +794,17 @@ impl WheelbaseModel {
     /// Read a folder `save` wrote, checking the weights' checksum and shape.
     pub fn load(dir: &Path) -> Result<WheelbaseModel> {
         let path = dir.join(MODEL_FILE);
+        if !path.exists() {
+            let hint = if dir.join("checkpoint.json").exists() {
+                ": it is an LSTM checkpoint (--estimator lstm)"
+            } else {
+                " (roadsense fit writes one)"
+            };
+            return Err(Error::Invalid(format!(
+                "{}: not a wheelbase read-out, no {MODEL_FILE}{hint}",
+                dir.display()
+            )));
+        }
         let meta: ModelMeta = crate::io::read_json(&path)?;
         let place = path.display().to_string();
         if meta.format_version != FORMAT_VERSION {
