@@ -246,7 +246,7 @@ pub struct BenchArgs {
     /// Few repeats: checks that the benchmarks run, for the test suite.
     #[arg(long)]
     pub quick: bool,
-    /// Run only the groups whose name contains this (road, plant, tire, dkf-ui, csv, lstm, dataset).
+    /// Run only the groups whose name contains this (road, plant, tire, dkf-ui, wheelbase, csv, lstm, dataset).
     #[arg(long)]
     pub only: Option<String>,
     /// JSON written by `scripts/bench_pytorch.py` on this machine: adds PyTorch's figures and

@@ -123,6 +123,22 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             ));
         }
     }
+    if wanted("wheelbase") {
+        // The shipped read-out (`checkpoints/paper-speed`) on the same 9 s run, at once.
+        let mut readout = roadsense::estimators::wheelbase::WheelbaseReadout::load(
+            std::path::Path::new("checkpoints/paper-speed"),
+        )?;
+        timings.push(bench::time(
+            "wheelbase read-out (checkpoints/paper-speed): a 9 s run at 1 kHz at once",
+            warmup,
+            repeats.min(11),
+            None,
+            || {
+                use roadsense::estimators::Estimator;
+                readout.estimate(&table, "bench run").expect("valid run")
+            },
+        ));
+    }
     if wanted("csv") {
         timings.push(bench::time(
             "run CSV: format the 9 s run (9001 rows, all columns)",
