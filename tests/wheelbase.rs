@@ -193,3 +193,35 @@ fn a_config_or_run_without_what_the_read_out_needs_is_refused_by_name() {
         .to_string();
     assert!(e.contains("meas_speed_mps") && e.contains("log.csv"), "{e}");
 }
+
+/// The per-sample step a car runs gives the whole-run estimate, also after the stream has
+/// dropped samples its taps no longer reach (a 0.5 s history: dropped after 1.2 s).
+#[test]
+fn the_stream_step_is_the_whole_run_estimate() {
+    let dir = scratch("stream");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0, 1.0, 3.0]);
+    let mut config = WheelbaseConfig::load(&path).unwrap();
+    config.max_history_s = 0.5;
+    let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    let run = run(NoiseCase::Case1);
+    let whole = model.run(&run, "run").unwrap();
+    let columns: Vec<&[f64]> = model
+        .meta
+        .input_names
+        .iter()
+        .map(|n| run.column(n, "run").unwrap())
+        .collect();
+    let speed = run.column("meas_speed_mps", "run").unwrap();
+    let mut stream = model.stream();
+    let mut worst: f64 = 0.0;
+    for k in 0..run.rows() {
+        let x: Vec<f64> = columns.iter().map(|c| c[k]).collect();
+        let y = stream.step(&x, speed[k]);
+        for w in Wheel::ALL {
+            worst = worst.max((y[w.index()] - whole.fz_n[w][k]).abs());
+            worst = worst.max(1e4 * (y[4 + w.index()] - whole.road_m[w][k]).abs());
+        }
+    }
+    assert!(worst < 1e-6, "largest difference {worst:e} (N, or 0.1 mm)");
+}

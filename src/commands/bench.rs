@@ -138,6 +138,36 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 readout.estimate(&table, "bench run").expect("valid run")
             },
         ));
+        // The same run step by step, as a car runs it: per step.
+        let model = &readout.model;
+        let columns: Vec<&[f64]> = model
+            .meta
+            .input_names
+            .iter()
+            .map(|n| table.column(n, "bench run"))
+            .collect::<roadsense::Result<_>>()?;
+        let speed = table.column("meas_speed_mps", "bench run")?;
+        timings.push(
+            bench::time(
+                "wheelbase read-out (checkpoints/paper-speed): one streaming step",
+                1,
+                repeats.min(5),
+                None,
+                || {
+                    let mut stream = model.stream();
+                    let mut x = vec![0.0; columns.len()];
+                    let mut last = [0.0; 8];
+                    for k in 0..speed.len() {
+                        for (v, c) in x.iter_mut().zip(&columns) {
+                            *v = c[k];
+                        }
+                        last = stream.step(&x, speed[k]);
+                    }
+                    last
+                },
+            )
+            .per(speed.len() as f64),
+        );
     }
     if wanted("csv") {
         timings.push(bench::time(

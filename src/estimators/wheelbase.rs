@@ -472,10 +472,10 @@ impl Feature for f64 {
 }
 
 /// The fractional sample at which the distance travelled was `distance[i] − back`, or
-/// `None` before the start of the run.
+/// `None` before the first sample held (the run's start, or a stream's oldest kept sample).
 fn position(distance: &[f64], i: usize, back: f64) -> Option<f64> {
     let target = distance[i] - back;
-    if target < 0.0 {
+    if target < distance[0] {
         return None;
     }
     // The latest sample at or before the target.
@@ -1029,6 +1029,140 @@ impl Estimator for WheelbaseReadout {
     }
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
         self.model.run(run, source)
+    }
+}
+
+/// The read-out one sample at a time, as a car runs it ([`WheelbaseModel::stream`]): the
+/// same features and blend as [`WheelbaseModel::run`], from a history that keeps what the
+/// taps reach (older samples are dropped in blocks, so a drive of any length runs in bounded
+/// memory).
+pub struct WheelbaseStream<'a> {
+    model: &'a WheelbaseModel,
+    layout: Layout,
+    history: Prepared,
+    meter: NoiseMeter,
+    /// Samples since the start.
+    age: usize,
+    last_speed_mps: f64,
+    dt: f64,
+    /// Samples the taps may reach back.
+    reach: usize,
+    features: Vec<f64>,
+    row: Vec<f32>,
+    /// The two read-outs' weights blended for the current band and level, and for which.
+    blended: Vec<f64>,
+    blended_for: Option<(usize, usize, f64)>,
+}
+
+/// `Σ a_k b_k` in four interleaved sums (vectorisable; a fixed order: the same bits on any
+/// machine).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut s = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            s[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
+}
+
+impl WheelbaseModel {
+    /// A stream at the start of a run.
+    pub fn stream(&self) -> WheelbaseStream<'_> {
+        let layout = Layout::new(&self.meta.config, self.meta.sample_rate_hz);
+        let n = layout.inputs;
+        let reach = [
+            layout.present.last().copied().unwrap_or(0),
+            layout.shifted.last().copied().unwrap_or(0) + layout.max_history + 2,
+            layout.block * layout.blocks,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(0)
+            + 1;
+        let prior = *layout.levels.last().expect("levels");
+        WheelbaseStream {
+            model: self,
+            meter: NoiseMeter::new(&self.meta.noise_reference, prior),
+            history: Prepared {
+                x: Vec::new(),
+                distance: Vec::new(),
+                sums: vec![0.0; n],
+            },
+            features: vec![0.0; layout.features()],
+            row: vec![0.0; n],
+            blended: vec![0.0; OUTPUTS * (layout.features() + 1)],
+            blended_for: None,
+            layout,
+            age: 0,
+            last_speed_mps: 0.0,
+            dt: 1.0 / self.meta.sample_rate_hz,
+            reach,
+        }
+    }
+}
+
+impl WheelbaseStream<'_> {
+    /// One sample: the raw inputs in the model's order (`meta.input_names`) and the measured
+    /// speed, m/s; returns the four forces (N) and the four road heights (m), wheel order.
+    pub fn step(&mut self, inputs: &[f64], speed_mps: f64) -> [f64; OUTPUTS] {
+        let meta = &self.model.meta;
+        let n = self.layout.inputs;
+        let h = &mut self.history;
+        let d = h
+            .distance
+            .last()
+            .map_or(0.0, |d| d + self.last_speed_mps.max(0.0) * self.dt);
+        h.distance.push(d);
+        self.last_speed_mps = speed_mps;
+        let base = h.sums.len() - n;
+        for j in 0..n {
+            let v = (inputs[j] - meta.input_mean[j]) / meta.input_std[j];
+            h.x.push(v);
+            let s = h.sums[base + j] + v;
+            h.sums.push(s);
+            self.row[j] = v as f32;
+        }
+        // Keep what the taps reach: drop the oldest `reach` samples once twice that is held.
+        if h.distance.len() > 2 * self.reach {
+            h.x.drain(..self.reach * n);
+            h.distance.drain(..self.reach);
+            h.sums.drain(..self.reach * n);
+        }
+        let level = self.meter.step(&self.row);
+        let i = h.distance.len() - 1;
+        self.layout.fill(h, i, &mut self.features);
+        let layout = &self.layout;
+        let nf = layout.features();
+        let per_readout = OUTPUTS * (nf + 1);
+        let band = layout.band(self.age) * layout.levels.len();
+        let (j, t) = blend(&layout.levels, level);
+        let next = (j + 1).min(layout.levels.len() - 1);
+        // The blended weights change only with the band and the measured level (every 256
+        // samples once settled): blended once then, one dot product per output per step.
+        let key = (band + j, band + next, t);
+        if self.blended_for != Some(key) {
+            let w = &self.model.weights;
+            let (a, b) = (
+                &w[key.0 * per_readout..(key.0 + 1) * per_readout],
+                &w[key.1 * per_readout..(key.1 + 1) * per_readout],
+            );
+            for ((c, x), y) in self.blended.iter_mut().zip(a).zip(b) {
+                *c = (1.0 - t) * x + t * y;
+            }
+            self.blended_for = Some(key);
+        }
+        let mut y = [0.0; OUTPUTS];
+        for (o, yo) in y.iter_mut().enumerate() {
+            let c = &self.blended[o * (nf + 1)..(o + 1) * (nf + 1)];
+            *yo = dot(&c[..nf], &self.features) + c[nf];
+            *yo = *yo * meta.output_std[o] + meta.output_mean[o];
+        }
+        self.age += 1;
+        y
     }
 }
 
