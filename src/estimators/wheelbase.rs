@@ -255,6 +255,7 @@ pub struct Layout {
 }
 
 impl Layout {
+    /// The layout of `c`'s features at `rate_hz`.
     pub fn new(c: &WheelbaseConfig, rate_hz: f64) -> Layout {
         let with_zero = |spans: &[TapSpan]| {
             let mut l = vec![0];
@@ -284,6 +285,7 @@ impl Layout {
         self.inputs * (self.present.len() + self.shifts * self.shifted.len() + self.blocks)
     }
 
+    /// Start-up bands (1 without start-up edges).
     pub fn bands(&self) -> usize {
         self.edges.len() + 1
     }
@@ -293,6 +295,7 @@ impl Layout {
         self.edges.partition_point(|&e| e <= age)
     }
 
+    /// Read-outs side by side, band-major: read-out `band·levels + level`.
     pub fn readouts(&self) -> usize {
         self.bands() * self.levels.len()
     }
@@ -530,6 +533,7 @@ impl Prepared {
         Prepared { x, distance, sums }
     }
 
+    /// Samples held.
     pub fn samples(&self) -> usize {
         self.distance.len()
     }
@@ -1015,6 +1019,7 @@ pub struct WheelbaseReadout {
 }
 
 impl WheelbaseReadout {
+    /// Load a read-out folder (`model.json`, `weights.bin`).
     pub fn load(dir: &Path) -> Result<WheelbaseReadout> {
         Ok(WheelbaseReadout {
             model: WheelbaseModel::load(dir)?,
