@@ -41,7 +41,7 @@ fn tiny_config(dir: &Path, ds: &Path, levels: &[f64]) -> PathBuf {
         "blocks": {"length_samples": 50, "count": 4},
         "startup_edges_samples": [200],
         "fit_every_samples": 7, "startup_fit_every_samples": 3,
-        "noise_levels": levels, "noise_runs_every": 2, "seed": 9
+        "noise_levels": levels, "noise_runs_every": 2
     });
     std::fs::write(&path, serde_json::to_vec_pretty(&config).unwrap()).unwrap();
     path

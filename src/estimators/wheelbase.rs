@@ -34,7 +34,7 @@ use super::{Estimates, Estimator, check_measurement, sample_time_s};
 use crate::dataset::{Dataset, Split};
 use crate::error::{Error, Result};
 use crate::io::Table;
-use crate::model::fir::{Blocks, TapSpan, span_lags};
+use crate::model::fir::{Blocks, TapSpan, span_lags, validate_levels, validate_spans};
 use crate::model::noise_level::{NoiseMeter, blend};
 use crate::sensors::NoiseCase;
 use crate::train::skip_init::Gram;
@@ -68,9 +68,6 @@ fn eleven() -> usize {
 }
 fn default_ridges() -> Vec<f64> {
     vec![1e-8, 1e-7, 1e-6, 1e-5]
-}
-fn is_zero(v: &u64) -> bool {
-    *v == 0
 }
 fn ten() -> f64 {
     10.0
@@ -120,10 +117,6 @@ pub struct WheelbaseConfig {
     /// Oldest sample a shifted tap may reach, s (a car standing still); default 10.
     #[serde(default = "ten")]
     pub max_history_s: f64,
-    /// Unused (the noise covariance is exact); kept so that read-outs fitted with a Monte-Carlo
-    /// covariance still load.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub seed: u64,
 }
 
 impl WheelbaseConfig {
@@ -158,8 +151,8 @@ impl WheelbaseConfig {
                 format!("must be 0 to 8, got {}", self.shifts),
             ));
         }
-        check_spans(&self.taps, "taps", &bad)?;
-        check_spans(&self.shifted_taps, "shifted_taps", &bad)?;
+        validate_spans(&self.taps, "taps", &bad)?;
+        validate_spans(&self.shifted_taps, "shifted_taps", &bad)?;
         if let Some(b) = &self.blocks
             && (b.length_samples == 0 || b.count == 0 || b.length_samples * b.count > 60_000)
         {
@@ -175,18 +168,7 @@ impl WheelbaseConfig {
                 format!("must ascend from at least 1, got {e:?}"),
             ));
         }
-        let l = &self.noise_levels;
-        if l.is_empty()
-            || l.len() > 12
-            || l[0] != 0.0
-            || l.windows(2).any(|w| !(w[1] > w[0]))
-            || l.iter().any(|v| !v.is_finite() || *v > 1e4)
-        {
-            return Err(bad(
-                "noise_levels",
-                format!("must start at 0 and ascend (at most 12 levels), got {l:?}"),
-            ));
-        }
+        validate_levels(&self.noise_levels, "noise_levels", &bad)?;
         for (f, v) in [
             ("noise_runs_every", self.noise_runs_every),
             ("fit_every_samples", self.fit_every_samples),
@@ -218,23 +200,6 @@ impl WheelbaseConfig {
         }
         Ok(())
     }
-}
-
-fn check_spans(spans: &[TapSpan], field: &str, bad: &dyn Fn(&str, String) -> Error) -> Result<()> {
-    let mut last = 0;
-    for (i, s) in spans.iter().enumerate() {
-        if s.every_samples == 0 || s.until_samples <= last || s.until_samples > 60_000 {
-            return Err(bad(
-                &format!("{field}[{i}]"),
-                format!(
-                    "every_samples must be at least 1 and until_samples lie in ({last}, 60000], got {} / {}",
-                    s.every_samples, s.until_samples
-                ),
-            ));
-        }
-        last = s.until_samples;
-    }
-    Ok(())
 }
 
 /// The feature layout a config implies, at sample rate `rate_hz`.
@@ -1245,7 +1210,6 @@ mod tests {
             startup_fit_every_samples: 1,
             ridge_candidates: vec![1e-6],
             max_history_s: 10.0,
-            seed: 0,
         };
         let layout = Layout::new(&config, 1000.0);
         let reference = [0.5, 2.0];
@@ -1321,7 +1285,6 @@ mod tests {
             startup_fit_every_samples: 3,
             ridge_candidates: vec![1e-6],
             max_history_s: 10.0,
-            seed: 0,
         };
         let layout = Layout::new(&config, 1000.0);
         assert_eq!(layout.features(), 1 + 2 * 3 + 2);

@@ -53,6 +53,59 @@ pub fn span_lags(spans: &[TapSpan]) -> Vec<usize> {
     lags
 }
 
+/// Check tap spans (field `field`, e.g. `taps`): every spacing at least 1, each span's
+/// oldest lag past the previous one's and within the longest history. `bad(field, message)`
+/// makes the error that names the file and field.
+pub fn validate_spans(
+    spans: &[TapSpan],
+    field: &str,
+    bad: &dyn Fn(&str, String) -> crate::Error,
+) -> crate::Result<()> {
+    let mut last = 0;
+    for (i, s) in spans.iter().enumerate() {
+        if s.every_samples == 0 {
+            return Err(bad(
+                &format!("{field}[{i}].every_samples"),
+                "must be at least 1".into(),
+            ));
+        }
+        if s.until_samples <= last || s.until_samples > MAX_HISTORY {
+            return Err(bad(
+                &format!("{field}[{i}].until_samples"),
+                format!(
+                    "must lie in ({last}, {MAX_HISTORY}] (past the previous span), got {}",
+                    s.until_samples
+                ),
+            ));
+        }
+        last = s.until_samples;
+    }
+    Ok(())
+}
+
+/// Check noise levels (field `field`): from 0 ascending, at most 12, each at most 10⁴ × case 1.
+pub fn validate_levels(
+    levels: &[f64],
+    field: &str,
+    bad: &dyn Fn(&str, String) -> crate::Error,
+) -> crate::Result<()> {
+    let l = levels;
+    if l.is_empty()
+        || l.len() > 12
+        || l[0] != 0.0
+        || l.windows(2).any(|w| !(w[1] > w[0]))
+        || l.iter().any(|v| !v.is_finite() || *v > 1e4)
+    {
+        return Err(bad(
+            field,
+            format!(
+                "must start at 0 and ascend (at most 12 levels, each at most 10⁴ × case 1), got {l:?}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Means of consecutive blocks of past samples: the coarse history.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -134,25 +187,7 @@ impl FirConfig {
     pub fn validate(&self, place: &str) -> crate::Result<()> {
         let bad =
             |f: &str, m: String| crate::Error::field(format!("{place}: field model.fir.{f}"), m);
-        let mut last = 0;
-        for (i, s) in self.taps.iter().enumerate() {
-            if s.every_samples == 0 {
-                return Err(bad(
-                    &format!("taps[{i}].every_samples"),
-                    "must be at least 1".into(),
-                ));
-            }
-            if s.until_samples <= last || s.until_samples > MAX_HISTORY {
-                return Err(bad(
-                    &format!("taps[{i}].until_samples"),
-                    format!(
-                        "must lie in ({last}, {MAX_HISTORY}] (past the previous span), got {}",
-                        s.until_samples
-                    ),
-                ));
-            }
-            last = s.until_samples;
-        }
+        validate_spans(&self.taps, "taps", &bad)?;
         if let Some(b) = &self.blocks
             && (b.length_samples == 0
                 || b.count == 0
@@ -191,20 +226,7 @@ impl FirConfig {
             }
         }
         if let Some(noise) = &self.noise {
-            let l = &noise.levels;
-            if l.is_empty()
-                || l.len() > 12
-                || l[0] != 0.0
-                || l.windows(2).any(|w| !(w[1] > w[0]))
-                || l.iter().any(|v| !v.is_finite() || *v > 1e4)
-            {
-                return Err(bad(
-                    "noise.levels",
-                    format!(
-                        "must start at 0 and ascend (at most 12 levels, each at most 10⁴ × case 1), got {l:?}"
-                    ),
-                ));
-            }
+            validate_levels(&noise.levels, "noise.levels", &bad)?;
         }
         if self.fit_every_windows == 0 {
             return Err(bad("fit_every_windows", "must be at least 1".into()));
