@@ -44,20 +44,44 @@ impl Biquad {
     /// input history at x[0]; the output history at x[0] for a low-pass, 0 for a high-pass:
     /// scipy's `lfilter_zi`), so a signal that starts off zero gives no start-up kick.
     pub fn run(&self, x: &[f64]) -> Vec<f64> {
-        let c = &self.coefficients;
-        let first = x.first().copied().unwrap_or(0.0);
+        let mut state = self.settled_at(x.first().copied().unwrap_or(0.0));
+        x.iter().map(|&x0| state.step(x0)).collect()
+    }
+
+    /// The filter one sample at a time, settled at a constant input `first` (as [`run`]
+    /// starts): a stream's causal filter gives `run`'s values bit for bit.
+    ///
+    /// [`run`]: Biquad::run
+    pub fn settled_at(&self, first: f64) -> BiquadState {
         let y_start = match self.pass {
             Pass::Low => first,
             Pass::High => 0.0,
         };
-        let (mut x1, mut x2, mut y1, mut y2) = (first, first, y_start, y_start);
-        x.iter()
-            .map(|&x0| {
-                let y0 = c[0] * x0 + c[1] * x1 + c[2] * x2 - c[3] * y1 - c[4] * y2;
-                (x2, x1, y2, y1) = (x1, x0, y1, y0);
-                y0
-            })
-            .collect()
+        BiquadState {
+            coefficients: self.coefficients,
+            x: [first, first],
+            y: [y_start, y_start],
+        }
+    }
+}
+
+/// A [`Biquad`]'s two past inputs and outputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BiquadState {
+    coefficients: [f64; 5],
+    x: [f64; 2],
+    y: [f64; 2],
+}
+
+impl BiquadState {
+    /// The next output for input `x0`.
+    pub fn step(&mut self, x0: f64) -> f64 {
+        let c = &self.coefficients;
+        let y0 =
+            c[0] * x0 + c[1] * self.x[0] + c[2] * self.x[1] - c[3] * self.y[0] - c[4] * self.y[1];
+        self.x = [x0, self.x[0]];
+        self.y = [y0, self.y[0]];
+        y0
     }
 }
 

@@ -41,7 +41,8 @@ fn tiny_config(dir: &Path, ds: &Path, levels: &[f64]) -> PathBuf {
         "blocks": {"length_samples": 50, "count": 4},
         "startup_edges_samples": [200],
         "fit_every_samples": 7, "startup_fit_every_samples": 3,
-        "noise_levels": levels, "noise_runs_every": 2
+        "noise_levels": levels, "noise_runs_every": 2,
+        "load_transfer": {"vehicle": Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/vehicle/paper_sedan.json").display().to_string()}
     });
     std::fs::write(&path, serde_json::to_vec_pretty(&config).unwrap()).unwrap();
     path
@@ -176,8 +177,12 @@ fn a_config_or_run_without_what_the_read_out_needs_is_refused_by_name() {
     config.shifts = 9;
     let e = config.validate("readout.json").unwrap_err().to_string();
     assert!(e.contains("shifts"), "{e}");
-    // A log without the measured speed.
     config.shifts = 2;
+    config.load_transfer.as_mut().unwrap().lowpass_hz = 0.0;
+    let e = config.validate("readout.json").unwrap_err().to_string();
+    assert!(e.contains("load_transfer.lowpass_hz"), "{e}");
+    config.load_transfer.as_mut().unwrap().lowpass_hz = 2.0;
+    // A log without the measured speed.
     let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
     let full = run(NoiseCase::None);
     let mut no_speed = Table::new();

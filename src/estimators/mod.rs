@@ -98,6 +98,52 @@ pub fn check_measurement(column: &str, values: &[f64], source: &str) -> Result<(
     Ok(())
 }
 
+/// The longitudinal acceleration from the measured speed, one sample at a time: the speed
+/// low-passed (2nd-order Butterworth, settled at the first sample) and its backward
+/// difference (0 at the first sample). [`smoothed_speed`] over a run, the wheelbase
+/// read-out's acceleration taps in a stream.
+#[derive(Debug, Clone)]
+pub struct AccelerationMeter {
+    filter: crate::signal::Biquad,
+    state: Option<crate::signal::BiquadState>,
+    last: f64,
+    dt: f64,
+}
+
+impl AccelerationMeter {
+    /// At the start of a run sampled every `dt` s, the speed low-passed at `lowpass_hz`.
+    pub fn new(lowpass_hz: f64, dt: f64) -> AccelerationMeter {
+        AccelerationMeter {
+            filter: crate::signal::Biquad::butterworth(
+                crate::signal::Pass::Low,
+                lowpass_hz,
+                1.0 / dt,
+            ),
+            state: None,
+            last: 0.0,
+            dt,
+        }
+    }
+
+    /// The next speed sample, m/s → (the low-passed speed, m/s; the acceleration, m/s²).
+    pub fn step(&mut self, speed_mps: f64) -> (f64, f64) {
+        let (smooth, ax) = match &mut self.state {
+            None => {
+                let mut s = self.filter.settled_at(speed_mps);
+                let y = s.step(speed_mps);
+                self.state = Some(s);
+                (y, 0.0)
+            }
+            Some(s) => {
+                let y = s.step(speed_mps);
+                (y, (y - self.last) / self.dt)
+            }
+        };
+        self.last = smooth;
+        (smooth, ax)
+    }
+}
+
 /// The run's measured speed `meas_speed_mps` low-passed (2nd-order Butterworth at
 /// `lowpass_hz`) and its backward difference, the longitudinal acceleration (0 at the first
 /// sample), per sample; `missing` is the error when the column is absent.
@@ -112,16 +158,7 @@ pub fn smoothed_speed(
         .get("meas_speed_mps")
         .ok_or_else(|| Error::Invalid(missing()))?;
     check_measurement("meas_speed_mps", speed, source)?;
-    let lp = crate::signal::Biquad::butterworth(crate::signal::Pass::Low, lowpass_hz, 1.0 / dt);
-    let smooth = lp.run(speed);
-    let ax = (0..smooth.len())
-        .map(|k| {
-            if k == 0 {
-                0.0
-            } else {
-                (smooth[k] - smooth[k - 1]) / dt
-            }
-        })
-        .collect();
+    let mut meter = AccelerationMeter::new(lowpass_hz, dt);
+    let (smooth, ax) = speed.iter().map(|&v| meter.step(v)).unzip();
     Ok((smooth, ax))
 }

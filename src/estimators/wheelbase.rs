@@ -21,6 +21,14 @@
 //! travelled was `S_i − n·l` (`S_k = Σ_{m<k} max(v_m, 0)·dt`); then block means as the FIR
 //! read-out's. Each estimate uses its own and earlier samples only.
 //!
+//! **Load transfer** (config field `load_transfer`): accelerating or braking moves the
+//! quasi-static load `∓ m a_x h / (2 l)` (front −, rear +) between the axles, which no body
+//! signal carries linearly (a read-out fitted without it is off by ≈ 230 N per wheel at
+//! 2 m/s², BENCHMARKS.md). With the option the read-out is fitted to the forces less that
+//! transfer, `a_x` from the measured speed as the fusions take it (low-passed,
+//! differentiated: [`AccelerationMeter`]), and adds it back at run time; the gain `m h / (2 l)`
+//! comes from the car's file at fit time and is saved in `model.json`.
+//!
 //! **Fit** (ridge regression on the training runs of a dataset): one read-out per start-up
 //! band of the sample's age (as the FIR read-out's start-up gains) and per sensor-noise level:
 //! the clean normal equations plus `count·level·Σ_n`, `Σ_n` the features' covariance per row
@@ -30,7 +38,7 @@
 //! validation runs. At run time the noise level is measured from the inputs (the FIR
 //! read-out's noise meter) and the read-outs of the two nearest levels are blended.
 
-use super::{Estimates, Estimator, check_measurement, sample_time_s};
+use super::{AccelerationMeter, Estimates, Estimator, check_measurement, sample_time_s};
 use crate::dataset::{Dataset, Split};
 use crate::error::{Error, Result};
 use crate::io::Table;
@@ -68,6 +76,9 @@ fn eleven() -> usize {
 }
 fn default_ridges() -> Vec<f64> {
     vec![1e-8, 1e-7, 1e-6, 1e-5]
+}
+fn two() -> f64 {
+    2.0
 }
 fn ten() -> f64 {
     10.0
@@ -117,6 +128,43 @@ pub struct WheelbaseConfig {
     /// Oldest sample a shifted tap may reach, s (a car standing still); default 10.
     #[serde(default = "ten")]
     pub max_history_s: f64,
+    /// The longitudinal load transfer, modelled instead of fitted; default none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_transfer: Option<LoadTransferSpec>,
+}
+
+/// Config field `load_transfer` of a wheelbase read-out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoadTransferSpec {
+    /// The car's file (`configs/vehicle/*.json`, relative to the config): total mass, CG
+    /// height `nonlinear.longitudinal.cg_height_m`, wheelbase.
+    pub vehicle: String,
+    /// Corner of the speed's low-pass before it is differentiated, Hz; default 2 (the
+    /// fusions' `load_transfer_lowpass_hz`).
+    #[serde(default = "two")]
+    pub lowpass_hz: f64,
+}
+
+/// The load transfer a read-out was fitted with (`model.json` field `load_transfer`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoadTransferGain {
+    /// `m h / (2 l)`, N per m/s² at each wheel (front −, rear +).
+    pub gain_n_per_mps2: f64,
+    /// Corner of the speed's low-pass, Hz.
+    pub lowpass_hz: f64,
+}
+
+impl LoadTransferGain {
+    /// The transfer at output `o` (a force, wheel order; 0 for the roads) for `ax`, m/s².
+    fn at(&self, o: usize, ax: f64) -> f64 {
+        match Wheel::ALL.get(o) {
+            Some(w) if w.is_front() => -self.gain_n_per_mps2 * ax,
+            Some(_) => self.gain_n_per_mps2 * ax,
+            None => 0.0,
+        }
+    }
 }
 
 impl WheelbaseConfig {
@@ -192,6 +240,14 @@ impl WheelbaseConfig {
                 ),
             ));
         }
+        if let Some(a) = &self.load_transfer
+            && !(a.lowpass_hz >= 0.05 && a.lowpass_hz <= 20.0)
+        {
+            return Err(bad(
+                "load_transfer.lowpass_hz",
+                format!("must lie in [0.05, 20] Hz, got {}", a.lowpass_hz),
+            ));
+        }
         if !(self.max_history_s > 0.0 && self.max_history_s <= 60.0) {
             return Err(bad(
                 "max_history_s",
@@ -247,7 +303,7 @@ impl Layout {
 
     /// Features per sample (without the bias).
     pub fn features(&self) -> usize {
-        self.inputs * (self.present.len() + self.shifts * self.shifted.len() + self.blocks)
+        self.inputs * self.slots()
     }
 
     /// Start-up bands (1 without start-up edges).
@@ -472,6 +528,8 @@ pub struct Prepared {
     pub distance: Vec<f64>,
     /// (samples + 1) × inputs: `Σ_{m<k} x_m`.
     pub sums: Vec<f64>,
+    /// The longitudinal acceleration per sample, m/s² (empty without the load transfer).
+    pub ax: Vec<f64>,
 }
 
 impl Prepared {
@@ -495,7 +553,20 @@ impl Prepared {
                 sums[(k + 1) * inputs + c] = sums[k * inputs + c] + x[k * inputs + c];
             }
         }
-        Prepared { x, distance, sums }
+        Prepared {
+            x,
+            distance,
+            sums,
+            ax: Vec::new(),
+        }
+    }
+
+    /// With the longitudinal acceleration from the measured speed, low-passed at
+    /// `lowpass_hz` ([`AccelerationMeter`]).
+    pub fn with_acceleration(mut self, speed_mps: &[f64], dt: f64, lowpass_hz: f64) -> Prepared {
+        let mut meter = AccelerationMeter::new(lowpass_hz, dt);
+        self.ax = speed_mps.iter().map(|&v| meter.step(v).1).collect();
+        self
     }
 
     /// Samples held.
@@ -539,6 +610,10 @@ pub struct ModelMeta {
     /// The clean read-out's RMSE per band and output on the validation rows (normalised).
     pub validation_rmse: Vec<Vec<f64>>,
     pub weights_sha256: String,
+    /// The load transfer the forces were fitted without and get back (config field
+    /// `load_transfer`); absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_transfer: Option<LoadTransferGain>,
 }
 
 /// A fitted wheelbase read-out.
@@ -598,6 +673,10 @@ impl WheelbaseModel {
         let dt = 1.0 / rate;
         let layout = Layout::new(config, rate);
         let nf = layout.features();
+        let load_transfer = match &config.load_transfer {
+            Some(spec) => Some(load_transfer_gain(spec, config_path)?),
+            None => None,
+        };
         let prepare = |r: usize| {
             let run = &ds.runs[r];
             let mut x = Vec::with_capacity(run.samples * cols.len());
@@ -609,7 +688,11 @@ impl WheelbaseModel {
                 }
                 v.push(row[speed] as f64);
             }
-            Prepared::new(x, cols.len(), &v, dt)
+            let p = Prepared::new(x, cols.len(), &v, dt);
+            match &load_transfer {
+                Some(lt) => p.with_acceleration(&v, dt, lt.lowpass_hz),
+                None => p,
+            }
         };
         let split_runs = |s: Split| -> Vec<usize> {
             m.runs
@@ -661,8 +744,13 @@ impl WheelbaseModel {
         };
         let (train_rows, validation_rows) = (rows_of(&train), rows_of(&validation));
         let targets = |r: usize, i: usize, y: &mut Vec<f32>| {
+            let transfer = |j: usize| match &load_transfer {
+                Some(lt) => lt.at(j, prepared[r].as_ref().expect("prepared").ax[i]),
+                None => 0.0,
+            };
             for (j, v) in ds.runs[r].output(i).iter().enumerate() {
-                y.push(((*v as f64 - norm.output_mean[j]) / norm.output_std[j]) as f32);
+                let v = *v as f64 - transfer(j);
+                y.push(((v - norm.output_mean[j]) / norm.output_std[j]) as f32);
             }
         };
         let gram_of = |label: &str, rows: &[(usize, usize)]| -> Result<Gram> {
@@ -745,6 +833,7 @@ impl WheelbaseModel {
                 noise_reference,
                 features: nf,
                 readouts: layout.readouts(),
+                load_transfer,
                 ridge: ridges,
                 validation_rmse: rmse,
                 weights_sha256: crate::io::sha256_hex(&bytes),
@@ -855,7 +944,10 @@ impl WheelbaseModel {
                 x.push((columns[j][k] - meta.input_mean[j]) / meta.input_std[j]);
             }
         }
-        let prepared = Prepared::new(x, n, speed, dt);
+        let mut prepared = Prepared::new(x, n, speed, dt);
+        if let Some(lt) = &meta.load_transfer {
+            prepared = prepared.with_acceleration(speed, dt, lt.lowpass_hz);
+        }
         let layout = Layout::new(&meta.config, meta.sample_rate_hz);
         // The noise level in force at each sample (the FIR read-out's meter, causal).
         let levels: Vec<f64> = {
@@ -952,9 +1044,12 @@ impl WheelbaseModel {
                             }
                         }
                     }
-                    for yr in y.iter_mut() {
+                    for (r, yr) in y.iter_mut().enumerate() {
                         for (o, yo) in yr.iter_mut().enumerate() {
                             *yo = *yo * meta.output_std[o] + meta.output_mean[o];
+                            if let Some(lt) = &meta.load_transfer {
+                                *yo += lt.at(o, prepared.ax[start + r]);
+                            }
                         }
                     }
                     y
@@ -1011,6 +1106,9 @@ pub struct WheelbaseStream<'a> {
     layout: Layout,
     history: Prepared,
     meter: NoiseMeter,
+    /// The acceleration from the measured speed (with the load transfer) and its latest value.
+    acceleration: Option<AccelerationMeter>,
+    ax: f64,
     /// Samples since the start.
     age: usize,
     last_speed_mps: f64,
@@ -1061,7 +1159,13 @@ impl WheelbaseModel {
                 x: Vec::new(),
                 distance: Vec::new(),
                 sums: vec![0.0; n],
+                ax: Vec::new(),
             },
+            acceleration: self
+                .meta
+                .load_transfer
+                .map(|lt| AccelerationMeter::new(lt.lowpass_hz, 1.0 / self.meta.sample_rate_hz)),
+            ax: 0.0,
             features: vec![0.0; layout.features()],
             row: vec![0.0; n],
             blended: vec![0.0; OUTPUTS * (layout.features() + 1)],
@@ -1095,6 +1199,9 @@ impl WheelbaseStream<'_> {
             let s = h.sums[base + j] + v;
             h.sums.push(s);
             self.row[j] = v as f32;
+        }
+        if let Some(a) = &mut self.acceleration {
+            self.ax = a.step(speed_mps).1;
         }
         // Keep what the taps reach: drop the oldest `reach` samples once twice that is held.
         if h.distance.len() > 2 * self.reach {
@@ -1130,10 +1237,31 @@ impl WheelbaseStream<'_> {
             let c = &self.blended[o * (nf + 1)..(o + 1) * (nf + 1)];
             *yo = dot(&c[..nf], &self.features) + c[nf];
             *yo = *yo * meta.output_std[o] + meta.output_mean[o];
+            if let Some(lt) = &meta.load_transfer {
+                *yo += lt.at(o, self.ax);
+            }
         }
         self.age += 1;
         y
     }
+}
+
+/// The load-transfer gain `m h / (2 l)` of the car `spec` names (relative to `config_path`).
+fn load_transfer_gain(spec: &LoadTransferSpec, config_path: &Path) -> Result<LoadTransferGain> {
+    let path = crate::io::normalize(&beside(config_path, &spec.vehicle));
+    let car: crate::vehicle::VehicleParams = crate::io::read_json(&path)?;
+    let place = path.display().to_string();
+    car.validate(&place)?;
+    let h = car.cg_height_m().ok_or_else(|| {
+        Error::field(
+            format!("{place}: field nonlinear.longitudinal.cg_height_m"),
+            "the load transfer needs the centre of gravity's height",
+        )
+    })?;
+    Ok(LoadTransferGain {
+        gain_n_per_mps2: car.total_mass_kg() * h / (2.0 * car.wheelbase_m()),
+        lowpass_hz: spec.lowpass_hz,
+    })
 }
 
 fn beside(config: &Path, rel: &str) -> PathBuf {
@@ -1210,6 +1338,7 @@ mod tests {
             startup_fit_every_samples: 1,
             ridge_candidates: vec![1e-6],
             max_history_s: 10.0,
+            load_transfer: None,
         };
         let layout = Layout::new(&config, 1000.0);
         let reference = [0.5, 2.0];
@@ -1258,6 +1387,28 @@ mod tests {
     }
 
     #[test]
+    fn the_acceleration_of_a_speed_ramp_is_its_slope() {
+        // v = 15 + 2t m/s from t = 0.5 s (15 m/s before): the low-pass (a 2nd-order
+        // Butterworth, unit gain at DC) passes a ramp's slope, so its backward difference
+        // settles at 2 m/s².
+        let dt = 1e-3;
+        let v: Vec<f64> = (0..4000)
+            .map(|k| 15.0 + 2.0 * (k as f64 * dt - 0.5).max(0.0))
+            .collect();
+        let run = Prepared::new(vec![0.0; v.len()], 1, &v, dt).with_acceleration(&v, dt, 2.0);
+        assert_eq!(run.ax[0], 0.0);
+        assert!(run.ax[400].abs() < 1e-9, "{}", run.ax[400]);
+        assert!((run.ax[3999] - 2.0).abs() < 1e-6, "{}", run.ax[3999]);
+        // The transfer per wheel: front −, rear +, nothing on the roads (outputs 4–7).
+        let lt = LoadTransferGain {
+            gain_n_per_mps2: 150.0,
+            lowpass_hz: 2.0,
+        };
+        let at: Vec<f64> = (0..8).map(|o| lt.at(o, 2.0)).collect();
+        assert_eq!(at, [-300.0, 300.0, -300.0, 300.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
     fn a_shifted_tap_interpolates_between_samples() {
         // x = sample index: the interpolated value is the fractional position itself.
         let n = 3000;
@@ -1285,6 +1436,7 @@ mod tests {
             startup_fit_every_samples: 3,
             ridge_candidates: vec![1e-6],
             max_history_s: 10.0,
+            load_transfer: None,
         };
         let layout = Layout::new(&config, 1000.0);
         assert_eq!(layout.features(), 1 + 2 * 3 + 2);
