@@ -625,17 +625,34 @@ pub struct WheelbaseModel {
 }
 
 const OUTPUTS: usize = 8;
-/// Samples per chunk of the whole-run estimate.
-const CHUNK: usize = 256;
 
-impl WheelbaseModel {
-    /// Fit on the dataset the config names (`config_path`: the config's file, for relative
-    /// paths and messages).
-    pub fn fit(
-        config: &WheelbaseConfig,
-        config_path: &Path,
-        progress: &(dyn Fn(FitProgress) + Sync),
-    ) -> Result<WheelbaseModel> {
+/// What a fit reads: the dataset, its training and validation runs prepared for the
+/// features (normalised inputs, distance, acceleration), the normalisation and the layout.
+struct FitData {
+    ds: Dataset,
+    layout: Layout,
+    input_mean: Vec<f64>,
+    input_std: Vec<f64>,
+    noise_reference: Vec<f64>,
+    load_transfer: Option<LoadTransferGain>,
+    /// Per dataset run: prepared if it is a training or validation run.
+    prepared: Vec<Option<Prepared>>,
+    train: Vec<usize>,
+    validation: Vec<usize>,
+}
+
+/// One start-up band's read-outs (one per noise level), its ridge and validation RMSE per
+/// output.
+struct BandFit {
+    /// levels × outputs × (features + 1), the bias last.
+    weights: Vec<f64>,
+    ridge: Vec<f64>,
+    validation_rmse: Vec<f64>,
+}
+
+impl FitData {
+    /// Load the dataset `config` names and prepare its training and validation runs.
+    fn load(config: &WheelbaseConfig, config_path: &Path) -> Result<FitData> {
         let place = config_path.display().to_string();
         let dir = beside(config_path, &config.dataset);
         let ds = Dataset::load(&dir)?;
@@ -669,30 +686,10 @@ impl WheelbaseModel {
         let input_mean: Vec<f64> = cols.iter().map(|&c| norm.input_mean[c]).collect();
         let input_std: Vec<f64> = cols.iter().map(|&c| norm.input_std[c]).collect();
         let noise_reference = noise_reference(&config.inputs, &input_std)?;
-        let rate = m.sample_rate_hz;
-        let dt = 1.0 / rate;
-        let layout = Layout::new(config, rate);
-        let nf = layout.features();
+        let dt = 1.0 / m.sample_rate_hz;
         let load_transfer = match &config.load_transfer {
             Some(spec) => Some(load_transfer_gain(spec, config_path)?),
             None => None,
-        };
-        let prepare = |r: usize| {
-            let run = &ds.runs[r];
-            let mut x = Vec::with_capacity(run.samples * cols.len());
-            let mut v = Vec::with_capacity(run.samples);
-            for k in 0..run.samples {
-                let row = run.input(k);
-                for (j, &c) in cols.iter().enumerate() {
-                    x.push((row[c] as f64 - input_mean[j]) / input_std[j]);
-                }
-                v.push(row[speed] as f64);
-            }
-            let p = Prepared::new(x, cols.len(), &v, dt);
-            match &load_transfer {
-                Some(lt) => p.with_acceleration(&v, dt, lt.lowpass_hz),
-                None => p,
-            }
         };
         let split_runs = |s: Split| -> Vec<usize> {
             m.runs
@@ -711,6 +708,23 @@ impl WheelbaseModel {
                 validation.len()
             )));
         }
+        let prepare = |r: usize| {
+            let run = &ds.runs[r];
+            let mut x = Vec::with_capacity(run.samples * cols.len());
+            let mut v = Vec::with_capacity(run.samples);
+            for k in 0..run.samples {
+                let row = run.input(k);
+                for (j, &c) in cols.iter().enumerate() {
+                    x.push((row[c] as f64 - input_mean[j]) / input_std[j]);
+                }
+                v.push(row[speed] as f64);
+            }
+            let p = Prepared::new(x, cols.len(), &v, dt);
+            match &load_transfer {
+                Some(lt) => p.with_acceleration(&v, dt, lt.lowpass_hz),
+                None => p,
+            }
+        };
         let prepared: Vec<Option<Prepared>> = {
             use rayon::prelude::*;
             (0..ds.runs.len())
@@ -721,100 +735,175 @@ impl WheelbaseModel {
                 })
                 .collect()
         };
+        Ok(FitData {
+            layout: Layout::new(config, m.sample_rate_hz),
+            ds,
+            input_mean,
+            input_std,
+            noise_reference,
+            load_transfer,
+            prepared,
+            train,
+            validation,
+        })
+    }
+
+    /// The rows (run, sample) of `runs` per start-up band: every `startup_fit_every_samples`-th
+    /// sample before the last edge, every `fit_every_samples`-th after, with a per-run phase
+    /// that keeps the rows off the tap grid.
+    fn rows(&self, config: &WheelbaseConfig, runs: &[usize]) -> Vec<Vec<(usize, usize)>> {
+        let layout = &self.layout;
         let last_edge = layout.edges.last().copied().unwrap_or(0);
-        // Rows (run, sample) per band: a per-run phase keeps the rows off the tap grid.
-        let rows_of = |runs: &[usize]| -> Vec<Vec<(usize, usize)>> {
-            let mut rows = vec![Vec::new(); layout.bands()];
-            for &r in runs {
-                let samples = ds.runs[r].samples;
-                let early = config.startup_fit_every_samples;
-                let mut i = r % early;
-                while i < last_edge.min(samples) {
-                    rows[layout.band(i)].push((r, i));
-                    i += early;
-                }
-                let every = config.fit_every_samples;
-                let mut i = last_edge + r % every;
-                while i < samples {
-                    rows[layout.band(i)].push((r, i));
-                    i += every;
+        let mut rows = vec![Vec::new(); layout.bands()];
+        for &r in runs {
+            let samples = self.ds.runs[r].samples;
+            let early = config.startup_fit_every_samples;
+            let mut i = r % early;
+            while i < last_edge.min(samples) {
+                rows[layout.band(i)].push((r, i));
+                i += early;
+            }
+            let every = config.fit_every_samples;
+            let mut i = last_edge + r % every;
+            while i < samples {
+                rows[layout.band(i)].push((r, i));
+                i += every;
+            }
+        }
+        rows
+    }
+
+    /// The normalised targets of sample `i` of run `r` into `y`: the forces less the load
+    /// transfer (with `load_transfer`), the roads.
+    fn targets(&self, r: usize, i: usize, y: &mut Vec<f32>) {
+        let norm = &self.ds.manifest.normalization;
+        let transfer = |j: usize| match &self.load_transfer {
+            Some(lt) => lt.at(j, self.prepared[r].as_ref().expect("prepared").ax[i]),
+            None => 0.0,
+        };
+        for (j, v) in self.ds.runs[r].output(i).iter().enumerate() {
+            let v = *v as f64 - transfer(j);
+            y.push(((v - norm.output_mean[j]) / norm.output_std[j]) as f32);
+        }
+    }
+
+    /// The normal equations of `rows`, reported to `progress` as stage `label`.
+    fn gram(
+        &self,
+        label: &str,
+        rows: &[(usize, usize)],
+        progress: &(dyn Fn(FitProgress) + Sync),
+    ) -> Result<Gram> {
+        progress(FitProgress::Stage(label.to_string(), rows.len()));
+        Gram::of_rows(
+            self.layout.features(),
+            OUTPUTS,
+            rows.len(),
+            |row, x, y| {
+                let (r, i) = rows[row];
+                let run = self.prepared[r].as_ref().expect("prepared");
+                self.layout.fill(run, i, x);
+                self.targets(r, i, y);
+            },
+            &|n| {
+                progress(FitProgress::Advance(n));
+                true
+            },
+        )
+    }
+
+    /// Start-up band `band`'s read-outs: the ridge of least validation error per output on
+    /// the clean normal equations, then one solve per noise level with the features' noise
+    /// covariance added.
+    fn fit_band(
+        &self,
+        config: &WheelbaseConfig,
+        band: usize,
+        train_rows: &[(usize, usize)],
+        validation_rows: &[(usize, usize)],
+        progress: &(dyn Fn(FitProgress) + Sync),
+    ) -> Result<BandFit> {
+        let layout = &self.layout;
+        let bands = layout.bands();
+        let g = self.gram(
+            &format!("band {}/{bands}: training rows", band + 1),
+            train_rows,
+            progress,
+        )?;
+        let v = self.gram(
+            &format!("band {}/{bands}: validation rows", band + 1),
+            validation_rows,
+            progress,
+        )?;
+        let mut best = vec![(f64::INFINITY, 0.0); OUTPUTS];
+        for &lambda in &config.ridge_candidates {
+            let coef = g.solve(&[lambda; OUTPUTS])?;
+            for (o, e) in v.mse(&coef).into_iter().enumerate() {
+                if e < best[o].0 {
+                    best[o] = (e, lambda);
                 }
             }
-            rows
-        };
-        let (train_rows, validation_rows) = (rows_of(&train), rows_of(&validation));
-        let targets = |r: usize, i: usize, y: &mut Vec<f32>| {
-            let transfer = |j: usize| match &load_transfer {
-                Some(lt) => lt.at(j, prepared[r].as_ref().expect("prepared").ax[i]),
-                None => 0.0,
+        }
+        let ridge: Vec<f64> = best.iter().map(|b| b.1).collect();
+        let sigma = (layout.levels.len() > 1).then(|| {
+            let rows: Vec<(usize, usize)> = train_rows
+                .iter()
+                .copied()
+                .filter(|(r, _)| r % config.noise_runs_every == 0)
+                .collect();
+            layout.noise_covariance(&self.prepared, &rows, &self.noise_reference)
+        });
+        let keep: Vec<usize> = (0..layout.features()).collect();
+        let mut weights = Vec::new();
+        for &level in &layout.levels {
+            let coef = match (&sigma, level > 0.0) {
+                (Some(s), true) => g.with_noise(s, &keep, level).solve(&ridge)?,
+                _ => g.solve(&ridge)?,
             };
-            for (j, v) in ds.runs[r].output(i).iter().enumerate() {
-                let v = *v as f64 - transfer(j);
-                y.push(((v - norm.output_mean[j]) / norm.output_std[j]) as f32);
+            // coef: (features + 1) × outputs, the bias last → outputs × (features + 1).
+            for o in 0..OUTPUTS {
+                weights.extend(coef.column(o).iter());
             }
-        };
-        let gram_of = |label: &str, rows: &[(usize, usize)]| -> Result<Gram> {
-            progress(FitProgress::Stage(label.to_string(), rows.len()));
-            Gram::of_rows(
-                nf,
-                OUTPUTS,
-                rows.len(),
-                |row, x, y| {
-                    let (r, i) = rows[row];
-                    let run = prepared[r].as_ref().expect("prepared");
-                    layout.fill(run, i, x);
-                    targets(r, i, y);
-                },
-                &|n| {
-                    progress(FitProgress::Advance(n));
-                    true
-                },
-            )
-        };
+        }
+        Ok(BandFit {
+            weights,
+            ridge,
+            validation_rmse: best.iter().map(|b| b.0.sqrt()).collect(),
+        })
+    }
+}
+/// Samples per chunk of the whole-run estimate.
+const CHUNK: usize = 256;
+
+impl WheelbaseModel {
+    /// Fit on the dataset the config names (`config_path`: the config's file, for relative
+    /// paths and messages): the runs prepared ([`FitData::load`]), their rows per start-up
+    /// band, then each band's read-outs ([`FitData::fit_band`]).
+    pub fn fit(
+        config: &WheelbaseConfig,
+        config_path: &Path,
+        progress: &(dyn Fn(FitProgress) + Sync),
+    ) -> Result<WheelbaseModel> {
+        let data = FitData::load(config, config_path)?;
+        let train_rows = data.rows(config, &data.train);
+        let validation_rows = data.rows(config, &data.validation);
+        let layout = &data.layout;
+        let nf = layout.features();
         let mut weights = Vec::with_capacity(layout.readouts() * OUTPUTS * (nf + 1));
         let (mut ridges, mut rmse) = (Vec::new(), Vec::new());
         for band in 0..layout.bands() {
-            let g = gram_of(
-                &format!("band {}/{}: training rows", band + 1, layout.bands()),
+            let fitted = data.fit_band(
+                config,
+                band,
                 &train_rows[band],
-            )?;
-            let v = gram_of(
-                &format!("band {}/{}: validation rows", band + 1, layout.bands()),
                 &validation_rows[band],
+                progress,
             )?;
-            // The ridge of least validation error per output.
-            let mut best = vec![(f64::INFINITY, 0.0); OUTPUTS];
-            for &lambda in &config.ridge_candidates {
-                let coef = g.solve(&[lambda; OUTPUTS])?;
-                for (o, e) in v.mse(&coef).into_iter().enumerate() {
-                    if e < best[o].0 {
-                        best[o] = (e, lambda);
-                    }
-                }
-            }
-            let ridge: Vec<f64> = best.iter().map(|b| b.1).collect();
-            rmse.push(best.iter().map(|b| b.0.sqrt()).collect());
-            let sigma = (layout.levels.len() > 1).then(|| {
-                let rows: Vec<(usize, usize)> = train_rows[band]
-                    .iter()
-                    .copied()
-                    .filter(|(r, _)| r % config.noise_runs_every == 0)
-                    .collect();
-                layout.noise_covariance(&prepared, &rows, &noise_reference)
-            });
-            let keep: Vec<usize> = (0..nf).collect();
-            for &level in &layout.levels {
-                let coef = match (&sigma, level > 0.0) {
-                    (Some(s), true) => g.with_noise(s, &keep, level).solve(&ridge)?,
-                    _ => g.solve(&ridge)?,
-                };
-                // coef: (features + 1) × outputs, the bias last → outputs × (features + 1).
-                for o in 0..OUTPUTS {
-                    weights.extend(coef.column(o).iter());
-                }
-            }
-            ridges.push(ridge);
+            weights.extend(fitted.weights);
+            ridges.push(fitted.ridge);
+            rmse.push(fitted.validation_rmse);
         }
+        let m = &data.ds.manifest;
         let bytes = weights_bytes(&weights);
         Ok(WheelbaseModel {
             meta: ModelMeta {
@@ -822,21 +911,21 @@ impl WheelbaseModel {
                 roadsense_version: crate::VERSION.into(),
                 git_revision: crate::GIT_REVISION.into(),
                 config: config.clone(),
-                dataset_fingerprint: ds.fingerprint(),
-                sample_rate_hz: rate,
+                dataset_fingerprint: data.ds.fingerprint(),
+                sample_rate_hz: m.sample_rate_hz,
                 input_names: config.inputs.clone(),
-                input_mean,
-                input_std,
                 output_names: m.output_names.clone(),
-                output_mean: norm.output_mean.clone(),
-                output_std: norm.output_std.clone(),
-                noise_reference,
+                output_mean: m.normalization.output_mean.clone(),
+                output_std: m.normalization.output_std.clone(),
                 features: nf,
                 readouts: layout.readouts(),
-                load_transfer,
+                load_transfer: data.load_transfer,
                 ridge: ridges,
                 validation_rmse: rmse,
                 weights_sha256: crate::io::sha256_hex(&bytes),
+                input_mean: data.input_mean,
+                input_std: data.input_std,
+                noise_reference: data.noise_reference,
             },
             weights,
         })
@@ -913,8 +1002,39 @@ impl WheelbaseModel {
         Ok(WheelbaseModel { meta, weights })
     }
 
-    /// Estimates over a run's measurement columns.
+    /// Estimates over a run's measurement columns: the features of 256-sample chunks times
+    /// the read-outs they use ([`WheelbaseModel::chunk`]), on both cores.
     pub fn run(&self, run: &Table, source: &str) -> Result<Estimates> {
+        let (prepared, levels) = self.prepare(run, source)?;
+        let layout = Layout::new(&self.meta.config, self.meta.sample_rate_hz);
+        let samples = prepared.samples();
+        // Fixed chunks: the same bits on any thread count.
+        let out: Vec<[f64; OUTPUTS]> = {
+            use rayon::prelude::*;
+            let chunks: Vec<usize> = (0..samples).step_by(CHUNK).collect();
+            let parts: Vec<Vec<[f64; OUTPUTS]>> = chunks
+                .par_iter()
+                .map(|&start| self.chunk(&layout, &prepared, &levels, start))
+                .collect();
+            parts.into_iter().flatten().collect()
+        };
+        let mut est = Estimates {
+            fz_n: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
+            road_m: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
+            extra: Vec::new(),
+        };
+        for y in &out {
+            for w in Wheel::ALL {
+                est.fz_n[w].push(y[w.index()]);
+                est.road_m[w].push(y[4 + w.index()]);
+            }
+        }
+        Ok(est)
+    }
+
+    /// A run's inputs checked and prepared for the features, and the noise level in force at
+    /// each sample (the FIR read-out's meter, causal).
+    fn prepare(&self, run: &Table, source: &str) -> Result<(Prepared, Vec<f64>)> {
         let meta = &self.meta;
         let dt = sample_time_s(run, source)?;
         if ((1.0 / dt) / meta.sample_rate_hz - 1.0).abs() > 1e-6 {
@@ -948,127 +1068,112 @@ impl WheelbaseModel {
         if let Some(lt) = &meta.load_transfer {
             prepared = prepared.with_acceleration(speed, dt, lt.lowpass_hz);
         }
-        let layout = Layout::new(&meta.config, meta.sample_rate_hz);
-        // The noise level in force at each sample (the FIR read-out's meter, causal).
-        let levels: Vec<f64> = {
-            let prior = *layout.levels.last().expect("levels");
-            let mut meter = NoiseMeter::new(&meta.noise_reference, prior);
-            let mut row = vec![0.0f32; n];
-            (0..samples)
-                .map(|k| {
-                    for (r, v) in row.iter_mut().zip(&prepared.x[k * n..(k + 1) * n]) {
-                        *r = *v as f32;
-                    }
-                    meter.step(&row)
-                })
-                .collect()
-        };
+        let prior = *meta.config.noise_levels.last().expect("levels");
+        let mut meter = NoiseMeter::new(&meta.noise_reference, prior);
+        let mut row = vec![0.0f32; n];
+        let levels = (0..samples)
+            .map(|k| {
+                for (r, v) in row.iter_mut().zip(&prepared.x[k * n..(k + 1) * n]) {
+                    *r = *v as f32;
+                }
+                meter.step(&row)
+            })
+            .collect();
+        Ok((prepared, levels))
+    }
+
+    /// The estimates of the samples `start ..` (at most [`CHUNK`]) of a prepared run: their
+    /// features as one matrix times the read-outs they use (their band and the two noise
+    /// levels nearest their measured level) side by side, by one GEMM; every sample then
+    /// takes its own blend, denormalised, with the load transfer.
+    fn chunk(
+        &self,
+        layout: &Layout,
+        prepared: &Prepared,
+        levels: &[f64],
+        start: usize,
+    ) -> Vec<[f64; OUTPUTS]> {
+        let meta = &self.meta;
         let nf = layout.features();
         let per_readout = OUTPUTS * (nf + 1);
-        // Chunks of samples: their features as one matrix, times each read-out the chunk's
-        // samples use (their band and the two noise levels nearest their measured level) by
-        // one GEMM each; every sample then takes its own blend. Fixed chunks: the same bits on
-        // any thread count.
-        let out: Vec<[f64; OUTPUTS]> = {
-            use rayon::prelude::*;
-            let chunks: Vec<usize> = (0..samples).step_by(CHUNK).collect();
-            let parts: Vec<Vec<[f64; OUTPUTS]>> = chunks
-                .par_iter()
-                .map(|&start| {
-                    let len = CHUNK.min(samples - start);
-                    // The features in f64 (the fit summed them rounded to f32: ≈ 1e-7 apart).
-                    let mut features = vec![0.0f64; len * nf];
-                    let mut pairs = Vec::with_capacity(len);
-                    for r in 0..len {
-                        let k = start + r;
-                        let row = &mut features[r * nf..(r + 1) * nf];
-                        layout.fill(&prepared, k, row);
-                        let base = layout.band(k) * layout.levels.len();
-                        let (j, t) = blend(&layout.levels, levels[k]);
-                        let next = (j + 1).min(layout.levels.len() - 1);
-                        pairs.push([(base + j, 1.0 - t), (base + next, t)]);
-                    }
-                    let mut needed: Vec<usize> = pairs
-                        .iter()
-                        .flatten()
-                        .filter(|(_, w)| *w != 0.0)
-                        .map(|(r, _)| *r)
-                        .collect();
-                    needed.sort_unstable();
-                    needed.dedup();
-                    // The needed read-outs side by side (nf × 8·needed, row-major): one GEMM,
-                    // one packing of the features.
-                    let cols = OUTPUTS * needed.len();
-                    let mut stacked = vec![0.0f64; nf * cols];
-                    for (n, &readout) in needed.iter().enumerate() {
-                        let wr = &self.weights[readout * per_readout..(readout + 1) * per_readout];
-                        for o in 0..OUTPUTS {
-                            for (fi, v) in wr[o * (nf + 1)..o * (nf + 1) + nf].iter().enumerate() {
-                                stacked[fi * cols + n * OUTPUTS + o] = *v;
-                            }
-                        }
-                    }
-                    let mut product = vec![0.0f64; len * cols];
-                    // SAFETY: `features` is len × nf, `stacked` nf × cols, `product` len × cols,
-                    // all row-major.
-                    unsafe {
-                        matrixmultiply::dgemm(
-                            len,
-                            nf,
-                            cols,
-                            1.0,
-                            features.as_ptr(),
-                            nf as isize,
-                            1,
-                            stacked.as_ptr(),
-                            cols as isize,
-                            1,
-                            0.0,
-                            product.as_mut_ptr(),
-                            cols as isize,
-                            1,
-                        );
-                    }
-                    let mut y = vec![[0.0f64; OUTPUTS]; len];
-                    for (r, pair) in pairs.iter().enumerate() {
-                        for &(which, w) in pair {
-                            if w == 0.0 {
-                                continue;
-                            }
-                            let n = needed.binary_search(&which).expect("needed");
-                            let bias = which * per_readout;
-                            for o in 0..OUTPUTS {
-                                y[r][o] += w
-                                    * (product[r * cols + n * OUTPUTS + o]
-                                        + self.weights[bias + o * (nf + 1) + nf]);
-                            }
-                        }
-                    }
-                    for (r, yr) in y.iter_mut().enumerate() {
-                        for (o, yo) in yr.iter_mut().enumerate() {
-                            *yo = *yo * meta.output_std[o] + meta.output_mean[o];
-                            if let Some(lt) = &meta.load_transfer {
-                                *yo += lt.at(o, prepared.ax[start + r]);
-                            }
-                        }
-                    }
-                    y
-                })
-                .collect();
-            parts.into_iter().flatten().collect()
-        };
-        let mut est = Estimates {
-            fz_n: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
-            road_m: PerWheel::from_fn(|_| Vec::with_capacity(samples)),
-            extra: Vec::new(),
-        };
-        for y in &out {
-            for w in Wheel::ALL {
-                est.fz_n[w].push(y[w.index()]);
-                est.road_m[w].push(y[4 + w.index()]);
+        let len = CHUNK.min(prepared.samples() - start);
+        // The features in f64 (the fit summed them rounded to f32: ≈ 1e-7 apart).
+        let mut features = vec![0.0f64; len * nf];
+        let mut pairs = Vec::with_capacity(len);
+        for r in 0..len {
+            let k = start + r;
+            let row = &mut features[r * nf..(r + 1) * nf];
+            layout.fill(prepared, k, row);
+            let base = layout.band(k) * layout.levels.len();
+            let (j, t) = blend(&layout.levels, levels[k]);
+            let next = (j + 1).min(layout.levels.len() - 1);
+            pairs.push([(base + j, 1.0 - t), (base + next, t)]);
+        }
+        let mut needed: Vec<usize> = pairs
+            .iter()
+            .flatten()
+            .filter(|(_, w)| *w != 0.0)
+            .map(|(r, _)| *r)
+            .collect();
+        needed.sort_unstable();
+        needed.dedup();
+        // The needed read-outs side by side (nf × 8·needed, row-major): one GEMM, one
+        // packing of the features.
+        let cols = OUTPUTS * needed.len();
+        let mut stacked = vec![0.0f64; nf * cols];
+        for (n, &readout) in needed.iter().enumerate() {
+            let wr = &self.weights[readout * per_readout..(readout + 1) * per_readout];
+            for o in 0..OUTPUTS {
+                for (fi, v) in wr[o * (nf + 1)..o * (nf + 1) + nf].iter().enumerate() {
+                    stacked[fi * cols + n * OUTPUTS + o] = *v;
+                }
             }
         }
-        Ok(est)
+        let mut product = vec![0.0f64; len * cols];
+        // SAFETY: `features` is len × nf, `stacked` nf × cols, `product` len × cols, all
+        // row-major.
+        unsafe {
+            matrixmultiply::dgemm(
+                len,
+                nf,
+                cols,
+                1.0,
+                features.as_ptr(),
+                nf as isize,
+                1,
+                stacked.as_ptr(),
+                cols as isize,
+                1,
+                0.0,
+                product.as_mut_ptr(),
+                cols as isize,
+                1,
+            );
+        }
+        let mut y = vec![[0.0f64; OUTPUTS]; len];
+        for (r, pair) in pairs.iter().enumerate() {
+            for &(which, w) in pair {
+                if w == 0.0 {
+                    continue;
+                }
+                let n = needed.binary_search(&which).expect("needed");
+                let bias = which * per_readout;
+                for o in 0..OUTPUTS {
+                    y[r][o] += w
+                        * (product[r * cols + n * OUTPUTS + o]
+                            + self.weights[bias + o * (nf + 1) + nf]);
+                }
+            }
+        }
+        for (r, yr) in y.iter_mut().enumerate() {
+            for (o, yo) in yr.iter_mut().enumerate() {
+                *yo = *yo * meta.output_std[o] + meta.output_mean[o];
+                if let Some(lt) = &meta.load_transfer {
+                    *yo += lt.at(o, prepared.ax[start + r]);
+                }
+            }
+        }
+        y
     }
 }
 
