@@ -378,6 +378,12 @@ fn the_paper_tuning_runs_a_full_run_without_nan_and_the_linear_car_is_reconstruc
         f_foh < f_zoh / 10.0 && r_foh < r_zoh / 10.0,
         "FOH beats ZOH"
     );
+    // The IMU chain (the filtered derivatives of the gyros, the integrated vertical speed)
+    // is a model error the ideal sensors do not have: with the same hold it can only be worse.
+    assert!(
+        f_imu > f_zoh && r_imu > r_zoh,
+        "IMU chain {f_imu} N / {r_imu} m against ideal ZOH {f_zoh} N / {r_zoh} m"
+    );
     // With x0 = 0 the filter still runs; the printed force formula adds the suspension force.
     let (f_printed, _) = errors(
         &run,
@@ -414,10 +420,45 @@ fn a_measurement_set_without_wheel_accelerometers_is_refused() {
     assert!(err.contains("rank"), "{err}");
 }
 
+/// The runs these tests reconstruct come from the linear plant: its response superposes
+/// (twice the road gives twice every force's change from the static load, to rounding),
+/// which the nonlinear plant's tyres and dampers do not.
 #[test]
-fn plant_kind_is_linear_in_these_tests() {
-    assert_eq!(linear_run("none").rows(), 9001);
-    let _ = PlantKind::Linear;
+fn the_runs_these_tests_use_are_of_the_linear_plant() {
+    let response = |plant: PlantKind, scale: f64| {
+        let mut config: SimConfig =
+            serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 2.0, "seed": 21}"#).unwrap();
+        config.plant = plant;
+        config.validate("test").unwrap();
+        let mut road = sim::road_for(&config, None).unwrap();
+        for h in road.left_m.iter_mut().chain(road.right_m.iter_mut()) {
+            *h *= scale;
+        }
+        let run = sim::simulate(&config, &road).unwrap();
+        let fz = run.get(&wheel_column("fz", Wheel::Lf, "n")).unwrap().to_vec();
+        fz.iter().map(|f| f - fz[0]).collect::<Vec<f64>>()
+    };
+    let departure = |plant: PlantKind| {
+        let (one, two) = (response(plant, 1.0), response(plant, 2.0));
+        let peak = one.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        one.iter()
+            .zip(&two)
+            .fold(0.0f64, |m, (a, b)| m.max((2.0 * a - b).abs()))
+            / peak
+    };
+    let linear = departure(PlantKind::Linear);
+    assert!(linear < 1e-9, "linear plant: {linear:e} of the peak");
+    assert_eq!(
+        serde_json::from_str::<SimConfig>(
+            r#"{"speed_kmh": 60, "plant": "linear", "seed": 21, "noise": "none"}"#
+        )
+        .unwrap()
+        .plant,
+        PlantKind::Linear,
+        "linear_run's config selects the linear plant"
+    );
+    let nonlinear = departure(PlantKind::Nonlinear);
+    assert!(nonlinear > 1e-3, "nonlinear plant: {nonlinear:e} of the peak");
 }
 
 /// An r_si near the float range is refused by field (it panicked in the filter's set-up).
