@@ -435,7 +435,10 @@ fn the_runs_these_tests_use_are_of_the_linear_plant() {
             *h *= scale;
         }
         let run = sim::simulate(&config, &road).unwrap();
-        let fz = run.get(&wheel_column("fz", Wheel::Lf, "n")).unwrap().to_vec();
+        let fz = run
+            .get(&wheel_column("fz", Wheel::Lf, "n"))
+            .unwrap()
+            .to_vec();
         fz.iter().map(|f| f - fz[0]).collect::<Vec<f64>>()
     };
     let departure = |plant: PlantKind| {
@@ -458,7 +461,10 @@ fn the_runs_these_tests_use_are_of_the_linear_plant() {
         "linear_run's config selects the linear plant"
     );
     let nonlinear = departure(PlantKind::Nonlinear);
-    assert!(nonlinear > 1e-3, "nonlinear plant: {nonlinear:e} of the peak");
+    assert!(
+        nonlinear > 1e-3,
+        "nonlinear plant: {nonlinear:e} of the peak"
+    );
 }
 
 /// An r_si near the float range is refused by field (it panicked in the filter's set-up).

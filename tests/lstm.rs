@@ -206,10 +206,11 @@ fn streaming_and_window_inference_agree_before_the_first_full_window() {
     assert_eq!(w.fz_n[Wheel::Lf].len(), run.rows());
     assert_eq!(s.road_m[Wheel::Rr].len(), run.rows());
     // Both start from a zero state: until the window is full they have seen the same samples.
+    // To f32 rounding (measured 2.4e-5 N at ≈ 4 kN; the tolerance is 1e-6 of the force).
     for k in 0..15 {
         for wh in Wheel::ALL {
             assert!(
-                (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-3 * w.fz_n[wh][k].abs(),
+                (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-6 * w.fz_n[wh][k].abs().max(1e3),
                 "k {k}: {} vs {}",
                 w.fz_n[wh][k],
                 s.fz_n[wh][k]
@@ -587,10 +588,11 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
         .unwrap()
         .estimate(&run, "run")
         .unwrap();
+    // To f32 rounding (measured 1.9e-10 m).
     for k in 0..15 {
         assert!(
             (w.road_m[Wheel::Lr][k] - s.road_m[Wheel::Lr][k]).abs()
-                < 1e-6 + 1e-3 * w.road_m[Wheel::Lr][k].abs(),
+                < 1e-8 + 1e-6 * w.road_m[Wheel::Lr][k].abs(),
             "k {k}: {} vs {}",
             w.road_m[Wheel::Lr][k],
             s.road_m[Wheel::Lr][k]
@@ -757,10 +759,11 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
                 .unwrap()
         };
         let (w, s) = (estimate(LstmMode::Window), estimate(LstmMode::Streaming));
+        // To f32 rounding (measured: identical).
         for k in 0..samples {
             for wh in Wheel::ALL {
                 assert!(
-                    (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-3 * w.fz_n[wh][k].abs(),
+                    (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < 1e-6 * w.fz_n[wh][k].abs().max(1e3),
                     "{}, k {k}: {} vs {}",
                     ck.display(),
                     w.fz_n[wh][k],
@@ -1081,7 +1084,8 @@ fn noise_adaptive_readout_holds_under_noise_and_streams() {
     let p = stepped.estimate(&noisy, "run").unwrap();
     for k in 0..noisy.rows() {
         for wh in Wheel::ALL {
-            let tol = 1e-3 * w.fz_n[wh][k].abs();
+            // The read-out's sums in another order per mode (measured: at most 1.0e-2 N).
+            let tol = 0.05;
             assert!(
                 (w.fz_n[wh][k] - s.fz_n[wh][k]).abs() < tol,
                 "k {k}: window {} run {}",
