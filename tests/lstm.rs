@@ -1308,3 +1308,69 @@ fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
         );
     }
 }
+
+/// A model trained on decimated data (every 2nd sample, anti-aliased) trains, and infers on a
+/// 1 kHz run: the window mode's windows take every 2nd sample back from each sample; the
+/// streaming mode steps on every 2nd sample and holds its estimate in between — so before the
+/// first full window the two agree on the even samples, and the stream's odd samples repeat
+/// the even ones.
+#[test]
+fn a_decimated_model_trains_and_its_modes_agree_on_the_samples_it_steps() {
+    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("decimated");
+    let config: DataConfig = serde_json::from_value(serde_json::json!({
+        "input_set": "paper", "window": 16, "stride": 25, "decimation": 2,
+        "scenarios": [{"name": "c60", "runs": 5, "duration_s": 0.6, "speed_kmh": 60}],
+        "validation_fraction": 0.2, "test_fraction": 0.2, "seed": 3
+    }))
+    .unwrap();
+    let ds = dir.join("ds");
+    generate::generate(&config, &ds, &|_, _| {}).unwrap();
+    let ck = dir.join("ck");
+    let logs = train::train(
+        &tiny_train(&ds, &ck, 2),
+        Path::new("t.json"),
+        false,
+        None,
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(logs.len(), 2);
+    assert!(
+        logs.iter()
+            .all(|l| l.train_loss.is_finite() && l.validation_loss.is_finite())
+    );
+    let sim: roadsense::sim::SimConfig =
+        serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();
+    let road = roadsense::sim::road_for(&sim, None).unwrap();
+    let run = roadsense::sim::simulate(&sim, &road).unwrap();
+    let estimate = |mode| {
+        LstmRunner::load(&ck, Backend::Flex, mode)
+            .unwrap()
+            .estimate(&run, "run")
+            .unwrap()
+    };
+    let (w, s) = (estimate(LstmMode::Window), estimate(LstmMode::Streaming));
+    assert_eq!(s.fz_n[Wheel::Lf].len(), run.rows());
+    // The first full window ends at (16 − 1)·2 = 30.
+    for k in 0..30 {
+        for wh in Wheel::ALL {
+            let (a, b) = (w.fz_n[wh][k], s.fz_n[wh][k]);
+            if k % 2 == 0 {
+                assert!((a - b).abs() < 1e-6 * a.abs().max(1e3), "k {k}: {a} vs {b}");
+            } else {
+                assert_eq!(
+                    b,
+                    s.fz_n[wh][k - 1],
+                    "k {k}: the stream holds between steps"
+                );
+            }
+        }
+    }
+    assert!(
+        (1..30)
+            .step_by(2)
+            .any(|k| w.fz_n[Wheel::Lf][k] != s.fz_n[Wheel::Lf][k]),
+        "the window mode estimates the odd samples from their own windows"
+    );
+}
