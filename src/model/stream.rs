@@ -427,3 +427,70 @@ impl StreamingLstm {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// A read-out on 2 raw inputs (+1 LSTM channel) with taps, blocks and two start-up bands,
+    /// random weights for `outputs` outputs.
+    fn fir(outputs: usize) -> Fir {
+        let config: super::super::fir::FirConfig = serde_json::from_value(serde_json::json!({
+            "taps": [{"every_samples": 3, "until_samples": 30}],
+            "blocks": {"length_samples": 7, "count": 4},
+            "startup": {"edges_samples": [40]}
+        }))
+        .unwrap();
+        let layout = config.layout(2);
+        let features = 3 + layout.extra();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let readouts = (0..layout.readouts())
+            .map(|_| {
+                let w = (0..features * outputs)
+                    .map(|_| rng.random_range(-1.0..1.0))
+                    .collect();
+                let b = (0..outputs).map(|_| rng.random_range(-1.0..1.0)).collect();
+                (w, b)
+            })
+            .collect();
+        Fir {
+            history: FirStream::new(&layout),
+            readouts,
+            meter: None,
+            blend: Blend {
+                selection: [(usize::MAX, 0.0); 2],
+                w: vec![0.0; features * outputs],
+                b: vec![0.0; outputs],
+            },
+            extra: vec![0.0; layout.extra()],
+            out: vec![0.0; outputs],
+        }
+    }
+
+    /// The whole-run read-out (lag-structured dot products for 8 outputs, the steps for any
+    /// other count) is the per-sample step's, across the start-up edge and after the taps and
+    /// blocks fill.
+    #[test]
+    fn the_whole_run_read_out_is_its_steps_for_any_output_count() {
+        let samples = 150;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let xs: Vec<f32> = (0..samples * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for outputs in [8, 3] {
+            let f = fir(outputs);
+            let whole = f.run(&xs, 3, samples);
+            let mut stepped = f.clone();
+            let mut worst = 0.0f32;
+            for (k, x) in xs.chunks_exact(3).enumerate() {
+                let mut y = vec![0.0f32; outputs];
+                stepped.step(x, &mut y);
+                for (a, b) in y.iter().zip(&whole[k * outputs..(k + 1) * outputs]) {
+                    worst = worst.max((a - b).abs());
+                }
+            }
+            assert!(worst < 1e-4, "{outputs} outputs: largest difference {worst:e}");
+        }
+    }
+}
