@@ -1415,6 +1415,26 @@ impl DkfUi {
         .add(run, source, out)
     }
 
+    /// The static sag per kg of extra sprung mass of each measured position (measurement
+    /// index, m/kg): `q_s = K⁻¹ (−g e_heave)` of the filter's model.
+    fn payload_sag(&self, car: &LinearFullCar, g: f64) -> Result<Vec<(usize, f64)>> {
+        let mut weight = SVector::<f64, NQ>::zeros();
+        weight[ZS] = -g;
+        let q = car.stiffness.lu().solve(&weight).ok_or_else(|| {
+            Error::Invalid("DKF-UI: the model's stiffness matrix is singular".into())
+        })?;
+        Ok(self
+            .config
+            .measurements
+            .iter()
+            .enumerate()
+            .filter_map(|(i, name)| match measurement_row(name) {
+                Some((Observed::State(s), _)) if s < NQ => Some((i, q[s])),
+                _ => None,
+            })
+            .collect())
+    }
+
     /// The sprung mass after each sample from the body's heave balance
     /// ([`super::payload`]), with the suspension of the model the config chooses.
     fn sprung_mass_track(&self, run: &Table, source: &str, dt: f64) -> Result<Vec<f64>> {
@@ -1560,9 +1580,23 @@ impl DkfUi {
         let mut floor = matches!(&self.config.r_si, NoiseSpec::Named(n) if n == "from-data")
             .then(|| NoiseFloor::new(columns.len(), (1.0 / dt).round() as usize));
         let mut tuned_r: Option<Vec<f64>> = None;
+        // The payload's weight as a known input: the filter runs about the nominal car's
+        // equilibrium, so the measured positions are taken less the static sag of the
+        // estimated extra mass (`K q_s = −g e_heave` per kg, the tyres' stiffness in K); the
+        // forces then add its static load (`static_share`) as before.
+        let sag = match sprung_mass_kg {
+            Some(_) => self.payload_sag(&car, g)?,
+            None => Vec::new(),
+        };
         for k in 0..n {
             for (i, (col, scale)) in columns.iter().enumerate() {
                 y[i] = col[k] * scale;
+            }
+            if let Some(m) = sprung_mass_kg {
+                let extra_kg = m[k] - vehicle.sprung_mass_kg;
+                for &(i, per_kg) in &sag {
+                    y[i] -= extra_kg * per_kg;
+                }
             }
             if let Some(f) = &mut floor
                 && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
@@ -1775,6 +1809,52 @@ mod tests {
         assert!(
             e.contains("x.json") && e.contains("warp_preview") && e.contains("warp_prior_m"),
             "{e}"
+        );
+    }
+
+    /// The payload's known input: the static sag per kg at the measured body height is the
+    /// statics of the Table 2 car by hand — the extra weight at the CG splits over the axles
+    /// by the lever rule (front a2/l, rear a1/l), each side sinks share·g/(2 k_series) with
+    /// `k_series = k k_t/(k + k_t)`, and the CG's height is `(a2 z_f + a1 z_r)/l`.
+    #[test]
+    fn the_payload_sag_is_the_cars_statics() {
+        let vehicle = VehicleParams::paper_sedan();
+        let filter = DkfUi {
+            config: DkfUiConfig::strongest(),
+            vehicle: vehicle.clone(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let car = LinearFullCar::new(&vehicle);
+        let g = vehicle.gravity_mps2;
+        let sag = filter.payload_sag(&car, g).unwrap();
+        let zs = filter
+            .config
+            .measurements
+            .iter()
+            .position(|m| m == "meas_zs_m")
+            .unwrap();
+        assert_eq!(sag.len(), 1, "only the body height is a measured position");
+        let (a1, a2, l) = (vehicle.a1_m, vehicle.a2_m, vehicle.wheelbase_m());
+        let series = |k: f64, kt: f64| k * kt / (k + kt);
+        let zf = -(a2 / l) * g
+            / (2.0
+                * series(
+                    vehicle.front.spring_stiffness_npm,
+                    vehicle.front.tire_stiffness_npm,
+                ));
+        let zr = -(a1 / l) * g
+            / (2.0
+                * series(
+                    vehicle.rear.spring_stiffness_npm,
+                    vehicle.rear.tire_stiffness_npm,
+                ));
+        let want = (a2 * zf + a1 * zr) / l;
+        assert_eq!(sag[0].0, zs);
+        assert!(
+            (sag[0].1 / want - 1.0).abs() < 1e-9,
+            "sag {} m/kg, statics {want} m/kg",
+            sag[0].1
         );
     }
 }

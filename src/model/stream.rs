@@ -490,7 +490,10 @@ mod tests {
                     worst = worst.max((a - b).abs());
                 }
             }
-            assert!(worst < 1e-4, "{outputs} outputs: largest difference {worst:e}");
+            assert!(
+                worst < 1e-4,
+                "{outputs} outputs: largest difference {worst:e}"
+            );
         }
     }
 }
