@@ -230,3 +230,52 @@ fn the_stream_step_is_the_whole_run_estimate() {
     }
     assert!(worst < 1e-6, "largest difference {worst:e} (N, or 0.1 mm)");
 }
+
+/// The read-out checked by an independent NumPy implementation of its definition
+/// (scripts/check_wheelbase.py: features, start-up bands, the noise meter and blend, the load
+/// transfer) on a noisy run, where python3 with NumPy is installed (CI installs it); the
+/// check fails on an estimate moved by 1 mN.
+#[test]
+fn an_independent_numpy_implementation_gives_the_same_estimates() {
+    let numpy = std::process::Command::new("python3")
+        .args(["-c", "import numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !numpy {
+        eprintln!("skipped: python3 with NumPy is not installed");
+        return;
+    }
+    let dir = scratch("numpy");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0, 1.0, 3.0]);
+    let config = WheelbaseConfig::load(&path).unwrap();
+    let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    let folder = dir.join("readout");
+    model.save(&folder).unwrap();
+    let run = run(NoiseCase::Case1);
+    let mut est = model.run(&run, "run").unwrap();
+    let (run_csv, est_csv) = (dir.join("run.csv"), dir.join("est.csv"));
+    std::fs::write(&run_csv, run.to_csv_bytes()).unwrap();
+    let t = run.column("t_s", "run").unwrap();
+    std::fs::write(&est_csv, est.to_table(t).to_csv_bytes()).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_wheelbase.py");
+    let check = || {
+        std::process::Command::new("python3")
+            .arg(&script)
+            .arg(&folder)
+            .arg(&run_csv)
+            .arg(&est_csv)
+            .output()
+            .expect("python3 runs")
+    };
+    let o = check();
+    assert!(
+        o.status.success(),
+        "NumPy disagrees: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    est.fz_n[Wheel::Rr][700] += 1e-3;
+    std::fs::write(&est_csv, est.to_table(t).to_csv_bytes()).unwrap();
+    assert!(!check().status.success(), "a 1 mN change went unnoticed");
+}
