@@ -528,7 +528,8 @@ pub struct Prepared {
     pub distance: Vec<f64>,
     /// (samples + 1) × inputs: `Σ_{m<k} x_m`.
     pub sums: Vec<f64>,
-    /// The longitudinal acceleration per sample, m/s² (empty without the load transfer).
+    /// The longitudinal acceleration per sample, m/s² (empty without the load transfer, and
+    /// in a stream's history: the stream keeps only the latest value).
     pub ax: Vec<f64>,
 }
 
