@@ -42,8 +42,10 @@ use super::{AccelerationMeter, Estimates, Estimator, check_measurement, sample_t
 use crate::dataset::{Dataset, Split};
 use crate::error::{Error, Result};
 use crate::io::Table;
-use crate::model::fir::{Blocks, TapSpan, span_lags, validate_levels, validate_spans};
-use crate::model::noise_level::{NoiseMeter, blend};
+use crate::model::fir::{
+    Blocks, TapSpan, readout_pair, span_lags, startup_band, validate_levels, validate_spans,
+};
+use crate::model::noise_level::NoiseMeter;
 use crate::sensors::NoiseCase;
 use crate::train::skip_init::Gram;
 use crate::wheel::{PerWheel, Wheel};
@@ -313,7 +315,7 @@ impl Layout {
 
     /// The start-up band of a sample `age` samples after the start.
     pub fn band(&self, age: usize) -> usize {
-        self.edges.partition_point(|&e| e <= age)
+        startup_band(&self.edges, age)
     }
 
     /// Read-outs side by side, band-major: read-out `band·levels + level`.
@@ -1105,10 +1107,7 @@ impl WheelbaseModel {
             let k = start + r;
             let row = &mut features[r * nf..(r + 1) * nf];
             layout.fill(prepared, k, row);
-            let base = layout.band(k) * layout.levels.len();
-            let (j, t) = blend(&layout.levels, levels[k]);
-            let next = (j + 1).min(layout.levels.len() - 1);
-            pairs.push([(base + j, 1.0 - t), (base + next, t)]);
+            pairs.push(readout_pair(&layout.edges, &layout.levels, k, levels[k]));
         }
         let mut needed: Vec<usize> = pairs
             .iter()
@@ -1321,12 +1320,10 @@ impl WheelbaseStream<'_> {
         let layout = &self.layout;
         let nf = layout.features();
         let per_readout = OUTPUTS * (nf + 1);
-        let band = layout.band(self.age) * layout.levels.len();
-        let (j, t) = blend(&layout.levels, level);
-        let next = (j + 1).min(layout.levels.len() - 1);
+        let [(ra, wa), (rb, wb)] = readout_pair(&layout.edges, &layout.levels, self.age, level);
         // The blended weights change only with the band and the measured level (every 256
         // samples once settled): blended once then, one dot product per output per step.
-        let key = (band + j, band + next, t);
+        let key = (ra, rb, wb);
         if self.blended_for != Some(key) {
             let w = &self.model.weights;
             let (a, b) = (
@@ -1334,7 +1331,7 @@ impl WheelbaseStream<'_> {
                 &w[key.1 * per_readout..(key.1 + 1) * per_readout],
             );
             for ((c, x), y) in self.blended.iter_mut().zip(a).zip(b) {
-                *c = (1.0 - t) * x + t * y;
+                *c = wa * x + wb * y;
             }
             self.blended_for = Some(key);
         }

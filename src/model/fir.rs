@@ -38,6 +38,23 @@ pub struct TapSpan {
     pub until_samples: usize,
 }
 
+/// The start-up band of a sample `age` samples after the start: the band edges at or below
+/// it (0 without edges).
+pub fn startup_band(edges: &[usize], age: usize) -> usize {
+    edges.partition_point(|&e| e <= age)
+}
+
+/// The two read-outs (band-major: read-out `band·levels + level`) a sample `age` samples
+/// after the start uses at measured noise `level`, with their weights: its start-up band's
+/// read-outs of the two levels nearest `level` ([`super::noise_level::blend`]). The FIR
+/// read-out's and the wheelbase read-out's selection.
+pub fn readout_pair(edges: &[usize], levels: &[f64], age: usize, level: f64) -> [(usize, f64); 2] {
+    let base = startup_band(edges, age) * levels.len();
+    let (j, t) = super::noise_level::blend(levels, level);
+    let next = (j + 1).min(levels.len() - 1);
+    [(base + j, 1.0 - t), (base + next, t)]
+}
+
 /// The lags of tap spans (newest first), samples, ascending.
 pub fn span_lags(spans: &[TapSpan]) -> Vec<usize> {
     let mut lags = Vec::new();
@@ -312,7 +329,7 @@ impl FirLayout {
 
     /// The band of a sample `age` samples after the start.
     pub fn band(&self, age: usize) -> usize {
-        self.edges.partition_point(|&e| e <= age)
+        startup_band(&self.edges, age)
     }
 
     /// Read-outs side by side: one per start-up band and noise level (band-major: read-out
@@ -341,10 +358,7 @@ impl FirLayout {
     /// noise `level`: the band of the age, the blend of the nearest levels (see
     /// [`super::noise_level::blend`]), as `(read-out, weight)` pairs.
     pub fn selection(&self, age: usize, level: f64) -> [(usize, f32); 2] {
-        let base = self.band(age) * self.levels.len();
-        let (j, t) = super::noise_level::blend(&self.levels, level);
-        let next = (j + 1).min(self.levels.len() - 1);
-        [(base + j, (1.0 - t) as f32), (base + next, t as f32)]
+        readout_pair(&self.edges, &self.levels, age, level).map(|(r, w)| (r, w as f32))
     }
 
     /// Write the selector of `age` and `level` into `out` (`readouts()` values: the
