@@ -745,6 +745,57 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
         fir_1,
         "the read-out was not refitted"
     );
+    // Another read-out config (longer taps): refused unless the read-out is refitted, then
+    // fitted in its own shape with the loaded LSTM layers kept.
+    let longer: roadsense::model::fir::FirConfig = serde_json::from_str(
+        r#"{"taps": [{"every_samples": 1, "until_samples": 4}, {"every_samples": 4, "until_samples": 60}],
+            "blocks": {"length_samples": 20, "count": 5}}"#,
+    )
+    .unwrap();
+    let reshaped = |name: &str, refit: bool| {
+        let mut c = tiny_train(&other_ds, &dir.join(name), 1);
+        c.initial_learning_rate = 1e-9;
+        c.model.fir = Some(longer.clone());
+        c.refit_fir_on_init_from = refit;
+        c.validate("tiny").unwrap();
+        train::train(
+            &c,
+            Path::new("c.json"),
+            false,
+            Some(&dir.join("one")),
+            &Quiet,
+        )
+    };
+    let err = reshaped("ft-other-keep", false).unwrap_err().to_string();
+    assert!(
+        err.contains("architecture") && err.contains("refit_fir_on_init_from"),
+        "{err}"
+    );
+    reshaped("ft-other-refit", true).unwrap();
+    let (fir_other, _) = weights("ft-other-refit");
+    assert_eq!(
+        fir_other.len(),
+        fir_1.len() / (fir.lags().len() * 5 + 5 + 5 * 5) * (longer.lags().len() * 5 + 5 + 5 * 5),
+        "the read-out has the new config's shape"
+    );
+    let lstm = |name: &str| {
+        let ck = roadsense::train::checkpoint::Checkpoint::read(&dir.join(name)).unwrap();
+        let device = burn::prelude::Device::flex();
+        let m = ck.load_model_last(ck.model.init(&device)).unwrap();
+        m.layers[0]
+            .input_gate
+            .input_transform
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    let moved = lstm("one")
+        .iter()
+        .zip(lstm("ft-other-refit"))
+        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(moved < 1e-6, "the loaded LSTM layer moved by {moved}");
     // Window and streaming inference: the same until the window is full.
     let sim: roadsense::sim::SimConfig =
         serde_json::from_str(r#"{"speed_kmh": 60, "duration_s": 0.3, "seed": 99}"#).unwrap();

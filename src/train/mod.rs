@@ -157,8 +157,9 @@ pub struct TrainConfig {
     pub skip_init: SkipInit,
     /// With `--init-from`: fit the FIR read-out (`model.fir`) again on this config's training
     /// data before the first epoch — the logged data of the car being fine-tuned to — and
-    /// start the LSTM's head at zero, keeping the rest of the loaded LSTM; default false (keep
-    /// the loaded read-out). `--resume` always keeps what it loads.
+    /// start the LSTM's head at zero, keeping the rest of the loaded LSTM; the read-out's own
+    /// config (`model.fir`: taps, bands, noise levels) may then differ from the checkpoint's.
+    /// Default false (keep the loaded read-out). `--resume` always keeps what it loads.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub refit_fir_on_init_from: bool,
     /// Sensor noise drawn onto the inputs at training time, fresh every epoch
@@ -1033,14 +1034,41 @@ fn start_weights(
     }
     if let Some(from) = init_from {
         let ck = Checkpoint::read(from)?;
-        if ck.model != config.model {
+        // With the read-out refitted, its own config (taps, bands, noise levels) may change:
+        // everything else must be the checkpoint's.
+        let without_read_out = |m: &crate::model::ModelConfig| crate::model::ModelConfig {
+            fir: None,
+            ..m.clone()
+        };
+        let read_out_only = config.refit_fir_on_init_from
+            && ck.model.fir.is_some()
+            && config.model.fir.is_some()
+            && without_read_out(&ck.model) == without_read_out(&config.model);
+        if ck.model != config.model && !read_out_only {
             return Err(Error::Invalid(format!(
-                "{}: its model architecture differs from the train config's",
-                from.display()
+                "{}: its model architecture differs from the train config's{}",
+                from.display(),
+                if config.refit_fir_on_init_from {
+                    ""
+                } else {
+                    " (a different model.fir needs \"refit_fir_on_init_from\": true)"
+                }
             )));
         }
+        let model = if ck.model == config.model {
+            ck.load_model_best(model)?
+        } else {
+            // The checkpoint's weights in its own shape, then the train config's read-out
+            // (fitted again before the first epoch).
+            let old = ck.load_model_best(ck.model.init(device))?;
+            crate::model::LstmEstimator {
+                fir: model.fir,
+                fir_layout: model.fir_layout,
+                ..old
+            }
+        };
         return Ok(Start {
-            model: ck.load_model_best(model)?,
+            model,
             optim,
             state: TrainState::new(),
             normalization: ck.normalization.clone(),
