@@ -684,11 +684,15 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     assert!(fitted < 0.75 * plain, "FIR start {fitted} vs plain {plain}");
     run("one", true, 0.01, 1);
     run("three", true, 0.01, 3);
-    let weights = |name: &str| {
+    // A checkpoint's last weights, and a 2-D weight's values.
+    let load = |name: &str| {
         let ck = roadsense::train::checkpoint::Checkpoint::read(&dir.join(name)).unwrap();
         let device = burn::prelude::Device::flex();
-        let m = ck.load_model_last(ck.model.init(&device)).unwrap();
-        let values = |t: burn::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+        ck.load_model_last(ck.model.init(&device)).unwrap()
+    };
+    let values = |t: burn::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let weights = |name: &str| {
+        let m = load(name);
         (
             values(m.fir.as_ref().unwrap().weight.val()),
             values(m.head.weight.val()),
@@ -708,10 +712,12 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
     .unwrap();
     let other_ds = dir.join("ds-other");
     generate::generate(&other, &other_ds, &|_, _| {}).unwrap();
-    let fine_tune = |name: &str, refit: bool| {
+    // One epoch at a negligible rate on the other runs from checkpoint "one", with read-out
+    // `readout`.
+    let init_from_one = |name: &str, readout: &roadsense::model::fir::FirConfig, refit: bool| {
         let mut c = tiny_train(&other_ds, &dir.join(name), 1);
         c.initial_learning_rate = 1e-9;
-        c.model.fir = Some(fir.clone());
+        c.model.fir = Some(readout.clone());
         c.refit_fir_on_init_from = refit;
         c.validate("tiny").unwrap();
         train::train(
@@ -721,7 +727,9 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
             Some(&dir.join("one")),
             &Quiet,
         )
-        .unwrap();
+    };
+    let fine_tune = |name: &str, refit: bool| {
+        init_from_one(name, &fir, refit).unwrap();
         weights(name).0
     };
     assert_eq!(
@@ -752,20 +760,7 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
             "blocks": {"length_samples": 20, "count": 5}}"#,
     )
     .unwrap();
-    let reshaped = |name: &str, refit: bool| {
-        let mut c = tiny_train(&other_ds, &dir.join(name), 1);
-        c.initial_learning_rate = 1e-9;
-        c.model.fir = Some(longer.clone());
-        c.refit_fir_on_init_from = refit;
-        c.validate("tiny").unwrap();
-        train::train(
-            &c,
-            Path::new("c.json"),
-            false,
-            Some(&dir.join("one")),
-            &Quiet,
-        )
-    };
+    let reshaped = |name: &str, refit: bool| init_from_one(name, &longer, refit);
     let err = reshaped("ft-other-keep", false).unwrap_err().to_string();
     assert!(
         err.contains("architecture") && err.contains("refit_fir_on_init_from"),
@@ -778,19 +773,7 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
         fir_1.len() / (fir.lags().len() * 5 + 5 + 5 * 5) * (longer.lags().len() * 5 + 5 + 5 * 5),
         "the read-out has the new config's shape"
     );
-    let lstm = |name: &str| {
-        let ck = roadsense::train::checkpoint::Checkpoint::read(&dir.join(name)).unwrap();
-        let device = burn::prelude::Device::flex();
-        let m = ck.load_model_last(ck.model.init(&device)).unwrap();
-        m.layers[0]
-            .input_gate
-            .input_transform
-            .weight
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap()
-    };
+    let lstm = |name: &str| values(load(name).layers[0].input_gate.input_transform.weight.val());
     let moved = lstm("one")
         .iter()
         .zip(lstm("ft-other-refit"))
