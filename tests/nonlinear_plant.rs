@@ -607,12 +607,9 @@ fn the_load_transfer_lowpass_trades_lag_for_noise_and_is_checked() {
             road_m: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
             extra: Vec::new(),
         };
-        LoadTransfer {
-            vehicle: car.clone(),
-            lowpass_hz,
-        }
-        .add(&run, "step run", &mut out)
-        .unwrap();
+        LoadTransfer::quasi_static(car.clone(), lowpass_hz)
+            .add(&run, "step run", &mut out)
+            .unwrap();
         // The front wheels lose what the rear ones gain.
         let k = run.rows() - 1;
         assert!((out.fz_n[Wheel::Lf][k] + out.fz_n[Wheel::Lr][k]).abs() < 1e-9);
@@ -634,4 +631,128 @@ fn the_load_transfer_lowpass_trades_lag_for_noise_and_is_checked() {
     bad.load_transfer_lowpass_hz = 0.0;
     let e = bad.validate("d.json").unwrap_err().to_string();
     assert!(e.contains("load_transfer_lowpass_hz"), "{e}");
+}
+
+#[test]
+fn the_pitch_moment_response_settles_at_the_statics_transfer() {
+    // Reference: statics. Under a steady acceleration a the car's inertial force m·a acts at
+    // the centre of gravity, h above the ground, and the tyres' normal forces balance its
+    // moment: each front wheel loses, each rear wheel gains m·a·h/(2l).
+    use roadsense::estimators::dkf_ui::{DkfUi, PitchMomentResponse};
+    let vehicle = VehicleParams::paper_sedan();
+    let car = DkfUi::default_for(&vehicle).car().unwrap();
+    let mut response = PitchMomentResponse::new(&car, &vehicle, 1e-3).unwrap();
+    let a = 1.5;
+    let mut x = response.step(a);
+    for _ in 0..20_000 {
+        x = response.step(a);
+    }
+    let change = PitchMomentResponse::tyre_forces_n(&car, &x);
+    let want = vehicle.total_mass_kg() * a * vehicle.cg_height_m().unwrap()
+        / (2.0 * vehicle.wheelbase_m());
+    for w in roadsense::wheel::Wheel::ALL {
+        let sign = if w.is_front() { -1.0 } else { 1.0 };
+        let got = change[w.index()];
+        assert!(
+            (got - sign * want).abs() < 2e-3 * want,
+            "{w:?}: {got:.2} N, statics {:.2} N",
+            sign * want
+        );
+    }
+}
+
+#[test]
+fn the_kalman_acceleration_follows_a_speed_step_closer_than_the_lowpass() {
+    // Reference: the plant's own longitudinal acceleration `ax_mps2` on a speed step
+    // (60 → 70 km/h in 1 s, flat road). The Kalman filter of the measured speed
+    // (`load_transfer_model: "pitch-moment"`) against the low-pass and difference of the
+    // quasi-static form at the default's 2 Hz.
+    use roadsense::estimators::{kalman_acceleration, smoothed_speed};
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        4.0,
+        vec![(0.0, 60.0), (1.0, 60.0), (2.0, 70.0)],
+    );
+    let run = sim::simulate(&c, &flat(100.0)).unwrap();
+    let ax = col(&run, "ax_mps2");
+    let rms =
+        |est: &[f64]| ((900..2600).map(|k| (est[k] - ax[k]).powi(2)).sum::<f64>() / 1700.0).sqrt();
+    let kalman = kalman_acceleration(&run, "step run", 30.0, || "speed".into()).unwrap();
+    let (_, lowpass) = smoothed_speed(&run, "step run", 2.0, || "speed".into()).unwrap();
+    let (k, l) = (rms(&kalman), rms(&lowpass));
+    assert!(
+        k < 0.7 * l,
+        "Kalman {k:.3} m/s^2, low-pass {l:.3} m/s^2 RMS off a_x"
+    );
+    // Settled on the steady acceleration of 1.5 … 2 s (2.78 m/s² demanded).
+    let mean = |x: &[f64]| x[1500..2000].iter().sum::<f64>() / 500.0;
+    assert!(
+        (mean(&kalman) - mean(ax)).abs() < 0.1,
+        "mean {:.3} against {:.3} m/s^2",
+        mean(&kalman),
+        mean(ax)
+    );
+}
+
+#[test]
+fn the_pitch_moment_keeps_the_load_transfer_out_of_the_road() {
+    // Reference: a flat road (every road height zero) under a steady acceleration from 40 to
+    // 80 km/h. The quasi-static form leaves the filter to explain the body's pitch by the
+    // road; the pitch moment as a known input of its model explains it by the acceleration,
+    // and the forces still carry the transfer (the plant's own tyre forces).
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig, LoadTransferModel};
+    use roadsense::sensors::NoiseCase;
+    use roadsense::wheel::Wheel;
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        6.0,
+        vec![(0.0, 40.0), (1.0, 40.0), (6.0, 80.0)],
+    );
+    let run = sim::simulate(&c, &flat(200.0)).unwrap();
+    let errors = |model: LoadTransferModel| {
+        let mut config = DkfUiConfig::strongest();
+        config.load_transfer_model = model;
+        let mut f = DkfUi {
+            config,
+            vehicle: VehicleParams::paper_sedan(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        let est = f.estimate(&run, "flat run").unwrap();
+        let road = (2000..6000)
+            .map(|k| est.road_m[Wheel::Lf][k].powi(2) + est.road_m[Wheel::Lr][k].powi(2))
+            .sum::<f64>()
+            / 8000.0;
+        let truth = col(&run, "fz_lf_n");
+        let force = (3000..6000)
+            .map(|k| est.fz_n[Wheel::Lf][k] - truth[k])
+            .sum::<f64>()
+            / 3000.0;
+        (road.sqrt(), force)
+    };
+    let (road_qs, force_qs) = errors(LoadTransferModel::QuasiStatic);
+    let (road_pm, force_pm) = errors(LoadTransferModel::PitchMoment);
+    assert!(
+        road_pm < 0.5 * road_qs,
+        "road RMS: pitch moment {:.2} mm, quasi-static {:.2} mm",
+        road_pm * 1e3,
+        road_qs * 1e3
+    );
+    // 336 N per front wheel are transferred (the test above); both carry it.
+    assert!(
+        force_pm.abs() < 60.0 && force_qs.abs() < 100.0,
+        "mean LF force error: pitch moment {force_pm:.0} N, quasi-static {force_qs:.0} N"
+    );
+    let mut bad = DkfUiConfig::strongest();
+    bad.load_transfer = false;
+    bad.load_transfer_model = LoadTransferModel::PitchMoment;
+    let e = bad.validate("d.json").unwrap_err().to_string();
+    assert!(e.contains("load_transfer_model"), "{e}");
+    bad.load_transfer = true;
+    bad.load_transfer_jerk_psd = -1.0;
+    let e = bad.validate("d.json").unwrap_err().to_string();
+    assert!(e.contains("load_transfer_jerk_psd"), "{e}");
 }

@@ -64,6 +64,25 @@ pub enum ForceFormula {
     WheelBalance,
 }
 
+/// How the longitudinal load transfer (`load_transfer`) enters the estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadTransferModel {
+    /// `∓ m a_x h / (2 l)` added to the estimated forces (the default): the filter itself
+    /// does not know the car accelerates, and the pitch the transfer causes is taken for road.
+    #[default]
+    QuasiStatic,
+    /// The pitch moment `−h·m·a_x` the plant applies to the body, a known input of the
+    /// filter's model ([`PitchMomentResponse`]): the body's pitch and the suspension's
+    /// travel it causes are the model's own response, so the road estimate does not take
+    /// them and the forces carry the transfer with the suspension's dynamics.
+    PitchMoment,
+}
+
+fn is_quasi_static(m: &LoadTransferModel) -> bool {
+    *m == LoadTransferModel::QuasiStatic
+}
+
 /// The filter's initial state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -252,6 +271,17 @@ pub struct DkfUiConfig {
     /// quantisation, more lag behind a change of acceleration); default 1.
     #[serde(default = "one_hz")]
     pub load_transfer_lowpass_hz: f64,
+    /// How the load transfer enters: `quasi-static` (added to the forces, the default) or
+    /// `pitch-moment` (a known input of the filter's model, [`LoadTransferModel`]). Needs
+    /// `"load_transfer": true`.
+    #[serde(default, skip_serializing_if = "is_quasi_static")]
+    pub load_transfer_model: LoadTransferModel,
+    /// With `"load_transfer_model": "pitch-moment"`, the acceleration comes from a Kalman
+    /// filter of the measured speed ([`super::SpeedKalman`]) whose jerk has this spectral
+    /// density, (m/s³)²/Hz (higher: follows a change of acceleration faster, passes more of the
+    /// speed signal's noise); default 10. The quasi-static form keeps the low-pass.
+    #[serde(default = "ten")]
+    pub load_transfer_jerk_psd: f64,
     /// The car the filter models (a vehicle JSON relative to this config); default the
     /// paper's Table 2 car. Robustness studies perturb the plant, never this model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -260,6 +290,10 @@ pub struct DkfUiConfig {
 
 fn one_hz() -> f64 {
     1.0
+}
+
+fn ten() -> f64 {
+    10.0
 }
 
 impl Default for DkfUiConfig {
@@ -341,6 +375,19 @@ impl DkfUiConfig {
             return Err(Error::field(
                 format!("{place}: field load_transfer_lowpass_hz"),
                 format!("must lie in (0, 100] Hz, got {lp}"),
+            ));
+        }
+        let jerk = self.load_transfer_jerk_psd;
+        if !(jerk.is_finite() && jerk > 0.0) {
+            return Err(Error::field(
+                format!("{place}: field load_transfer_jerk_psd"),
+                format!("must be a positive spectral density in (m/s^3)^2/Hz, got {jerk}"),
+            ));
+        }
+        if self.load_transfer_model != LoadTransferModel::QuasiStatic && !self.load_transfer {
+            return Err(Error::field(
+                format!("{place}: field load_transfer_model"),
+                "applies only with \"load_transfer\": true",
             ));
         }
         if let Some(v) = self.warp_prior_m
@@ -1099,6 +1146,9 @@ struct RunSignals<'a> {
     columns: &'a [(&'a [f64], f64)],
     speed: Option<&'a [f64]>,
     sprung_mass_kg: Option<&'a [f64]>,
+    /// The longitudinal acceleration from the measured speed, m/s², when the load transfer
+    /// is the model's known input (`"load_transfer_model": "pitch-moment"`).
+    accel_mps2: Option<&'a [f64]>,
     dt: f64,
     n: usize,
 }
@@ -1291,16 +1341,23 @@ impl Estimator for DkfUi {
         } else {
             None
         };
+        let known_accel = match (self.config.load_transfer, self.config.load_transfer_model) {
+            (true, LoadTransferModel::PitchMoment) => {
+                Some(self.load_transfer().accel_mps2(run, source)?)
+            }
+            _ => None,
+        };
         let signals = RunSignals {
             columns: &columns,
             speed,
             sprung_mass_kg: payload.as_deref(),
+            accel_mps2: known_accel.as_deref(),
             dt,
             n,
         };
         let mut out = self.filter_run(&self.vehicle, &signals, x0, d0)?;
-        if self.config.load_transfer {
-            self.add_load_transfer(&mut out, run, source)?;
+        if self.config.load_transfer && known_accel.is_none() {
+            self.load_transfer().add(run, source, &mut out)?;
         }
         if let Some(m) = payload {
             push_payload_columns(&self.vehicle, m, &mut out);
@@ -1325,47 +1382,164 @@ fn push_payload_columns(vehicle: &VehicleParams, m: Vec<f64>, out: &mut Estimate
     out.extra.push(("est_sprung_mass_kg".into(), m));
 }
 
-/// The quasi-static longitudinal load transfer `∓ m a_x h / (2 l)` (front −, rear +) from the
-/// measured speed `meas_speed_mps`: the car (mass, CG height, wheelbase) and the low-pass
-/// corner of the speed before it is differentiated. The DKF-UI's `load_transfer` and the
-/// LSTMs' load-transfer option.
+/// The longitudinal load transfer from the measured speed `meas_speed_mps`, added to the
+/// forces of an estimator that does not know the car accelerates (the DKF-UI's quasi-static
+/// `load_transfer`, the LSTMs' load-transfer option): the car (mass, CG height, wheelbase),
+/// the form ([`LoadTransferModel`]) and how the acceleration is taken from the speed.
 #[derive(Debug, Clone)]
 pub struct LoadTransfer {
     pub vehicle: VehicleParams,
-    /// Corner of the speed's low-pass, Hz (`load_transfer_lowpass_hz`).
+    /// Corner of the speed's low-pass for the quasi-static form, Hz
+    /// (`load_transfer_lowpass_hz`).
     pub lowpass_hz: f64,
+    /// `quasi-static`: `∓ m a_x h / (2 l)` (front −, rear +); `pitch-moment`: the tyre-force
+    /// change of the linear car's response to the pitch moment ([`PitchMomentResponse`]),
+    /// the same transfer with the suspension's dynamics.
+    pub model: LoadTransferModel,
+    /// The Kalman filter's jerk density for `pitch-moment` (`load_transfer_jerk_psd`).
+    pub jerk_psd: f64,
 }
 
 impl LoadTransfer {
-    /// For `vehicle` with the default DKF-UI's corner (`configs/dkfui/default.json`).
-    pub fn with_default_lowpass(vehicle: VehicleParams) -> LoadTransfer {
+    /// For `vehicle` as the DKF-UI config `config` takes it.
+    pub fn of_config(vehicle: VehicleParams, config: &DkfUiConfig) -> LoadTransfer {
         LoadTransfer {
             vehicle,
-            lowpass_hz: DkfUiConfig::strongest().load_transfer_lowpass_hz,
+            lowpass_hz: config.load_transfer_lowpass_hz,
+            model: config.load_transfer_model,
+            jerk_psd: config.load_transfer_jerk_psd,
+        }
+    }
+
+    /// The quasi-static form for `vehicle` with the default DKF-UI's low-pass corner
+    /// (`configs/dkfui/default.json`): what the LSTMs' forces take. (The dynamic form adds
+    /// to an LSTM's forces what its own output already holds of the transfer's transient:
+    /// selection seeds 201–205, fusion `configs/fusion/wheels.json`, noise case 2 45 → 47 N,
+    /// 60→70→60 km/h 89 → 90 N.)
+    pub fn with_default_lowpass(vehicle: VehicleParams) -> LoadTransfer {
+        LoadTransfer::quasi_static(vehicle, DkfUiConfig::strongest().load_transfer_lowpass_hz)
+    }
+
+    /// The quasi-static form for `vehicle`, the speed low-passed at `lowpass_hz`.
+    pub fn quasi_static(vehicle: VehicleParams, lowpass_hz: f64) -> LoadTransfer {
+        LoadTransfer {
+            vehicle,
+            lowpass_hz,
+            model: LoadTransferModel::QuasiStatic,
+            jerk_psd: ten(),
+        }
+    }
+
+    fn missing(source: &str) -> String {
+        format!(
+            "{source}: the load transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the config"
+        )
+    }
+
+    /// The longitudinal acceleration of `run` from its measured speed, m/s² per sample, as
+    /// this form takes it (low-pass and difference, or the Kalman filter).
+    pub fn accel_mps2(&self, run: &Table, source: &str) -> Result<Vec<f64>> {
+        match self.model {
+            LoadTransferModel::QuasiStatic => {
+                Ok(
+                    super::smoothed_speed(run, source, self.lowpass_hz, || Self::missing(source))?
+                        .1,
+                )
+            }
+            LoadTransferModel::PitchMoment => {
+                super::kalman_acceleration(run, source, self.jerk_psd, || Self::missing(source))
+            }
         }
     }
 
     /// Add the load transfer to the estimated forces of `run`.
     pub fn add(&self, run: &Table, source: &str, out: &mut Estimates) -> Result<()> {
-        let (_, ax) = super::smoothed_speed(run, source, self.lowpass_hz, || {
-            format!(
-                "{source}: DKF-UI load_transfer needs the column meas_speed_mps (the car's measured speed); add it to the run or set \"load_transfer\": false in the DKF-UI config"
-            )
-        })?;
-        let h = self.vehicle.cg_height_m().ok_or_else(|| {
-            Error::Invalid(
-                "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m"
-                    .into(),
-            )
-        })?;
-        let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
-        for (k, a) in ax.iter().enumerate() {
-            for w in Wheel::ALL {
-                let sign = if w.is_front() { -1.0 } else { 1.0 };
-                out.fz_n[w][k] += sign * gain * a;
+        let ax = self.accel_mps2(run, source)?;
+        match self.model {
+            LoadTransferModel::QuasiStatic => {
+                let h = cg_height(&self.vehicle)?;
+                let gain = self.vehicle.total_mass_kg() * h / (2.0 * self.vehicle.wheelbase_m());
+                for (k, a) in ax.iter().enumerate() {
+                    for w in Wheel::ALL {
+                        let sign = if w.is_front() { -1.0 } else { 1.0 };
+                        out.fz_n[w][k] += sign * gain * a;
+                    }
+                }
+            }
+            LoadTransferModel::PitchMoment => {
+                let dt = sample_time_s(run, source)?;
+                let car = DkfUi::default_for(&self.vehicle).car()?;
+                let mut response = PitchMomentResponse::new(&car, &self.vehicle, dt)?;
+                for (k, &a) in ax.iter().enumerate() {
+                    let change = PitchMomentResponse::tyre_forces_n(&car, &response.step(a));
+                    for w in Wheel::ALL {
+                        out.fz_n[w][k] += change[w.index()];
+                    }
+                }
             }
         }
         Ok(())
+    }
+}
+
+fn cg_height(vehicle: &VehicleParams) -> Result<f64> {
+    vehicle.cg_height_m().ok_or_else(|| {
+        Error::Invalid(
+            "DKF-UI: load_transfer needs the vehicle's nonlinear.longitudinal.cg_height_m".into(),
+        )
+    })
+}
+
+/// The response of the filter's linear car to the pitch moment `−h·m·a_x` that accelerating
+/// puts on the body (the plant's: the whole car's inertial force at the centre of gravity,
+/// the tyres' longitudinal forces at the ground, `h` below it), road heights held at zero:
+/// `x_{k+1} = Φ x_k + Γ a_k`, ZOH of the acceleration (exact discretisation).
+pub struct PitchMomentResponse {
+    phi: SMatrix<f64, NX, NX>,
+    gamma: SVector<f64, NX>,
+    x: SVector<f64, NX>,
+    /// The moment's direct pitch acceleration per m/s² of `a_x`, rad/s² (what a measured
+    /// pitch acceleration sees beyond `A x`).
+    pitch_acc_per_mps2: f64,
+}
+
+impl PitchMomentResponse {
+    /// For the linear car `car` of `vehicle` (its CG height and total mass), sampled every
+    /// `dt_s` s, at rest.
+    pub fn new(car: &LinearFullCar, vehicle: &VehicleParams, dt_s: f64) -> Result<Self> {
+        let h = cg_height(vehicle)?;
+        let pitch_acc_per_mps2 = -h * vehicle.total_mass_kg() / car.mass[(PITCH, PITCH)];
+        let mut aug = DMatrix::<f64>::zeros(NX + 1, NX + 1);
+        aug.view_mut((0, 0), (NX, NX)).copy_from(&(car.a * dt_s));
+        aug[(NQ + PITCH, NX)] = pitch_acc_per_mps2 * dt_s;
+        let e = aug.exp();
+        Ok(PitchMomentResponse {
+            phi: SMatrix::from_fn(|i, j| e[(i, j)]),
+            gamma: SVector::from_fn(|i, _| e[(i, NX)]),
+            x: SVector::zeros(),
+            pitch_acc_per_mps2,
+        })
+    }
+
+    /// The response's state at this sample (to the accelerations before it), then take
+    /// this sample's acceleration `a_mps2`.
+    pub fn step(&mut self, a_mps2: f64) -> SVector<f64, NX> {
+        let now = self.x;
+        self.x = self.phi * now + self.gamma * a_mps2;
+        now
+    }
+
+    /// The tyre forces' change in the response's state `x` (road heights zero), N per wheel.
+    pub fn tyre_forces_n(car: &LinearFullCar, x: &SVector<f64, NX>) -> [f64; 4] {
+        Wheel::ALL.map(|w| {
+            let u = zu_index(w);
+            -car.tire_stiffness_npm[w] * x[u] - car.extras.tire_damping_nspm * x[NQ + u]
+        })
+    }
+
+    /// The moment's direct pitch acceleration at `a_mps2`, rad/s².
+    pub fn pitch_acc(&self, a_mps2: f64) -> f64 {
+        self.pitch_acc_per_mps2 * a_mps2
     }
 }
 
@@ -1405,14 +1579,9 @@ impl DkfUi {
         }
     }
 
-    /// The quasi-static longitudinal load transfer from the measured speed (config field
-    /// `load_transfer`).
-    fn add_load_transfer(&self, out: &mut Estimates, run: &Table, source: &str) -> Result<()> {
-        LoadTransfer {
-            vehicle: self.vehicle.clone(),
-            lowpass_hz: self.config.load_transfer_lowpass_hz,
-        }
-        .add(run, source, out)
+    /// The longitudinal load transfer from the measured speed (config field `load_transfer`).
+    fn load_transfer(&self) -> LoadTransfer {
+        LoadTransfer::of_config(self.vehicle.clone(), &self.config)
     }
 
     /// The static sag per kg of extra sprung mass of each measured position (measurement
@@ -1531,6 +1700,7 @@ impl DkfUi {
             columns,
             speed,
             sprung_mass_kg,
+            accel_mps2,
             dt,
             n,
         } = *signals;
@@ -1540,6 +1710,18 @@ impl DkfUi {
             speed.map(|_| WarpPreview::new(&car, &warp_travel_row(vehicle), vehicle.wheelbase_m()));
         let mut previous_road: [f64; 4] = d0.into();
         let system = self.system_of(&car, dt)?;
+        // The load transfer as a known input: the model is linear, so the filter runs on the
+        // measurements less the known input's response and the response is added back to its
+        // state (superposition; exact for the linear model).
+        let mut pitch_moment = match accel_mps2 {
+            Some(a) => Some((PitchMomentResponse::new(&car, vehicle, dt)?, a)),
+            None => None,
+        };
+        let (c_rows, _, _, _) = self.measurement_model(&car);
+        let pitch_acc_rows: Vec<usize> = (self.config.measurements.iter().enumerate())
+            .filter(|(_, m)| matches!(measurement_row(m), Some((Observed::Acceleration(PITCH), _))))
+            .map(|(i, _)| i)
+            .collect();
         let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         let steady = self.config.covariance == CovarianceMode::SteadyState;
         // A system whose Riccati equation has no stabilising solution keeps the recursion.
@@ -1618,7 +1800,21 @@ impl DkfUi {
                 let last = y.len() - 1;
                 y[last] = p.target(v[k], dt, &previous_road).unwrap_or(0.0);
             }
+            let known = pitch_moment.as_mut().map(|(response, a)| {
+                let direct = response.pitch_acc(a[k]);
+                (response.step(a[k]), direct)
+            });
+            if let Some((xu, direct)) = &known {
+                y -= &c_rows * xu;
+                for &i in &pitch_acc_rows {
+                    y[i] -= direct;
+                }
+            }
             let FilterStep { x, road, road_rate } = filter.step(&y);
+            let x = match &known {
+                Some((xu, _)) => x + xu,
+                None => x,
+            };
             previous_road = road.into();
             let damper_law = dampers.forces(&x);
             for w in Wheel::ALL {

@@ -272,11 +272,12 @@ impl Fusion {
             }
         };
         if c.load_transfer {
-            // The DKF-UI member's car and low-pass.
-            lstm.load_transfer = Some(super::dkf_ui::LoadTransfer {
-                vehicle: vehicle.clone(),
-                lowpass_hz: config.load_transfer_lowpass_hz,
-            });
+            // The DKF-UI member's car and low-pass, quasi-static whatever the member's own
+            // form (see `LoadTransfer::with_default_lowpass`).
+            lstm.load_transfer = Some(super::dkf_ui::LoadTransfer::quasi_static(
+                vehicle.clone(),
+                config.load_transfer_lowpass_hz,
+            ));
         }
         Ok(Fusion {
             lstm,

@@ -98,6 +98,88 @@ pub fn check_measurement(column: &str, values: &[f64], source: &str) -> Result<(
     Ok(())
 }
 
+/// The longitudinal acceleration from the measured speed by a Kalman filter of speed and
+/// acceleration, the acceleration a random walk driven by white jerk of spectral density
+/// `jerk_psd` ((m/s³)²/Hz): unlike a low-pass and a difference, it follows a change of
+/// acceleration as fast as the speed signal's resolution allows. The speed's variance is its
+/// quantisation `(0.05 km/h)²/12` plus noise case 1's, per bus sample; a run sampled faster
+/// than the bus holds each value, so per sample it counts `f_s / f_bus` times as much.
+/// Starts at the first speed at rest in acceleration.
+#[derive(Debug, Clone)]
+pub struct SpeedKalman {
+    v: f64,
+    a: f64,
+    p: [[f64; 2]; 2],
+    q: [[f64; 2]; 2],
+    r: f64,
+    dt: f64,
+    started: bool,
+}
+
+impl SpeedKalman {
+    /// A filter for a run sampled every `dt` s.
+    pub fn new(jerk_psd: f64, dt: f64) -> SpeedKalman {
+        let quantisation = crate::sensors::SPEED_RESOLUTION_MPS.powi(2) / 12.0;
+        let held = (1.0 / (dt * crate::sensors::SPEED_BUS_RATE_HZ)).max(1.0);
+        let r = (quantisation + crate::sensors::SPEED_CASE1_VARIANCE_M2PS2) * held;
+        SpeedKalman {
+            v: 0.0,
+            a: 0.0,
+            p: [[r, 0.0], [0.0, 1.0]],
+            q: [
+                [jerk_psd * dt.powi(3) / 3.0, jerk_psd * dt.powi(2) / 2.0],
+                [jerk_psd * dt.powi(2) / 2.0, jerk_psd * dt],
+            ],
+            r,
+            dt,
+            started: false,
+        }
+    }
+
+    /// The next speed sample, m/s → the acceleration estimate after it, m/s².
+    pub fn step(&mut self, speed_mps: f64) -> f64 {
+        if !self.started {
+            self.started = true;
+            self.v = speed_mps;
+            return self.a;
+        }
+        let (dt, p, q) = (self.dt, self.p, self.q);
+        // Predict with F = [[1, dt], [0, 1]].
+        self.v += self.a * dt;
+        let p00 = p[0][0] + 2.0 * dt * p[0][1] + dt * dt * p[1][1] + q[0][0];
+        let p01 = p[0][1] + dt * p[1][1] + q[0][1];
+        let p11 = p[1][1] + q[1][1];
+        // Update with the speed.
+        let s = p00 + self.r;
+        let (k0, k1) = (p00 / s, p01 / s);
+        let innovation = speed_mps - self.v;
+        self.v += k0 * innovation;
+        self.a += k1 * innovation;
+        self.p = [
+            [p00 - k0 * p00, p01 - k0 * p01],
+            [p01 - k0 * p01, p11 - k1 * p01],
+        ];
+        self.a
+    }
+}
+
+/// The run's longitudinal acceleration from `meas_speed_mps` by [`SpeedKalman`], per sample;
+/// `missing` is the error when the column is absent.
+pub fn kalman_acceleration(
+    run: &Table,
+    source: &str,
+    jerk_psd: f64,
+    missing: impl FnOnce() -> String,
+) -> Result<Vec<f64>> {
+    let dt = sample_time_s(run, source)?;
+    let speed = run
+        .get("meas_speed_mps")
+        .ok_or_else(|| Error::Invalid(missing()))?;
+    check_measurement("meas_speed_mps", speed, source)?;
+    let mut filter = SpeedKalman::new(jerk_psd, dt);
+    Ok(speed.iter().map(|&v| filter.step(v)).collect())
+}
+
 /// The longitudinal acceleration from the measured speed, one sample at a time: the speed
 /// low-passed (2nd-order Butterworth, settled at the first sample) and its backward
 /// difference (0 at the first sample). [`smoothed_speed`] over a run, the wheelbase
