@@ -1805,7 +1805,7 @@ impl DkfUi {
                 (response.step(a[k]), direct)
             });
             if let Some((xu, direct)) = &known {
-                y -= &c_rows * xu;
+                y.gemv(-1.0, &c_rows, xu, 1.0);
                 for &i in &pitch_acc_rows {
                     y[i] -= direct;
                 }
