@@ -42,6 +42,14 @@ impl TrainObserver for Bar {
             self.bar.set_message(line);
         }
     }
+    fn fit_done(&self, seconds: f64) {
+        let line = format!("read-out fitted in {seconds:.1} s");
+        if self.bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
     fn should_stop(&self) -> bool {
         self.stop.load(Ordering::SeqCst)
     }

@@ -150,10 +150,20 @@ pub fn normal_equations(
         head: Vec<f64>,      // nv
         tail: Vec<f64>,      // nv
     }
+    // The per-run matrices (rows × virtual columns: hundreds of MB for the main band) live
+    // in buffers that are reused from run to run, one per concurrent worker, instead of
+    // fresh zeroed allocations: every entry is written before it is read, and a fresh
+    // allocation each run cost its size again in page faults (a quarter of the fit).
+    let scratch_pool = std::sync::Mutex::new(Vec::<Scratch>::new());
     let part = |r: &RunRows| -> Part {
+        let mut scratch = scratch_pool
+            .lock()
+            .map(|mut p| p.pop())
+            .unwrap_or(None)
+            .unwrap_or_default();
         let sig = source.signals(r.run);
         let n = r.count;
-        let mut av = DMatrix::<f64>::zeros(n, nv);
+        let mut av = scratch.av.view(n, nv);
         let mut z = DMatrix::<f64>::zeros(n, n_lag0);
         let mut now = vec![0.0; n_now + n_out];
         // Column by column (nalgebra stores columns contiguously; row by row, every write
@@ -176,13 +186,12 @@ pub fn normal_equations(
             }
             z[(t, n_now + n_out)] = 1.0;
         }
-        let lag0: Vec<usize> = offset.clone();
-        let mut a0 = DMatrix::<f64>::zeros(n, ng);
-        for (g, &c) in lag0.iter().enumerate() {
+        let mut a0 = scratch.a0.view(n, ng);
+        for (g, &c) in offset.iter().enumerate() {
             a0.set_column(g, &av.column(c));
         }
         let first = a0.transpose() * &av;
-        let mut zall = DMatrix::<f64>::zeros(n, n_lag0 + nf);
+        let mut zall = scratch.zall.view(n, n_lag0 + nf);
         zall.columns_mut(0, n_lag0).copy_from(&z);
         for (i, &c) in feature_cols.iter().enumerate() {
             zall.set_column(n_lag0 + i, &av.column(c));
@@ -198,6 +207,9 @@ pub fn normal_equations(
                 head[offset[g] + q] = value(&sig, g, base - s as isize);
                 tail[offset[g] + q] = value(&sig, g, base + ((n - 1) * s) as isize);
             }
+        }
+        if let Ok(mut p) = scratch_pool.lock() {
+            p.push(scratch);
         }
         Part {
             first,
@@ -226,26 +238,34 @@ pub fn normal_equations(
             return None;
         }
     }
-    // D = HᵀH − TᵀT, then G along the diagonals from its lag-0 row and column (column by
-    // column: nalgebra stores columns contiguously).
-    let d = gram_of_columns(&heads) - gram_of_columns(&tails);
-    let mut gm = DMatrix::<f64>::zeros(nv, nv);
-    for g1 in 0..ng {
-        for g2 in 0..ng {
-            let (o1, o2) = (offset[g1], offset[g2]);
-            for q2 in 0..=max_q[g2] {
-                gm[(o1, o2 + q2)] = first[(g1, o2 + q2)];
-            }
-            for q1 in 0..=max_q[g1] {
-                gm[(o1 + q1, o2)] = first[(g2, o1 + q1)];
-            }
-            for q2 in 1..=max_q[g2] {
-                for q1 in 1..=max_q[g1] {
-                    gm[(o1 + q1, o2 + q2)] =
-                        gm[(o1 + q1 - 1, o2 + q2 - 1)] + d[(o1 + q1 - 1, o2 + q2 - 1)];
-                }
-            }
+    // D = HᵀH − TᵀT, then G along the diagonals from its lag-0 row and column, in D's own
+    // storage: column by column (nalgebra stores columns contiguously), each entry from its
+    // up-left neighbour's G and D, the previous column's D kept aside before it was
+    // overwritten (the same sums as into a separate matrix, without another nv × nv).
+    let mut gm = gram_difference(&heads, &tails);
+    let mut group_of_col = vec![(0usize, 0usize); nv];
+    for g in 0..ng {
+        for q in 0..=max_q[g] {
+            group_of_col[offset[g] + q] = (g, q);
         }
+    }
+    let mut prev_d = vec![0.0f64; nv];
+    let mut this_d = vec![0.0f64; nv];
+    for v in 0..nv {
+        let (g2, q2) = group_of_col[v];
+        this_d.copy_from_slice(gm.column(v).as_slice());
+        for u in 0..nv {
+            let (g1, q1) = group_of_col[u];
+            // (At q1 = q2 = 0 the column's value, as the lag-0 column was always written last.)
+            gm[(u, v)] = if q2 == 0 {
+                first[(g2, u)]
+            } else if q1 == 0 {
+                first[(g1, v)]
+            } else {
+                gm[(u - 1, v - 1)] + prev_d[u - 1]
+            };
+        }
+        std::mem::swap(&mut prev_d, &mut this_d);
     }
     // Assemble [now channels, history, bias] × [same] and × targets.
     let h = history.len();
@@ -287,55 +307,75 @@ pub fn normal_equations(
     Some((ata, aty, yty, count))
 }
 
-/// `XᵀX` by matrixmultiply's GEMM, its column blocks computed side by side (each block by
-/// one product, no sum across threads: the same bits on any thread count), each block only
-/// down to its diagonal and the lower triangle mirrored from the upper. nalgebra's
-/// `tr_mul` takes a dot product per entry and was most of the fit.
-fn gram_of_columns(x: &DMatrix<f64>) -> DMatrix<f64> {
+/// A reusable buffer for a matrix of at most its length (column-major), handed out as a
+/// view of the shape asked for; its entries are whatever the last use left.
+#[derive(Default)]
+struct Buffer(Vec<f64>);
+
+impl Buffer {
+    fn view(&mut self, rows: usize, cols: usize) -> nalgebra::DMatrixViewMut<'_, f64> {
+        if self.0.len() < rows * cols {
+            self.0.resize(rows * cols, 0.0);
+        }
+        nalgebra::DMatrixViewMut::from_slice(&mut self.0[..rows * cols], rows, cols)
+    }
+}
+
+/// One worker's buffers for [`normal_equations`]' per-run matrices.
+#[derive(Default)]
+struct Scratch {
+    av: Buffer,
+    a0: Buffer,
+    zall: Buffer,
+}
+
+/// `HᵀH − TᵀT` by matrixmultiply's GEMM straight into the output: its column blocks
+/// computed side by side (each block by the same two products, `TᵀT` subtracted onto `HᵀH`
+/// by the GEMM itself; no sum across threads: the same bits on any thread count), each block
+/// only down to its diagonal and the lower triangle mirrored from the upper. nalgebra's
+/// `tr_mul` takes a dot product per entry and was most of the fit; per-block buffers and a
+/// separate `TᵀT` cost their size again in page faults.
+fn gram_difference(h: &DMatrix<f64>, t: &DMatrix<f64>) -> DMatrix<f64> {
     use rayon::prelude::*;
-    let (k, n) = x.shape();
+    assert_eq!(h.shape(), t.shape(), "head and tail matrices of one shape");
+    let (k, n) = h.shape();
+    let mut out = DMatrix::<f64>::zeros(n, n);
+    if n == 0 {
+        return out;
+    }
     let block = n.div_ceil(16).max(1);
-    let data = x.as_slice(); // column-major: (r, v) at v·k + r
-    let parts: Vec<(usize, Vec<f64>)> = (0..n)
-        .step_by(block)
-        .collect::<Vec<_>>()
-        .into_par_iter()
-        .map(|c0| {
+    // Column-major: (r, v) at v·k + r; the output's column blocks are disjoint slices.
+    out.as_mut_slice()
+        .par_chunks_mut(block * n)
+        .enumerate()
+        .for_each(|(b, columns)| {
+            let c0 = b * block;
             let w = block.min(n - c0);
             let m = c0 + w; // rows 0 .. c0 + w: the block's part on and above the diagonal
-            let mut c = vec![0.0f64; m * w]; // m × w, column-major
-            // SAFETY: `data` holds k × n values with the strides given; `c` holds m × w.
-            unsafe {
-                matrixmultiply::dgemm(
-                    m,
-                    k,
-                    w,
-                    1.0,
-                    data.as_ptr(),
-                    k as isize,
-                    1,
-                    data.as_ptr().add(c0 * k),
-                    1,
-                    k as isize,
-                    0.0,
-                    c.as_mut_ptr(),
-                    1,
-                    m as isize,
-                );
+            for (data, alpha, beta) in [(h.as_slice(), 1.0, 0.0), (t.as_slice(), -1.0, 1.0)] {
+                // SAFETY: `data` holds k × n values with the strides given; `columns` holds
+                // the w columns c0 .. c0 + w of the n × n output, of which rows 0 .. m are
+                // written.
+                unsafe {
+                    matrixmultiply::dgemm(
+                        m,
+                        k,
+                        w,
+                        alpha,
+                        data.as_ptr(),
+                        k as isize,
+                        1,
+                        data.as_ptr().add(c0 * k),
+                        1,
+                        k as isize,
+                        beta,
+                        columns.as_mut_ptr(),
+                        1,
+                        n as isize,
+                    );
+                }
             }
-            (c0, c)
-        })
-        .collect();
-    let mut out = DMatrix::<f64>::zeros(n, n);
-    for (c0, c) in parts {
-        let w = block.min(n - c0);
-        let m = c0 + w;
-        for j in 0..w {
-            for r in 0..m {
-                out[(r, c0 + j)] = c[j * m + r];
-            }
-        }
-    }
+        });
     // The lower triangle from the upper (outside the diagonal blocks, which hold both).
     for j in 0..n {
         let c0 = j / block * block;
@@ -366,13 +406,14 @@ mod tests {
         }
     }
 
-    /// The blocked, mirrored `XᵀX` is nalgebra's `XᵀX` (a dot product per entry), for a
+    /// The blocked, mirrored `HᵀH − TᵀT` is nalgebra's (a dot product per entry), for a
     /// width that the 16 column blocks do not divide.
     #[test]
-    fn the_blocked_gram_is_x_transpose_x() {
+    fn the_blocked_gram_difference_is_h_transpose_h_less_t_transpose_t() {
         let x = DMatrix::<f64>::from_fn(7, 37, |r, c| (((r * 13 + c * 7) % 19) as f64 - 9.0) / 5.0);
-        let want = x.transpose() * &x;
-        let got = gram_of_columns(&x);
+        let y = DMatrix::<f64>::from_fn(7, 37, |r, c| (((r * 5 + c * 11) % 17) as f64 - 8.0) / 3.0);
+        let want = x.transpose() * &x - y.transpose() * &y;
+        let got = gram_difference(&x, &y);
         assert!(
             (&got - &want).amax() < 1e-12 * want.amax(),
             "{got} vs {want}"

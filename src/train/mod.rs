@@ -315,6 +315,9 @@ pub trait TrainObserver {
     /// Called while the FIR read-out is fitted (before the first epoch) with the rows summed
     /// so far and all of them.
     fn fit(&self, _rows_done: usize, _rows: usize) {}
+    /// Called once the read-out is fitted, with the fit's wall time in seconds (its normal
+    /// equations, every ridge and noise level, the solves).
+    fn fit_done(&self, _seconds: f64) {}
     /// Polled between batches (and during the read-out's fit): stop after saving when true
     /// (Ctrl-C).
     fn should_stop(&self) -> bool {
@@ -726,6 +729,7 @@ fn fit_fir(
         observer.fit(done, total);
         !observer.should_stop()
     };
+    let begun = std::time::Instant::now();
     let noise = read_out_noise(ds, fir, config, normalization);
     let (w, b, choices) = skip_init::fit_fir(
         ds,
@@ -743,6 +747,7 @@ fn fit_fir(
         )),
         false => e,
     })?;
+    observer.fit_done(begun.elapsed().as_secs_f64());
     if !choices.is_empty() {
         // The ridge chosen on the validation runs, and every candidate's score: a record
         // of the fit, beside the checkpoint it made.
