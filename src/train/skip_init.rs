@@ -192,13 +192,17 @@ pub fn fit_fir(
                 Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
                 _ => g.clone(),
             };
-            let train = load(&train);
             match &validation {
                 None => {
-                    let coef = train.solve(&vec![config.ridge; n_out])?;
+                    // The noise added inside the solve: no copy of the Gram per level.
+                    let term = noise
+                        .filter(|_| level > 0.0)
+                        .map(|sigma| (sigma, keep, level));
+                    let coef = train.solve_with_noise(term, &vec![config.ridge; n_out])?;
                     out.push((spread(train.split(&coef)), None));
                 }
                 Some(v) => {
+                    let train = load(&train);
                     let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
                     choice.noise_level = level;
                     out.push((spread(wb), Some(choice)));
@@ -511,7 +515,26 @@ impl Gram {
     /// The coefficients (`p × n_out`, the bias last) with shrinkage `ridge[o]·count` for
     /// output `o`; one Cholesky factor per distinct ridge.
     pub(crate) fn solve(&self, ridge: &[f64]) -> Result<DMatrix<f64>> {
+        self.solve_with_noise(None, ridge)
+    }
+
+    /// [`Self::solve`] of [`Self::with_noise`]`(sigma, keep, level)` for `noise` =
+    /// `Some((sigma, keep, level))`, without the copy of `AᵀA` that makes (the same sums in
+    /// the same order: `(AᵀA + count·level·Σ) + ridge`).
+    pub(crate) fn solve_with_noise(
+        &self,
+        noise: Option<(&DMatrix<f64>, &[usize], f64)>,
+        ridge: &[f64],
+    ) -> Result<DMatrix<f64>> {
         let p = self.n_in + 1;
+        let noisy = |i: usize, j: usize| -> f64 {
+            match noise {
+                Some((sigma, keep, level)) if i < keep.len() && j < keep.len() => {
+                    self.ata[(i, j)] + self.count as f64 * level * sigma[(keep[i], keep[j])]
+                }
+                _ => self.ata[(i, j)],
+            }
+        };
         if self.count < p {
             return Err(Error::Invalid(format!(
                 "least-squares fit: {} training samples are too few to fit {p} coefficients per output",
@@ -528,7 +551,7 @@ impl Gram {
             // The bias column is not shrunk. Cholesky by faer (blocked, on both cores:
             // ≈ 6× nalgebra's at the read-out's 3700 unknowns).
             let ata = faer::Mat::<f64>::from_fn(p, p, |i, j| {
-                self.ata[(i, j)] + if i == j && i < self.n_in { lambda } else { 0.0 }
+                noisy(i, j) + if i == j && i < self.n_in { lambda } else { 0.0 }
             });
             let chol = ata.llt(faer::Side::Lower).map_err(|_| {
                 Error::Invalid(
