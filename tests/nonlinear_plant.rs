@@ -499,26 +499,9 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
     // Steady acceleration on a flat road: the plant moves m·a·h/l from the front to the rear
     // axle (the test above); the body sensors see a pitch offset they cannot tell from the
     // road's, so without the measured speed's a_x the filter misses it.
-    use roadsense::estimators::Estimator;
-    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
-    use roadsense::sensors::NoiseCase;
-    let c = config(
-        VehicleParams::paper_sedan(),
-        PlantKind::Nonlinear,
-        6.0,
-        vec![(0.0, 40.0), (1.0, 40.0), (6.0, 80.0)],
-    );
-    let run = sim::simulate(&c, &flat(200.0)).unwrap();
+    let run = accelerating_on_a_flat_road();
     let error = |load_transfer: bool| {
-        let mut config = DkfUiConfig::strongest();
-        config.load_transfer = load_transfer;
-        let mut f = DkfUi {
-            config,
-            vehicle: VehicleParams::paper_sedan(),
-            noise: NoiseCase::None,
-            plant_is_linear: false,
-        };
-        let est = f.estimate(&run, "flat run").unwrap();
+        let est = default_dkf_ui(&run, "flat run", |c| c.load_transfer = load_transfer).unwrap();
         // Mean front-axle force error over 3 … 6 s (steady acceleration).
         let truth = col(&run, "fz_lf_n");
         (3000..6000)
@@ -547,15 +530,9 @@ fn the_default_dkf_ui_carries_the_longitudinal_load_transfer() {
     }
     // Both options that read it name it and themselves (the warp preview is read first).
     for (preview, option) in [(false, "load_transfer"), (true, "warp_preview")] {
-        let mut config = DkfUiConfig::strongest();
-        config.warp_preview = preview;
-        let mut f = DkfUi {
-            config,
-            vehicle: VehicleParams::paper_sedan(),
-            noise: NoiseCase::None,
-            plant_is_linear: false,
-        };
-        let e = f.estimate(&bare, "log.csv").unwrap_err().to_string();
+        let e = default_dkf_ui(&bare, "log.csv", |c| c.warp_preview = preview)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("meas_speed_mps") && e.contains(option), "{e}");
     }
 }
@@ -701,27 +678,11 @@ fn the_pitch_moment_keeps_the_load_transfer_out_of_the_road() {
     // 80 km/h. The quasi-static form leaves the filter to explain the body's pitch by the
     // road; the pitch moment as a known input of its model explains it by the acceleration,
     // and the forces still carry the transfer (the plant's own tyre forces).
-    use roadsense::estimators::Estimator;
-    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig, LoadTransferModel};
-    use roadsense::sensors::NoiseCase;
+    use roadsense::estimators::dkf_ui::{DkfUiConfig, LoadTransferModel};
     use roadsense::wheel::Wheel;
-    let c = config(
-        VehicleParams::paper_sedan(),
-        PlantKind::Nonlinear,
-        6.0,
-        vec![(0.0, 40.0), (1.0, 40.0), (6.0, 80.0)],
-    );
-    let run = sim::simulate(&c, &flat(200.0)).unwrap();
+    let run = accelerating_on_a_flat_road();
     let errors = |model: LoadTransferModel| {
-        let mut config = DkfUiConfig::strongest();
-        config.load_transfer_model = model;
-        let mut f = DkfUi {
-            config,
-            vehicle: VehicleParams::paper_sedan(),
-            noise: NoiseCase::None,
-            plant_is_linear: false,
-        };
-        let est = f.estimate(&run, "flat run").unwrap();
+        let est = default_dkf_ui(&run, "flat run", |c| c.load_transfer_model = model).unwrap();
         let road = (2000..6000)
             .map(|k| est.road_m[Wheel::Lf][k].powi(2) + est.road_m[Wheel::Lr][k].powi(2))
             .sum::<f64>()
@@ -755,4 +716,33 @@ fn the_pitch_moment_keeps_the_load_transfer_out_of_the_road() {
     bad.load_transfer_jerk_psd = -1.0;
     let e = bad.validate("d.json").unwrap_err().to_string();
     assert!(e.contains("load_transfer_jerk_psd"), "{e}");
+}
+
+/// A steady acceleration from 40 to 80 km/h over 1 … 6 s on a flat road, nonlinear plant.
+fn accelerating_on_a_flat_road() -> Table {
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        6.0,
+        vec![(0.0, 40.0), (1.0, 40.0), (6.0, 80.0)],
+    );
+    sim::simulate(&c, &flat(200.0)).unwrap()
+}
+
+/// The default DKF-UI with `change` made to its config, on `run` (named `source`).
+fn default_dkf_ui(
+    run: &Table,
+    source: &str,
+    change: impl FnOnce(&mut roadsense::estimators::dkf_ui::DkfUiConfig),
+) -> roadsense::error::Result<roadsense::estimators::Estimates> {
+    use roadsense::estimators::Estimator;
+    let mut config = roadsense::estimators::dkf_ui::DkfUiConfig::strongest();
+    change(&mut config);
+    let mut f = roadsense::estimators::dkf_ui::DkfUi {
+        config,
+        vehicle: VehicleParams::paper_sedan(),
+        noise: roadsense::sensors::NoiseCase::None,
+        plant_is_linear: false,
+    };
+    f.estimate(run, source)
 }

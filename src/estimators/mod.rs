@@ -163,6 +163,21 @@ impl SpeedKalman {
     }
 }
 
+/// The run's `meas_speed_mps` column, checked, and its sample time; `missing` is the error
+/// when the column is absent.
+fn measured_speed<'a>(
+    run: &'a Table,
+    source: &str,
+    missing: impl FnOnce() -> String,
+) -> Result<(&'a [f64], f64)> {
+    let dt = sample_time_s(run, source)?;
+    let speed = run
+        .get("meas_speed_mps")
+        .ok_or_else(|| Error::Invalid(missing()))?;
+    check_measurement("meas_speed_mps", speed, source)?;
+    Ok((speed, dt))
+}
+
 /// The run's longitudinal acceleration from `meas_speed_mps` by [`SpeedKalman`], per sample;
 /// `missing` is the error when the column is absent.
 pub fn kalman_acceleration(
@@ -171,11 +186,7 @@ pub fn kalman_acceleration(
     jerk_psd: f64,
     missing: impl FnOnce() -> String,
 ) -> Result<Vec<f64>> {
-    let dt = sample_time_s(run, source)?;
-    let speed = run
-        .get("meas_speed_mps")
-        .ok_or_else(|| Error::Invalid(missing()))?;
-    check_measurement("meas_speed_mps", speed, source)?;
+    let (speed, dt) = measured_speed(run, source, missing)?;
     let mut filter = SpeedKalman::new(jerk_psd, dt);
     Ok(speed.iter().map(|&v| filter.step(v)).collect())
 }
@@ -235,11 +246,7 @@ pub fn smoothed_speed(
     lowpass_hz: f64,
     missing: impl FnOnce() -> String,
 ) -> Result<(Vec<f64>, Vec<f64>)> {
-    let dt = sample_time_s(run, source)?;
-    let speed = run
-        .get("meas_speed_mps")
-        .ok_or_else(|| Error::Invalid(missing()))?;
-    check_measurement("meas_speed_mps", speed, source)?;
+    let (speed, dt) = measured_speed(run, source, missing)?;
     let mut meter = AccelerationMeter::new(lowpass_hz, dt);
     let (smooth, ax) = speed.iter().map(|&v| meter.step(v)).unzip();
     Ok((smooth, ax))
