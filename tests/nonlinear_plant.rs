@@ -746,3 +746,40 @@ fn default_dkf_ui(
     };
     f.estimate(run, source)
 }
+
+#[test]
+fn the_dynamic_load_transfer_settles_at_the_statics_of_the_measured_acceleration() {
+    // Reference: statics, m·a·h/(2l) per wheel for the plant's own steady acceleration
+    // `ax_mps2` (3 … 6 s of a steady 40 → 80 km/h). The pitch-moment form added to an
+    // estimator's forces (`LoadTransfer` of a `"load_transfer_model": "pitch-moment"` config):
+    // the linear car's tyre-force response to the moment from the measured speed's Kalman
+    // acceleration, which must settle there.
+    use roadsense::estimators::Estimates;
+    use roadsense::estimators::dkf_ui::{DkfUiConfig, LoadTransfer, LoadTransferModel};
+    use roadsense::wheel::{PerWheel, Wheel};
+    let run = accelerating_on_a_flat_road();
+    let car = VehicleParams::paper_sedan();
+    let mut config = DkfUiConfig::strongest();
+    config.load_transfer_model = LoadTransferModel::PitchMoment;
+    let mut out = Estimates {
+        fz_n: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
+        road_m: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
+        extra: Vec::new(),
+    };
+    LoadTransfer::of_config(car.clone(), &config)
+        .add(&run, "flat run", &mut out)
+        .unwrap();
+    let ax = col(&run, "ax_mps2");
+    let mean = |x: &[f64]| x[3000..6000].iter().sum::<f64>() / 3000.0;
+    let want =
+        car.total_mass_kg() * mean(ax) * car.cg_height_m().unwrap() / (2.0 * car.wheelbase_m());
+    for w in Wheel::ALL {
+        let sign = if w.is_front() { -1.0 } else { 1.0 };
+        let got = mean(&out.fz_n[w]);
+        assert!(
+            (got - sign * want).abs() < 0.05 * want,
+            "{w:?}: {got:.1} N, statics {:.1} N",
+            sign * want
+        );
+    }
+}
