@@ -564,26 +564,15 @@ fn the_load_transfer_lowpass_trades_lag_for_noise_and_is_checked() {
     // longitudinal acceleration `ax_mps2` (the truth, not a measurement). A speed step
     // (60 → 70 km/h in 1 s, flat road) makes a_x jump; the estimate from the measured speed
     // lags it by about the low-pass's group delay, so a higher corner follows it more closely.
-    use roadsense::estimators::Estimates;
     use roadsense::estimators::dkf_ui::{DkfUiConfig, LoadTransfer};
-    use roadsense::wheel::{PerWheel, Wheel};
-    let c = config(
-        VehicleParams::paper_sedan(),
-        PlantKind::Nonlinear,
-        4.0,
-        vec![(0.0, 60.0), (1.0, 60.0), (2.0, 70.0)],
-    );
-    let run = sim::simulate(&c, &flat(100.0)).unwrap();
+    use roadsense::wheel::Wheel;
+    let run = speed_step_on_a_flat_road();
     let car = VehicleParams::paper_sedan();
     let h = car.cg_height_m().unwrap();
     let gain = car.total_mass_kg() * h / (2.0 * car.wheelbase_m());
     let ax = col(&run, "ax_mps2");
     let error = |lowpass_hz: f64| {
-        let mut out = Estimates {
-            fz_n: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
-            road_m: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
-            extra: Vec::new(),
-        };
+        let mut out = zero_estimates(run.rows());
         LoadTransfer::quasi_static(car.clone(), lowpass_hz)
             .add(&run, "step run", &mut out)
             .unwrap();
@@ -645,13 +634,7 @@ fn the_kalman_acceleration_follows_a_speed_step_closer_than_the_lowpass() {
     // (`load_transfer_model: "pitch-moment"`) against the low-pass and difference of the
     // quasi-static form at the default's 2 Hz.
     use roadsense::estimators::{kalman_acceleration, smoothed_speed};
-    let c = config(
-        VehicleParams::paper_sedan(),
-        PlantKind::Nonlinear,
-        4.0,
-        vec![(0.0, 60.0), (1.0, 60.0), (2.0, 70.0)],
-    );
-    let run = sim::simulate(&c, &flat(100.0)).unwrap();
+    let run = speed_step_on_a_flat_road();
     let ax = col(&run, "ax_mps2");
     let rms =
         |est: &[f64]| ((900..2600).map(|k| (est[k] - ax[k]).powi(2)).sum::<f64>() / 1700.0).sqrt();
@@ -718,6 +701,27 @@ fn the_pitch_moment_keeps_the_load_transfer_out_of_the_road() {
     assert!(e.contains("load_transfer_jerk_psd"), "{e}");
 }
 
+/// A speed step on a flat road, nonlinear plant: 60 km/h, then 60 → 70 km/h over 1 … 2 s.
+fn speed_step_on_a_flat_road() -> Table {
+    let c = config(
+        VehicleParams::paper_sedan(),
+        PlantKind::Nonlinear,
+        4.0,
+        vec![(0.0, 60.0), (1.0, 60.0), (2.0, 70.0)],
+    );
+    sim::simulate(&c, &flat(100.0)).unwrap()
+}
+
+/// Estimates of zero force and road at every one of `rows` samples (for an add-on alone).
+fn zero_estimates(rows: usize) -> roadsense::estimators::Estimates {
+    use roadsense::wheel::PerWheel;
+    roadsense::estimators::Estimates {
+        fz_n: PerWheel::from_fn(|_| vec![0.0; rows]),
+        road_m: PerWheel::from_fn(|_| vec![0.0; rows]),
+        extra: Vec::new(),
+    }
+}
+
 /// A steady acceleration from 40 to 80 km/h over 1 … 6 s on a flat road, nonlinear plant.
 fn accelerating_on_a_flat_road() -> Table {
     let c = config(
@@ -754,18 +758,13 @@ fn the_dynamic_load_transfer_settles_at_the_statics_of_the_measured_acceleration
     // estimator's forces (`LoadTransfer` of a `"load_transfer_model": "pitch-moment"` config):
     // the linear car's tyre-force response to the moment from the measured speed's Kalman
     // acceleration, which must settle there.
-    use roadsense::estimators::Estimates;
     use roadsense::estimators::dkf_ui::{DkfUiConfig, LoadTransfer, LoadTransferModel};
-    use roadsense::wheel::{PerWheel, Wheel};
+    use roadsense::wheel::Wheel;
     let run = accelerating_on_a_flat_road();
     let car = VehicleParams::paper_sedan();
     let mut config = DkfUiConfig::strongest();
     config.load_transfer_model = LoadTransferModel::PitchMoment;
-    let mut out = Estimates {
-        fz_n: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
-        road_m: PerWheel::from_fn(|_| vec![0.0; run.rows()]),
-        extra: Vec::new(),
-    };
+    let mut out = zero_estimates(run.rows());
     LoadTransfer::of_config(car.clone(), &config)
         .add(&run, "flat run", &mut out)
         .unwrap();
