@@ -13,7 +13,7 @@ use roadsense::eval::metrics;
 use roadsense::sensors::NoiseCase;
 use roadsense::sim::{self, PlantKind, SimConfig};
 use roadsense::vehicle::VehicleParams;
-use roadsense::wheel::{Wheel, wheel_column};
+use roadsense::wheel::{PerWheel, Wheel, wheel_column};
 
 const NX: usize = 14;
 
@@ -292,8 +292,13 @@ fn normalised_estimation_errors_average_to_their_dimensions() {
 }
 
 fn linear_run(noise: &str) -> roadsense::io::Table {
+    linear_run_of_seed(noise, 21)
+}
+
+/// A 60 km/h run of the linear plant on a class C road of `seed`.
+fn linear_run_of_seed(noise: &str, seed: u64) -> roadsense::io::Table {
     let config: SimConfig = serde_json::from_str(&format!(
-        "{{\"speed_kmh\": 60, \"plant\": \"linear\", \"seed\": 21, \"noise\": \"{noise}\"}}"
+        "{{\"speed_kmh\": 60, \"plant\": \"linear\", \"seed\": {seed}, \"noise\": \"{noise}\"}}"
     ))
     .unwrap();
     config.validate("test").unwrap();
@@ -581,10 +586,16 @@ fn the_heave_balance_finds_the_sprung_mass_of_the_linear_car() {
 #[test]
 fn the_default_filter_is_exact_on_the_linear_plant_and_reports_the_payload() {
     // The plant's own linearisation of a linear-plant run is the Table 2 car; FOH is exact
-    // there up to the discretisation (issue goal: ≤ 5 N, ≤ 0.05 mm). The warp prior is a
-    // regulariser for a plant the model does not match, so the filter leaves it out on a run
-    // of the linear plant (with it: 21 N / 0.62 mm at writing).
-    let run = linear_run("none");
+    // there up to the discretisation. Issue #20's goal in its own metric (Eq. 34 from the
+    // evaluation's settle time, the road band-limited as `eval` reports it, mean over road
+    // seeds, every wheel): ≤ 5 N, ≤ 0.05 mm. The warp prior is a regulariser for a plant the
+    // model does not match, so the filter leaves it out on a run of the linear plant (with
+    // it: 21 N / 0.62 mm at writing). Without it the warp is a double integrator the sensors
+    // cannot see, the steady-state covariance spans 17 orders of magnitude, and the
+    // doubling's rounding gave gains that drove the warp off: 1386 N on seed 38 and 332 N on
+    // seed 42 at writing, before the Riccati residual was checked (`RICCATI_RESIDUAL`; now
+    // 2.6 N and 0.4 N). What is left is the discretisation's error integrated by the unseen
+    // warp: a ramp of ≈ 2 N/s on some seeds.
     let config = DkfUiConfig::strongest();
     assert!(config.warp_prior_m.is_some(), "the default has the prior");
     let mut f = DkfUi {
@@ -593,22 +604,32 @@ fn the_default_filter_is_exact_on_the_linear_plant_and_reports_the_payload() {
         noise: NoiseCase::None,
         plant_is_linear: true,
     };
-    let est = f.estimate(&run, "test run").unwrap();
-    let t = run.get("t_s").unwrap();
-    let from = t.iter().position(|v| *v >= 1.0).unwrap();
-    let mut worst = 0.0f64;
-    for w in Wheel::ALL {
-        let truth = run.get(&wheel_column("fz", w, "n")).unwrap();
-        let rms = (truth[from..]
-            .iter()
-            .zip(&est.fz_n[w][from..])
-            .map(|(a, b)| (a - b).powi(2))
-            .sum::<f64>()
-            / (truth.len() - from) as f64)
-            .sqrt();
-        worst = worst.max(rms);
+    let settle = metrics::DEFAULT_SETTLE_S;
+    let seeds = 36..=42;
+    let (mut force, mut road) = (PerWheel::splat(0.0), PerWheel::splat(0.0));
+    for seed in seeds.clone() {
+        let run = linear_run_of_seed("none", seed);
+        let est = f.estimate(&run, "test run").unwrap();
+        let t = run.get("t_s").unwrap();
+        let band = |v: &[f64]| metrics::highpass_zero_phase(v, 0.5, 1000.0);
+        for w in Wheel::ALL {
+            let truth = run.get(&wheel_column("fz", w, "n")).unwrap();
+            force[w] +=
+                metrics::mrmse(t, truth, &est.fz_n[w], settle) / seeds.clone().count() as f64;
+            let truth = band(run.get(&wheel_column("road", w, "m")).unwrap());
+            road[w] += metrics::mrmse(t, &truth, &band(&est.road_m[w]), settle)
+                / seeds.clone().count() as f64;
+        }
     }
-    assert!(worst < 5.0, "force RMSE {worst:.2} N");
+    for w in Wheel::ALL {
+        assert!(
+            force[w] <= 5.0 && road[w] <= 0.05e-3,
+            "{w:?}: {:.2} N, {:.4} mm over seeds {seeds:?}",
+            force[w],
+            road[w] * 1e3
+        );
+    }
+    let run = linear_run("none");
     // The payload option reports its estimate in CONVENTIONS.md's columns, one per sample.
     f.config.estimate_payload = true;
     let est = f.estimate(&run, "test run").unwrap();

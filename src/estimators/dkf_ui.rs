@@ -493,6 +493,10 @@ pub struct UnknownInputSystem<const N: usize = NX> {
     pub r: DVector<f64>,
 }
 
+/// How closely a steady-state covariance must satisfy the filter's Riccati equation (the
+/// residual's largest entry over the solution's) for its gain to be used.
+pub const RICCATI_RESIDUAL: f64 = 1e-8;
+
 /// The projected square-root Gillijns–De Moor filter on an [`UnknownInputSystem`].
 #[derive(Debug, Clone)]
 pub struct SquareRootGdm<const N: usize = NX> {
@@ -682,20 +686,37 @@ impl<const N: usize> SquareRootGdm<N> {
         true
     }
 
-    /// The stabilising solution of the prior covariance's Riccati equation ([`Self::settle`]).
+    /// The stabilising solution of the prior covariance's Riccati equation ([`Self::settle`]),
+    /// or `None` when the doubling does not converge or its answer does not satisfy the
+    /// equation to [`RICCATI_RESIDUAL`] of the solution's largest entry.
     pub fn riccati_solution(&self) -> Option<SMatrix<f64, N, N>> {
         // The sensors cannot see a roll or pitch offset of body and road together (nor,
         // without its prior, the warp): a marginally stable mode that is unobservable, along
         // which P grows without bound (by q per step) and the doubling diverges. Discounting
         // Ā by ρ = 1 − 1e-5 holds that growth at q/(2·1e-5) — what a run of 5·10⁴ steps
         // accumulates — and changes the observable modes by 1e-5 of themselves.
-        let mut a = self.a_bar.transpose() * (1.0 - 1e-5);
+        let a0 = self.a_bar.transpose() * (1.0 - 1e-5);
+        let mut a = a0;
         let mut g = SMatrix::<f64, N, N>::zeros();
         for c in &self.c2_rows {
             g += c * c.transpose();
         }
-        let mut h = self.b_bar_outer + self.q;
+        let h0 = self.b_bar_outer + self.q;
+        let mut h = h0;
         let eye = SMatrix::<f64, N, N>::identity();
+        let g0 = g;
+        // The doubling's answer, checked against the equation itself: where an unobservable
+        // mode is a double integrator (the warp, without its prior), P spans 17 orders of
+        // magnitude and the doubling's rounding in its huge part swamps the observable part
+        // (a relative residual of 1e-5–1e-4 on the linear plant, against 1e-10 elsewhere); the
+        // filter's recursion is then the safe way to its steady state.
+        let solves = |p: &SMatrix<f64, N, N>| {
+            let Some(w) = (eye + g0 * p).try_inverse() else {
+                return false;
+            };
+            let next = a0.transpose() * p * w * a0 + h0;
+            (next - p).amax() <= RICCATI_RESIDUAL * p.amax()
+        };
         for _ in 0..100 {
             let w = (eye + g * h).try_inverse()?;
             let wa = w * a;
@@ -709,7 +730,7 @@ impl<const N: usize> SquareRootGdm<N> {
                 return None;
             }
             if change <= 1e-12 * h.amax() {
-                return Some(h);
+                return solves(&h).then_some(h);
             }
         }
         None
