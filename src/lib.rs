@@ -11,6 +11,7 @@ pub mod eval;
 pub mod io;
 pub mod model;
 pub mod report;
+pub mod ridge;
 pub mod road;
 pub mod sensors;
 pub mod signal;

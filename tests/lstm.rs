@@ -1176,13 +1176,13 @@ fn noise_adaptive_readout_holds_under_noise_and_streams() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The read-out's fit from the lag structure of its features (`train/lag_gram.rs`) is the
+/// The read-out's fit from the lag structure of its features (`model/fir/lag_gram.rs`) is the
 /// fit from the normal equations summed row by row (the direct reference), to 1e-6
 /// relative, with start-up bands, windows every 2nd sample, block means, validation-chosen
 /// ridges and noise levels.
 #[test]
 fn the_lag_structured_fit_is_the_direct_fit() {
-    use roadsense::train::skip_init::{GramMethod, fit_fir};
+    use roadsense::model::fir::{GramMethod, fit_fir};
     let dir = scratch("lag-fit");
     let ds_dir = tiny_dataset_with_stride(&dir, 2);
     let ds = roadsense::dataset::Dataset::load(&ds_dir).unwrap();
@@ -1197,7 +1197,7 @@ fn the_lag_structured_fit_is_the_direct_fit() {
     config.validate("t").unwrap();
     let mut layout = config.layout(5);
     layout.reference = vec![0.3, 0.5, 0.2, 0.1, 0.4];
-    let fir = roadsense::train::FirInputs::new(&ds, &layout);
+    let fir = roadsense::model::fir::FirInputs::new(&ds, &layout);
     let n = layout.inputs + layout.extra();
     // Any symmetric positive semi-definite noise covariance serves the comparison.
     let sigma = nalgebra::DMatrix::<f64>::from_fn(n, n, |i, j| {
@@ -1231,7 +1231,7 @@ fn the_lag_structured_fit_is_the_direct_fit() {
             "{a} vs {b} (scale {scale})"
         );
     }
-    let chosen = |c: &[roadsense::train::skip_init::RidgeChoice]| -> Vec<Vec<f64>> {
+    let chosen = |c: &[roadsense::ridge::RidgeChoice]| -> Vec<Vec<f64>> {
         c.iter().map(|r| r.chosen.clone()).collect()
     };
     assert_eq!(chosen(&cl), chosen(&cr), "the same ridges chosen");

@@ -46,8 +46,8 @@ use crate::model::fir::{
     Blocks, TapSpan, readout_pair, span_lags, startup_band, validate_levels, validate_spans,
 };
 use crate::model::noise_level::NoiseMeter;
+use crate::ridge::Gram;
 use crate::sensors::NoiseCase;
-use crate::train::skip_init::Gram;
 use crate::wheel::{PerWheel, Wheel};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

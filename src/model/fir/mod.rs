@@ -18,6 +18,20 @@
 //! `S[k] = Σ_{m<k} x[m]` summed in f64 from the run's start; samples before the start are
 //! zero (the normalised mean). The same sums run in training (from whole-run arrays),
 //! window inference and streaming (from ring buffers), so all three see the same bits.
+//!
+//! The read-out in one place: its config, layout and features (here), its inputs over a
+//! dataset ([`FirInputs`]), its fit per start-up band and noise level ([`fit`]) from the
+//! lag-structured normal equations ([`lag_gram`]) and [`crate::ridge`]. Beside it: the
+//! features' noise covariance and the online noise meter (`model/noise_level.rs`), the
+//! per-sample step inside the model's stream (`model/stream.rs`) and the export
+//! (`train/export.rs`).
+
+pub mod fit;
+mod inputs;
+pub mod lag_gram;
+
+pub use fit::{GramMethod, fit_fir};
+pub use inputs::FirInputs;
 
 use serde::{Deserialize, Serialize};
 

@@ -1,0 +1,301 @@
+//! The FIR read-out's fit: the ridge fit of the targets on the read-out's features, one per
+//! start-up band and noise level, from the normal equations summed along the features' lag
+//! structure ([`super::lag_gram`]) or row by row.
+
+use super::FirInputs;
+use crate::dataset::{Dataset, Window};
+use crate::error::{Error, Result};
+use crate::ridge::{Gram, RidgeChoice, fit_validated};
+use nalgebra::DMatrix;
+
+/// The FIR read-out's fit (`model.fir`): the targets on the LSTM channels of the last sample
+/// and the history features; one fit per start-up band (`config.startup`): the last band (or
+/// the only one) on every `fit_every_windows`-th training window that ends in it, each earlier
+/// band on every `fit_every_samples`-th sample of the training runs in it. The ridge is
+/// `config.ridge`, or with `config.ridge_candidates` the candidate of least error per band and
+/// output on the same rows of the `validation` runs (then also returned, per band). Returns
+/// `W` as `[inputs, bands·outputs]` row-major (band b's outputs at columns `b·outputs..`), `b`.
+///
+/// Features that are zero on every row of a start-up band (taps and blocks older than the
+/// band's oldest age) are left out of that band's fit (their weights are 0): the normal
+/// equations of the early bands are a fraction of the full size. With noise levels
+/// (`config.noise`) each band is fitted once per level from the same sums, with
+/// `count·level·noise` added to `AᵀA` (`noise`: the features' noise covariance at case 1,
+/// [`crate::model::noise_level::noise_covariance`]); read-out `band·levels + level`.
+pub fn fit_fir(
+    ds: &Dataset,
+    fir: &FirInputs,
+    windows: &[Window],
+    validation: &[Window],
+    config: &super::FirConfig,
+    noise: Option<&DMatrix<f64>>,
+    method: GramMethod,
+    progress: &dyn Fn(usize, usize) -> bool,
+) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
+    let n_ch = ds.manifest.input_names.len();
+    let n_out = ds.manifest.output_names.len();
+    let layout = fir.layout();
+    let n_in = n_ch + layout.extra();
+    let levels = &layout.levels;
+    if layout.adaptive() && noise.is_none_or(|s| s.nrows() != n_in) {
+        return Err(Error::Invalid(
+            "model.fir.noise: the fit needs the features' noise covariance".into(),
+        ));
+    }
+    // The features that are not zero on every row of a band whose ages end before `hi`.
+    let active = |hi: Option<usize>| -> Vec<usize> {
+        let hi = hi.unwrap_or(usize::MAX);
+        let n = layout.inputs;
+        let mut keep: Vec<usize> = (0..n_ch).collect();
+        let mut o = n_ch;
+        for &l in &layout.lags {
+            if l < hi {
+                keep.extend(o..o + n);
+            }
+            o += n;
+        }
+        for j in 0..layout.count {
+            if j * layout.block < hi {
+                keep.extend(o..o + n);
+            }
+            o += n;
+        }
+        keep
+    };
+    // Rows summed so far, of `total` (set once every band's rows are listed).
+    let (done, total) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
+    let tick = |rows: usize| {
+        done.set(done.get() + rows);
+        progress(done.get(), total.get())
+    };
+    // The lag-structured sums (`lag_gram`) when the rows are a stride per run, else row by row.
+    let lag_gram = |rows: &[Window], keep: &[usize]| -> Option<Result<Gram>> {
+        let listed: Vec<(usize, usize)> = rows
+            .iter()
+            .map(|w| (w.run as usize, w.end as usize))
+            .collect();
+        let (stride, runs) = super::lag_gram::progressions(&listed)?;
+        let n = layout.inputs;
+        let taps = layout.lags.len() * n;
+        let history: Vec<super::lag_gram::LagFeature> = keep[n_ch..]
+            .iter()
+            .map(|&f| {
+                let e = f - n_ch;
+                if e < taps {
+                    super::lag_gram::LagFeature {
+                        signal: e % n,
+                        lag: layout.lags[e / n],
+                    }
+                } else {
+                    super::lag_gram::LagFeature {
+                        signal: n + (e - taps) % n,
+                        lag: (e - taps) / n * layout.block,
+                    }
+                }
+            })
+            .collect();
+        let source = FirLagSource { ds, fir };
+        let sums =
+            super::lag_gram::normal_equations(&source, n_ch, n_out, &history, stride, &runs, &tick);
+        Some(match sums {
+            None => Err(Error::Invalid(
+                "stopped during the read-out's least-squares fit".into(),
+            )),
+            Some((ata, aty, yty, count)) => Ok(Gram {
+                n_in: keep.len(),
+                n_out,
+                count,
+                ata,
+                aty,
+                yty,
+            }),
+        })
+    };
+    let gram = |rows: &[Window], keep: &[usize]| {
+        if method == GramMethod::Lags
+            && keep[..n_ch.min(keep.len())].iter().copied().eq(0..n_ch)
+            && let Some(g) = lag_gram(rows, keep)
+        {
+            return g;
+        }
+        Gram::of_rows(
+            keep.len(),
+            n_out,
+            rows.len(),
+            |r, x, y| {
+                let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
+                ds.last_inputs(rows[r], &mut last);
+                fir.window_features(ds, rows[r], &mut extra);
+                for (xi, &f) in x.iter_mut().zip(keep) {
+                    *xi = if f < n_ch { last[f] } else { extra[f - n_ch] };
+                }
+                ds.window_targets(rows[r], y);
+            },
+            &tick,
+        )
+    };
+    let candidates = &config.ridge_candidates;
+    // One band's read-outs, one per noise level: (W over every feature, b) and the ridge
+    // choices.
+    type Fitted = Vec<((Vec<f32>, Vec<f32>), Option<RidgeChoice>)>;
+    let fit = |rows: &[Window], held: &[Window], lo: usize, keep: &[usize]| -> Result<Fitted> {
+        let train = gram(rows, keep)?;
+        let validation = if candidates.is_empty() {
+            None
+        } else {
+            let v = gram(held, keep)?;
+            if v.count == 0 {
+                return Err(Error::Invalid(
+                    "ridge_candidates: the validation split has no rows to choose the ridge on"
+                        .into(),
+                ));
+            }
+            Some(v)
+        };
+        let spread = |(w, b): (Vec<f32>, Vec<f32>)| {
+            let mut full = vec![0.0f32; n_in * n_out];
+            for (i, &f) in keep.iter().enumerate() {
+                full[f * n_out..][..n_out].copy_from_slice(&w[i * n_out..][..n_out]);
+            }
+            (full, b)
+        };
+        let mut out = Vec::with_capacity(levels.len());
+        for &level in levels {
+            let load = |g: &Gram| match noise {
+                Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
+                _ => g.clone(),
+            };
+            match &validation {
+                None => {
+                    // The noise added inside the solve: no copy of the Gram per level.
+                    let term = noise
+                        .filter(|_| level > 0.0)
+                        .map(|sigma| (sigma, keep, level));
+                    let coef = train.solve_with_noise(term, &vec![config.ridge; n_out])?;
+                    out.push((spread(train.split(&coef)), None));
+                }
+                Some(v) => {
+                    let train = load(&train);
+                    let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
+                    choice.noise_level = level;
+                    out.push((spread(wb), Some(choice)));
+                }
+            }
+        }
+        Ok(out)
+    };
+    let edges = &layout.edges;
+    let band_error = |lo: usize, hi: Option<usize>, e: Error| {
+        if edges.is_empty() {
+            return e;
+        }
+        let hi = hi.map_or("on".to_string(), |h| format!("to {h}"));
+        Error::Invalid(format!(
+            "model.fir.startup: the read-out of ages {lo} {hi} samples: {e}"
+        ))
+    };
+    let runs_of = |windows: &[Window]| {
+        let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
+        runs.sort_unstable();
+        runs.dedup();
+        runs
+    };
+    let (runs, held_runs) = (runs_of(windows), runs_of(validation));
+    let every = config.startup.as_ref().map_or(1, |s| s.fit_every_samples);
+    // A start-up band's rows: every `every`-th sample of each run in [lo, hi).
+    let band_rows = |runs: &[u32], lo: usize, hi: usize| -> Vec<Window> {
+        runs.iter()
+            .flat_map(|&run| {
+                let samples = ds.runs[run as usize].samples;
+                (lo..hi.min(samples)).step_by(every).map(move |end| Window {
+                    run,
+                    end: end as u32,
+                })
+            })
+            .collect()
+    };
+    // The last band's rows: the windows that end in it.
+    let last_rows = |windows: &[Window], lo: usize| -> Vec<Window> {
+        windows
+            .iter()
+            .filter(|w| w.end as usize >= lo)
+            .step_by(config.fit_every_windows.max(1))
+            .copied()
+            .collect()
+    };
+    // Every band's rows (training, validation), its first age and its end.
+    let mut bands_rows = Vec::with_capacity(edges.len() + 1);
+    let mut lo = 0;
+    for hi in edges.iter().copied().map(Some).chain([None]) {
+        let (rows, held) = match hi {
+            Some(hi) => (band_rows(&runs, lo, hi), band_rows(&held_runs, lo, hi)),
+            None => (last_rows(windows, lo), last_rows(validation, lo)),
+        };
+        bands_rows.push((rows, held, lo, hi));
+        if let Some(hi) = hi {
+            lo = hi;
+        }
+    }
+    let held_used = !candidates.is_empty();
+    total.set(
+        bands_rows
+            .iter()
+            .map(|(r, h, _, _)| r.len() + if held_used { h.len() } else { 0 })
+            .sum(),
+    );
+    let mut fits = Vec::with_capacity(bands_rows.len() * levels.len());
+    let mut choices = Vec::new();
+    for (rows, held, lo, hi) in &bands_rows {
+        let band = fit(rows, held, *lo, &active(*hi)).map_err(|e| band_error(*lo, *hi, e))?;
+        for (wb, choice) in band {
+            fits.push(wb);
+            choices.extend(choice);
+        }
+    }
+    let readouts = fits.len();
+    let mut w = vec![0.0f32; n_in * readouts * n_out];
+    let mut bias = vec![0.0f32; readouts * n_out];
+    for (r, (wr, br)) in fits.iter().enumerate() {
+        for j in 0..n_in {
+            w[(j * readouts + r) * n_out..][..n_out].copy_from_slice(&wr[j * n_out..][..n_out]);
+        }
+        bias[r * n_out..][..n_out].copy_from_slice(br);
+    }
+    Ok((w, bias, choices))
+}
+
+/// How the read-out's normal equations are summed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GramMethod {
+    /// From the features' lag structure ([`super::lag_gram`]) wherever a band's rows are
+    /// one stride per run (the training windows and start-up rows are); row by row otherwise.
+    Lags,
+    /// Row by row, `Σ a aᵀ` (the reference the lag method is tested against).
+    Rows,
+}
+
+/// The read-out's features for the lag-structured sums: the history signals of a run and
+/// the LSTM channels and targets of a row.
+struct FirLagSource<'a> {
+    ds: &'a Dataset,
+    fir: &'a super::FirInputs,
+}
+
+impl super::lag_gram::LagSource for FirLagSource<'_> {
+    fn signals(&self, run: usize) -> Vec<Vec<f64>> {
+        self.fir.history_signals(self.ds, run)
+    }
+
+    fn now(&self, run: usize, end: usize, out: &mut [f64]) {
+        let w = Window {
+            run: run as u32,
+            end: end as u32,
+        };
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        self.ds.last_inputs(w, &mut x);
+        self.ds.window_targets(w, &mut y);
+        for (o, v) in out.iter_mut().zip(x.iter().chain(&y)) {
+            *o = *v as f64;
+        }
+    }
+}
