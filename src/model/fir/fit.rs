@@ -33,21 +33,90 @@ pub fn fit_fir(
     progress: &dyn Fn(usize, usize) -> bool,
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
     let n_ch = ds.manifest.input_names.len();
-    let n_out = ds.manifest.output_names.len();
-    let layout = fir.layout();
-    let n_in = n_ch + layout.extra();
-    let levels = &layout.levels;
-    if layout.adaptive() && noise.is_none_or(|s| s.nrows() != n_in) {
+    let fit = Fit {
+        ds,
+        fir,
+        config,
+        noise,
+        method,
+        progress,
+        n_ch,
+        n_out: ds.manifest.output_names.len(),
+        n_in: n_ch + fir.layout().extra(),
+        done: std::cell::Cell::new(0),
+        total: std::cell::Cell::new(0),
+    };
+    if fir.layout().adaptive() && noise.is_none_or(|s| s.nrows() != fit.n_in) {
         return Err(Error::Invalid(
             "model.fir.noise: the fit needs the features' noise covariance".into(),
         ));
     }
-    // The features that are not zero on every row of a band whose ages end before `hi`.
-    let active = |hi: Option<usize>| -> Vec<usize> {
+    let bands = fit.bands(windows, validation);
+    let held_used = !config.ridge_candidates.is_empty();
+    fit.total.set(
+        bands
+            .iter()
+            .map(|b| b.rows.len() + if held_used { b.held.len() } else { 0 })
+            .sum(),
+    );
+    let mut fits = Vec::with_capacity(bands.len() * fir.layout().levels.len());
+    let mut choices = Vec::new();
+    for b in &bands {
+        let band = fit
+            .band(&b.rows, &b.held, b.lo, &fit.active(b.hi))
+            .map_err(|e| fit.band_error(b.lo, b.hi, e))?;
+        for (wb, choice) in band {
+            fits.push(wb);
+            choices.extend(choice);
+        }
+    }
+    let (w, bias) = fit.side_by_side(&fits);
+    Ok((w, bias, choices))
+}
+
+/// One band's read-outs, one per noise level: (W over every feature, b) and the ridge
+/// choices.
+type Fitted = Vec<((Vec<f32>, Vec<f32>), Option<RidgeChoice>)>;
+
+/// A start-up band's rows (training, validation), its first age and its end (`None`: the
+/// last band).
+struct BandRows {
+    rows: Vec<Window>,
+    held: Vec<Window>,
+    lo: usize,
+    hi: Option<usize>,
+}
+
+/// The phases of [`fit_fir`] over what they share.
+struct Fit<'a> {
+    ds: &'a Dataset,
+    fir: &'a FirInputs,
+    config: &'a super::FirConfig,
+    noise: Option<&'a DMatrix<f64>>,
+    method: GramMethod,
+    progress: &'a dyn Fn(usize, usize) -> bool,
+    /// The LSTM channels, outputs, and every feature (channels and history).
+    n_ch: usize,
+    n_out: usize,
+    n_in: usize,
+    /// Rows summed so far, of `total` (set once every band's rows are listed).
+    done: std::cell::Cell<usize>,
+    total: std::cell::Cell<usize>,
+}
+
+impl Fit<'_> {
+    fn tick(&self, rows: usize) -> bool {
+        self.done.set(self.done.get() + rows);
+        (self.progress)(self.done.get(), self.total.get())
+    }
+
+    /// The features that are not zero on every row of a band whose ages end before `hi`.
+    fn active(&self, hi: Option<usize>) -> Vec<usize> {
+        let layout = self.fir.layout();
         let hi = hi.unwrap_or(usize::MAX);
         let n = layout.inputs;
-        let mut keep: Vec<usize> = (0..n_ch).collect();
-        let mut o = n_ch;
+        let mut keep: Vec<usize> = (0..self.n_ch).collect();
+        let mut o = self.n_ch;
         for &l in &layout.lags {
             if l < hi {
                 keep.extend(o..o + n);
@@ -61,15 +130,142 @@ pub fn fit_fir(
             o += n;
         }
         keep
-    };
-    // Rows summed so far, of `total` (set once every band's rows are listed).
-    let (done, total) = (std::cell::Cell::new(0usize), std::cell::Cell::new(0usize));
-    let tick = |rows: usize| {
-        done.set(done.get() + rows);
-        progress(done.get(), total.get())
-    };
-    // The lag-structured sums (`lag_gram`) when the rows are a stride per run, else row by row.
-    let lag_gram = |rows: &[Window], keep: &[usize]| -> Option<Result<Gram>> {
+    }
+
+    /// Every band's rows: each start-up band on every `fit_every_samples`-th sample of the
+    /// runs in it, the last band on every `fit_every_windows`-th window that ends in it.
+    fn bands(&self, windows: &[Window], validation: &[Window]) -> Vec<BandRows> {
+        let runs_of = |windows: &[Window]| {
+            let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
+            runs.sort_unstable();
+            runs.dedup();
+            runs
+        };
+        let (runs, held_runs) = (runs_of(windows), runs_of(validation));
+        let every = self
+            .config
+            .startup
+            .as_ref()
+            .map_or(1, |s| s.fit_every_samples);
+        let band_rows = |runs: &[u32], lo: usize, hi: usize| -> Vec<Window> {
+            runs.iter()
+                .flat_map(|&run| {
+                    let samples = self.ds.runs[run as usize].samples;
+                    (lo..hi.min(samples)).step_by(every).map(move |end| Window {
+                        run,
+                        end: end as u32,
+                    })
+                })
+                .collect()
+        };
+        let last_rows = |windows: &[Window], lo: usize| -> Vec<Window> {
+            windows
+                .iter()
+                .filter(|w| w.end as usize >= lo)
+                .step_by(self.config.fit_every_windows.max(1))
+                .copied()
+                .collect()
+        };
+        let edges = &self.fir.layout().edges;
+        let mut bands = Vec::with_capacity(edges.len() + 1);
+        let mut lo = 0;
+        for hi in edges.iter().copied().map(Some).chain([None]) {
+            let (rows, held) = match hi {
+                Some(hi) => (band_rows(&runs, lo, hi), band_rows(&held_runs, lo, hi)),
+                None => (last_rows(windows, lo), last_rows(validation, lo)),
+            };
+            bands.push(BandRows { rows, held, lo, hi });
+            if let Some(hi) = hi {
+                lo = hi;
+            }
+        }
+        bands
+    }
+
+    /// A band's read-outs, one per noise level, on the features `keep`.
+    fn band(&self, rows: &[Window], held: &[Window], lo: usize, keep: &[usize]) -> Result<Fitted> {
+        let (n_in, n_out) = (self.n_in, self.n_out);
+        let candidates = &self.config.ridge_candidates;
+        let train = self.gram(rows, keep)?;
+        let validation = if candidates.is_empty() {
+            None
+        } else {
+            let v = self.gram(held, keep)?;
+            if v.count == 0 {
+                return Err(Error::Invalid(
+                    "ridge_candidates: the validation split has no rows to choose the ridge on"
+                        .into(),
+                ));
+            }
+            Some(v)
+        };
+        let spread = |(w, b): (Vec<f32>, Vec<f32>)| {
+            let mut full = vec![0.0f32; n_in * n_out];
+            for (i, &f) in keep.iter().enumerate() {
+                full[f * n_out..][..n_out].copy_from_slice(&w[i * n_out..][..n_out]);
+            }
+            (full, b)
+        };
+        let levels = &self.fir.layout().levels;
+        let mut out = Vec::with_capacity(levels.len());
+        for &level in levels {
+            let load = |g: &Gram| match self.noise {
+                Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
+                _ => g.clone(),
+            };
+            match &validation {
+                None => {
+                    // The noise added inside the solve: no copy of the Gram per level.
+                    let term = self
+                        .noise
+                        .filter(|_| level > 0.0)
+                        .map(|sigma| (sigma, keep, level));
+                    let coef = train.solve_with_noise(term, &vec![self.config.ridge; n_out])?;
+                    out.push((spread(train.split(&coef)), None));
+                }
+                Some(v) => {
+                    let train = load(&train);
+                    let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
+                    choice.noise_level = level;
+                    out.push((spread(wb), Some(choice)));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// The normal equations of `rows` on the features `keep`: from the lag structure when
+    /// the rows are a stride per run (and the method allows), else row by row.
+    fn gram(&self, rows: &[Window], keep: &[usize]) -> Result<Gram> {
+        let n_ch = self.n_ch;
+        if self.method == GramMethod::Lags
+            && keep[..n_ch.min(keep.len())].iter().copied().eq(0..n_ch)
+            && let Some(g) = self.lag_gram(rows, keep)
+        {
+            return g;
+        }
+        let (ds, fir) = (self.ds, self.fir);
+        Gram::of_rows(
+            keep.len(),
+            self.n_out,
+            rows.len(),
+            |r, x, y| {
+                let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
+                ds.last_inputs(rows[r], &mut last);
+                fir.window_features(ds, rows[r], &mut extra);
+                for (xi, &f) in x.iter_mut().zip(keep) {
+                    *xi = if f < n_ch { last[f] } else { extra[f - n_ch] };
+                }
+                ds.window_targets(rows[r], y);
+            },
+            &|rows| self.tick(rows),
+        )
+    }
+
+    /// The lag-structured sums ([`super::lag_gram`]); `None` when the rows are not a stride
+    /// per run.
+    fn lag_gram(&self, rows: &[Window], keep: &[usize]) -> Option<Result<Gram>> {
+        let (layout, n_ch) = (self.fir.layout(), self.n_ch);
         let listed: Vec<(usize, usize)> = rows
             .iter()
             .map(|w| (w.run as usize, w.end as usize))
@@ -94,174 +290,58 @@ pub fn fit_fir(
                 }
             })
             .collect();
-        let source = FirLagSource { ds, fir };
-        let sums =
-            super::lag_gram::normal_equations(&source, n_ch, n_out, &history, stride, &runs, &tick);
+        let source = FirLagSource {
+            ds: self.ds,
+            fir: self.fir,
+        };
+        let sums = super::lag_gram::normal_equations(
+            &source,
+            n_ch,
+            self.n_out,
+            &history,
+            stride,
+            &runs,
+            &|rows| self.tick(rows),
+        );
         Some(match sums {
             None => Err(Error::Invalid(
                 "stopped during the read-out's least-squares fit".into(),
             )),
             Some((ata, aty, yty, count)) => Ok(Gram {
                 n_in: keep.len(),
-                n_out,
+                n_out: self.n_out,
                 count,
                 ata,
                 aty,
                 yty,
             }),
         })
-    };
-    let gram = |rows: &[Window], keep: &[usize]| {
-        if method == GramMethod::Lags
-            && keep[..n_ch.min(keep.len())].iter().copied().eq(0..n_ch)
-            && let Some(g) = lag_gram(rows, keep)
-        {
-            return g;
-        }
-        Gram::of_rows(
-            keep.len(),
-            n_out,
-            rows.len(),
-            |r, x, y| {
-                let (mut last, mut extra) = (Vec::with_capacity(n_ch), Vec::new());
-                ds.last_inputs(rows[r], &mut last);
-                fir.window_features(ds, rows[r], &mut extra);
-                for (xi, &f) in x.iter_mut().zip(keep) {
-                    *xi = if f < n_ch { last[f] } else { extra[f - n_ch] };
-                }
-                ds.window_targets(rows[r], y);
-            },
-            &tick,
-        )
-    };
-    let candidates = &config.ridge_candidates;
-    // One band's read-outs, one per noise level: (W over every feature, b) and the ridge
-    // choices.
-    type Fitted = Vec<((Vec<f32>, Vec<f32>), Option<RidgeChoice>)>;
-    let fit = |rows: &[Window], held: &[Window], lo: usize, keep: &[usize]| -> Result<Fitted> {
-        let train = gram(rows, keep)?;
-        let validation = if candidates.is_empty() {
-            None
-        } else {
-            let v = gram(held, keep)?;
-            if v.count == 0 {
-                return Err(Error::Invalid(
-                    "ridge_candidates: the validation split has no rows to choose the ridge on"
-                        .into(),
-                ));
-            }
-            Some(v)
-        };
-        let spread = |(w, b): (Vec<f32>, Vec<f32>)| {
-            let mut full = vec![0.0f32; n_in * n_out];
-            for (i, &f) in keep.iter().enumerate() {
-                full[f * n_out..][..n_out].copy_from_slice(&w[i * n_out..][..n_out]);
-            }
-            (full, b)
-        };
-        let mut out = Vec::with_capacity(levels.len());
-        for &level in levels {
-            let load = |g: &Gram| match noise {
-                Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
-                _ => g.clone(),
-            };
-            match &validation {
-                None => {
-                    // The noise added inside the solve: no copy of the Gram per level.
-                    let term = noise
-                        .filter(|_| level > 0.0)
-                        .map(|sigma| (sigma, keep, level));
-                    let coef = train.solve_with_noise(term, &vec![config.ridge; n_out])?;
-                    out.push((spread(train.split(&coef)), None));
-                }
-                Some(v) => {
-                    let train = load(&train);
-                    let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
-                    choice.noise_level = level;
-                    out.push((spread(wb), Some(choice)));
-                }
-            }
-        }
-        Ok(out)
-    };
-    let edges = &layout.edges;
-    let band_error = |lo: usize, hi: Option<usize>, e: Error| {
-        if edges.is_empty() {
+    }
+
+    /// A band's error, naming the band when there are several.
+    fn band_error(&self, lo: usize, hi: Option<usize>, e: Error) -> Error {
+        if self.fir.layout().edges.is_empty() {
             return e;
         }
         let hi = hi.map_or("on".to_string(), |h| format!("to {h}"));
         Error::Invalid(format!(
             "model.fir.startup: the read-out of ages {lo} {hi} samples: {e}"
         ))
-    };
-    let runs_of = |windows: &[Window]| {
-        let mut runs: Vec<u32> = windows.iter().map(|w| w.run).collect();
-        runs.sort_unstable();
-        runs.dedup();
-        runs
-    };
-    let (runs, held_runs) = (runs_of(windows), runs_of(validation));
-    let every = config.startup.as_ref().map_or(1, |s| s.fit_every_samples);
-    // A start-up band's rows: every `every`-th sample of each run in [lo, hi).
-    let band_rows = |runs: &[u32], lo: usize, hi: usize| -> Vec<Window> {
-        runs.iter()
-            .flat_map(|&run| {
-                let samples = ds.runs[run as usize].samples;
-                (lo..hi.min(samples)).step_by(every).map(move |end| Window {
-                    run,
-                    end: end as u32,
-                })
-            })
-            .collect()
-    };
-    // The last band's rows: the windows that end in it.
-    let last_rows = |windows: &[Window], lo: usize| -> Vec<Window> {
-        windows
-            .iter()
-            .filter(|w| w.end as usize >= lo)
-            .step_by(config.fit_every_windows.max(1))
-            .copied()
-            .collect()
-    };
-    // Every band's rows (training, validation), its first age and its end.
-    let mut bands_rows = Vec::with_capacity(edges.len() + 1);
-    let mut lo = 0;
-    for hi in edges.iter().copied().map(Some).chain([None]) {
-        let (rows, held) = match hi {
-            Some(hi) => (band_rows(&runs, lo, hi), band_rows(&held_runs, lo, hi)),
-            None => (last_rows(windows, lo), last_rows(validation, lo)),
-        };
-        bands_rows.push((rows, held, lo, hi));
-        if let Some(hi) = hi {
-            lo = hi;
-        }
     }
-    let held_used = !candidates.is_empty();
-    total.set(
-        bands_rows
-            .iter()
-            .map(|(r, h, _, _)| r.len() + if held_used { h.len() } else { 0 })
-            .sum(),
-    );
-    let mut fits = Vec::with_capacity(bands_rows.len() * levels.len());
-    let mut choices = Vec::new();
-    for (rows, held, lo, hi) in &bands_rows {
-        let band = fit(rows, held, *lo, &active(*hi)).map_err(|e| band_error(*lo, *hi, e))?;
-        for (wb, choice) in band {
-            fits.push(wb);
-            choices.extend(choice);
+
+    /// The read-outs side by side: `W` as `[inputs, readouts·outputs]` row-major, `b`.
+    fn side_by_side(&self, fits: &[(Vec<f32>, Vec<f32>)]) -> (Vec<f32>, Vec<f32>) {
+        let (n_in, n_out, readouts) = (self.n_in, self.n_out, fits.len());
+        let mut w = vec![0.0f32; n_in * readouts * n_out];
+        let mut bias = vec![0.0f32; readouts * n_out];
+        for (r, (wr, br)) in fits.iter().enumerate() {
+            for j in 0..n_in {
+                w[(j * readouts + r) * n_out..][..n_out].copy_from_slice(&wr[j * n_out..][..n_out]);
+            }
+            bias[r * n_out..][..n_out].copy_from_slice(br);
         }
+        (w, bias)
     }
-    let readouts = fits.len();
-    let mut w = vec![0.0f32; n_in * readouts * n_out];
-    let mut bias = vec![0.0f32; readouts * n_out];
-    for (r, (wr, br)) in fits.iter().enumerate() {
-        for j in 0..n_in {
-            w[(j * readouts + r) * n_out..][..n_out].copy_from_slice(&wr[j * n_out..][..n_out]);
-        }
-        bias[r * n_out..][..n_out].copy_from_slice(br);
-    }
-    Ok((w, bias, choices))
 }
 
 /// How the read-out's normal equations are summed.
