@@ -98,65 +98,158 @@ pub fn normal_equations(
     runs: &[RunRows],
     progress: &dyn Fn(usize) -> bool,
 ) -> Option<(DMatrix<f64>, DMatrix<f64>, Vec<f64>, usize)> {
-    use rayon::prelude::*;
-    let s = stride.max(1);
-    // Virtual columns: per (signal, phase) group, every q from 0 to the largest needed.
-    let mut group_of = std::collections::BTreeMap::<(usize, usize), usize>::new();
-    let mut max_q: Vec<usize> = Vec::new();
-    let mut groups: Vec<(usize, usize)> = Vec::new();
-    for f in history {
-        let key = (f.signal, f.lag % s);
-        let g = *group_of.entry(key).or_insert_with(|| {
-            groups.push(key);
-            max_q.push(0);
-            groups.len() - 1
-        });
-        max_q[g] = max_q[g].max(f.lag / s);
+    let cols = Columns::new(history, stride.max(1));
+    let sums = cols.sum_runs(source, n_now, n_out, runs, progress)?;
+    let gm = cols.diagonals(&sums);
+    let (ata, aty, yty) = cols.assemble(&sums, &gm, n_now, n_out);
+    let count = runs.iter().map(|r| r.count).sum();
+    Some((ata, aty, yty, count))
+}
+
+/// The virtual columns: per (signal, phase) group, every q from 0 to the largest a feature
+/// needs, and where each history feature sits among them.
+struct Columns {
+    stride: usize,
+    groups: Vec<(usize, usize)>,
+    max_q: Vec<usize>,
+    /// A group's first virtual column, and the count of them.
+    offset: Vec<usize>,
+    nv: usize,
+    /// Each history feature's virtual column.
+    hist_cols: Vec<usize>,
+    /// The virtual columns that are features, ascending, and each one's place among them
+    /// (`usize::MAX` for the others): the lag-0 values meet only these (the others exist for
+    /// the recursion along the diagonals), so their products are taken with these alone —
+    /// with the start-up bands' small strides, a fraction of the virtual columns.
+    feature_cols: Vec<usize>,
+    compact: Vec<usize>,
+}
+
+/// One run's share of the sums: the row pass (lag-0 groups × virtual columns, lag-0 values
+/// × everything) and the head and tail vectors.
+struct Part {
+    first: DMatrix<f64>, // ng × nv: Σ_t u^ρ[t] · v(t) for each virtual column v
+    now: DMatrix<f64>,   // n_lag0 × (n_lag0 + nf): lag-0 values × [lag-0 values, features]
+    head: Vec<f64>,      // nv
+    tail: Vec<f64>,      // nv
+}
+
+/// Every run's parts summed in order (`heads`/`tails`: one row per run).
+struct Sums {
+    first: DMatrix<f64>,
+    now: DMatrix<f64>,
+    heads: DMatrix<f64>,
+    tails: DMatrix<f64>,
+}
+
+impl Columns {
+    fn new(history: &[LagFeature], s: usize) -> Self {
+        let mut group_of = std::collections::BTreeMap::<(usize, usize), usize>::new();
+        let mut max_q: Vec<usize> = Vec::new();
+        let mut groups: Vec<(usize, usize)> = Vec::new();
+        for f in history {
+            let key = (f.signal, f.lag % s);
+            let g = *group_of.entry(key).or_insert_with(|| {
+                groups.push(key);
+                max_q.push(0);
+                groups.len() - 1
+            });
+            max_q[g] = max_q[g].max(f.lag / s);
+        }
+        let mut offset = Vec::with_capacity(groups.len());
+        let mut nv = 0;
+        for &q in &max_q {
+            offset.push(nv);
+            nv += q + 1;
+        }
+        let column = |f: &LagFeature| offset[group_of[&(f.signal, f.lag % s)]] + f.lag / s;
+        let hist_cols: Vec<usize> = history.iter().map(column).collect();
+        let mut feature_cols = hist_cols.clone();
+        feature_cols.sort_unstable();
+        feature_cols.dedup();
+        let mut compact = vec![usize::MAX; nv];
+        for (i, &c) in feature_cols.iter().enumerate() {
+            compact[c] = i;
+        }
+        Columns {
+            stride: s,
+            groups,
+            max_q,
+            offset,
+            nv,
+            hist_cols,
+            feature_cols,
+            compact,
+        }
     }
-    let mut offset = Vec::with_capacity(groups.len());
-    let mut nv = 0;
-    for &q in &max_q {
-        offset.push(nv);
-        nv += q + 1;
-    }
-    let column = |f: &LagFeature| offset[group_of[&(f.signal, f.lag % s)]] + f.lag / s;
-    let hist_cols: Vec<usize> = history.iter().map(column).collect();
-    // The virtual columns that are features: the lag-0 values meet only these (the others
-    // exist for the recursion along the diagonals), so their products are taken with these
-    // alone — with the start-up bands' small strides, a fraction of the virtual columns.
-    let mut feature_cols = hist_cols.clone();
-    feature_cols.sort_unstable();
-    feature_cols.dedup();
-    let mut compact = vec![usize::MAX; nv];
-    for (i, &c) in feature_cols.iter().enumerate() {
-        compact[c] = i;
-    }
-    let nf = feature_cols.len();
-    let ng = groups.len();
-    let n_lag0 = n_now + n_out + 1; // now channels, targets, the constant 1
-    let value = |sig: &[Vec<f64>], g: usize, pos: isize| -> f64 {
-        let (u, _) = groups[g];
+
+    /// Signal `u` of group `g` at sample `pos` (zero outside the run).
+    fn value(&self, sig: &[Vec<f64>], g: usize, pos: isize) -> f64 {
+        let (u, _) = self.groups[g];
         if pos < 0 {
             0.0
         } else {
             sig[u].get(pos as usize).copied().unwrap_or(0.0)
         }
-    };
-    // Per run: the row pass (lag-0 groups × virtual columns, lag-0 values × everything) and
-    // the head and tail vectors.
-    struct Part {
-        first: DMatrix<f64>, // ng × nv: Σ_t u^ρ[t] · v(t) for each virtual column v
-        now: DMatrix<f64>,   // n_lag0 × (n_lag0 + nf): lag-0 values × [lag-0 values, features]
-        head: Vec<f64>,      // nv
-        tail: Vec<f64>,      // nv
     }
-    // The per-run matrices (rows × virtual columns: hundreds of MB for the main band) live
-    // in buffers that are reused from run to run, one per concurrent worker, instead of
-    // fresh zeroed allocations: every entry is written before it is read, and a fresh
-    // allocation each run cost its size again in page faults (a quarter of the fit).
-    let scratch_pool = std::sync::Mutex::new(Vec::<Scratch>::new());
-    let part = |r: &RunRows| -> Part {
-        let mut scratch = scratch_pool
+
+    /// Every run's part, in fixed groups of 8 summed in order: deterministic on any thread
+    /// count. `None` when `progress` stops it.
+    fn sum_runs(
+        &self,
+        source: &dyn LagSource,
+        n_now: usize,
+        n_out: usize,
+        runs: &[RunRows],
+        progress: &dyn Fn(usize) -> bool,
+    ) -> Option<Sums> {
+        use rayon::prelude::*;
+        let (nv, ng, nf) = (self.nv, self.groups.len(), self.feature_cols.len());
+        let n_lag0 = n_now + n_out + 1;
+        // The per-run matrices (rows × virtual columns: hundreds of MB for the main band) live
+        // in buffers that are reused from run to run, one per concurrent worker, instead of
+        // fresh zeroed allocations: every entry is written before it is read, and a fresh
+        // allocation each run cost its size again in page faults (a quarter of the fit).
+        let scratch_pool = std::sync::Mutex::new(Vec::<Scratch>::new());
+        let mut sums = Sums {
+            first: DMatrix::<f64>::zeros(ng, nv),
+            now: DMatrix::<f64>::zeros(n_lag0, n_lag0 + nf),
+            heads: DMatrix::<f64>::zeros(runs.len(), nv),
+            tails: DMatrix::<f64>::zeros(runs.len(), nv),
+        };
+        for (c, chunk) in runs.chunks(8).enumerate() {
+            let parts: Vec<Part> = chunk
+                .par_iter()
+                .map(|r| self.part(source, r, n_now, n_out, &scratch_pool))
+                .collect();
+            for (k, p) in parts.into_iter().enumerate() {
+                sums.first += p.first;
+                sums.now += p.now;
+                let i = c * 8 + k;
+                for v in 0..nv {
+                    sums.heads[(i, v)] = p.head[v];
+                    sums.tails[(i, v)] = p.tail[v];
+                }
+            }
+            if !progress(chunk.iter().map(|r| r.count).sum()) {
+                return None;
+            }
+        }
+        Some(sums)
+    }
+
+    /// One run's part, in a worker's reusable buffers from `pool`.
+    fn part(
+        &self,
+        source: &dyn LagSource,
+        r: &RunRows,
+        n_now: usize,
+        n_out: usize,
+        pool: &std::sync::Mutex<Vec<Scratch>>,
+    ) -> Part {
+        let (s, nv, ng) = (self.stride, self.nv, self.groups.len());
+        let n_lag0 = n_now + n_out + 1;
+        let mut scratch = pool
             .lock()
             .map(|mut p| p.pop())
             .unwrap_or(None)
@@ -169,12 +262,12 @@ pub fn normal_equations(
         // Column by column (nalgebra stores columns contiguously; row by row, every write
         // was a cache miss and the fill took most of the fit).
         for g in 0..ng {
-            let rho = groups[g].1 as isize;
-            for q in 0..=max_q[g] {
+            let rho = self.groups[g].1 as isize;
+            for q in 0..=self.max_q[g] {
                 let base = r.first as isize - rho - (q * s) as isize;
-                let col = av.column_mut(offset[g] + q);
+                let col = av.column_mut(self.offset[g] + q);
                 for (t, v) in col.into_iter().enumerate() {
-                    *v = value(&sig, g, base + (t * s) as isize);
+                    *v = self.value(&sig, g, base + (t * s) as isize);
                 }
             }
         }
@@ -187,28 +280,28 @@ pub fn normal_equations(
             z[(t, n_now + n_out)] = 1.0;
         }
         let mut a0 = scratch.a0.view(n, ng);
-        for (g, &c) in offset.iter().enumerate() {
+        for (g, &c) in self.offset.iter().enumerate() {
             a0.set_column(g, &av.column(c));
         }
         let first = a0.transpose() * &av;
-        let mut zall = scratch.zall.view(n, n_lag0 + nf);
+        let mut zall = scratch.zall.view(n, n_lag0 + self.feature_cols.len());
         zall.columns_mut(0, n_lag0).copy_from(&z);
-        for (i, &c) in feature_cols.iter().enumerate() {
+        for (i, &c) in self.feature_cols.iter().enumerate() {
             zall.set_column(n_lag0 + i, &av.column(c));
         }
         let now_m = z.transpose() * &zall;
         let mut head = vec![0.0; nv];
         let mut tail = vec![0.0; nv];
         for g in 0..ng {
-            let rho = groups[g].1 as isize;
-            for q in 0..=max_q[g] {
+            let rho = self.groups[g].1 as isize;
+            for q in 0..=self.max_q[g] {
                 // t = −1 and t = n − 1 of u^ρ at lag q.
                 let base = r.first as isize - rho - (q * s) as isize;
-                head[offset[g] + q] = value(&sig, g, base - s as isize);
-                tail[offset[g] + q] = value(&sig, g, base + ((n - 1) * s) as isize);
+                head[self.offset[g] + q] = self.value(&sig, g, base - s as isize);
+                tail[self.offset[g] + q] = self.value(&sig, g, base + ((n - 1) * s) as isize);
             }
         }
-        if let Ok(mut p) = scratch_pool.lock() {
+        if let Ok(mut p) = pool.lock() {
             p.push(scratch);
         }
         Part {
@@ -217,94 +310,89 @@ pub fn normal_equations(
             head,
             tail,
         }
-    };
-    // Runs in fixed groups, summed in order: deterministic on any thread count.
-    let mut first = DMatrix::<f64>::zeros(ng, nv);
-    let mut now = DMatrix::<f64>::zeros(n_lag0, n_lag0 + nf);
-    let mut heads = DMatrix::<f64>::zeros(runs.len(), nv);
-    let mut tails = DMatrix::<f64>::zeros(runs.len(), nv);
-    for (c, chunk) in runs.chunks(8).enumerate() {
-        let parts: Vec<Part> = chunk.par_iter().map(part).collect();
-        for (k, p) in parts.into_iter().enumerate() {
-            first += p.first;
-            now += p.now;
-            let i = c * 8 + k;
-            for v in 0..nv {
-                heads[(i, v)] = p.head[v];
-                tails[(i, v)] = p.tail[v];
+    }
+
+    /// G over every pair of virtual columns: D = HᵀH − TᵀT, then G along the diagonals
+    /// from its lag-0 row and column, in D's own storage: column by column (nalgebra stores
+    /// columns contiguously), each entry from its up-left neighbour's G and D, the previous
+    /// column's D kept aside before it was overwritten (the same sums as into a separate
+    /// matrix, without another nv × nv).
+    fn diagonals(&self, sums: &Sums) -> DMatrix<f64> {
+        let nv = self.nv;
+        let mut gm = gram_difference(&sums.heads, &sums.tails);
+        let mut group_of_col = vec![(0usize, 0usize); nv];
+        for g in 0..self.groups.len() {
+            for q in 0..=self.max_q[g] {
+                group_of_col[self.offset[g] + q] = (g, q);
             }
         }
-        if !progress(chunk.iter().map(|r| r.count).sum()) {
-            return None;
-        }
-    }
-    // D = HᵀH − TᵀT, then G along the diagonals from its lag-0 row and column, in D's own
-    // storage: column by column (nalgebra stores columns contiguously), each entry from its
-    // up-left neighbour's G and D, the previous column's D kept aside before it was
-    // overwritten (the same sums as into a separate matrix, without another nv × nv).
-    let mut gm = gram_difference(&heads, &tails);
-    let mut group_of_col = vec![(0usize, 0usize); nv];
-    for g in 0..ng {
-        for q in 0..=max_q[g] {
-            group_of_col[offset[g] + q] = (g, q);
-        }
-    }
-    let mut prev_d = vec![0.0f64; nv];
-    let mut this_d = vec![0.0f64; nv];
-    for v in 0..nv {
-        let (g2, q2) = group_of_col[v];
-        this_d.copy_from_slice(gm.column(v).as_slice());
-        for u in 0..nv {
-            let (g1, q1) = group_of_col[u];
-            // (At q1 = q2 = 0 the column's value, as the lag-0 column was always written last.)
-            gm[(u, v)] = if q2 == 0 {
-                first[(g2, u)]
-            } else if q1 == 0 {
-                first[(g1, v)]
-            } else {
-                gm[(u - 1, v - 1)] + prev_d[u - 1]
-            };
-        }
-        std::mem::swap(&mut prev_d, &mut this_d);
-    }
-    // Assemble [now channels, history, bias] × [same] and × targets.
-    let h = history.len();
-    let p = n_now + h + 1;
-    // Where each input of the result sits among the lag-0 values or the virtual columns.
-    #[derive(Clone, Copy)]
-    enum At {
-        Lag0(usize),
-        Virtual(usize),
-    }
-    let at: Vec<At> = (0..n_now)
-        .map(At::Lag0)
-        .chain(hist_cols.iter().map(|&c| At::Virtual(c)))
-        .chain([At::Lag0(n_now + n_out)])
-        .collect();
-    let entry = |a: At, b: At| -> f64 {
-        match (a, b) {
-            (At::Lag0(i), At::Lag0(j)) => now[(i, j)],
-            (At::Lag0(i), At::Virtual(v)) | (At::Virtual(v), At::Lag0(i)) => {
-                now[(i, n_lag0 + compact[v])]
+        let mut prev_d = vec![0.0f64; nv];
+        let mut this_d = vec![0.0f64; nv];
+        for v in 0..nv {
+            let (g2, q2) = group_of_col[v];
+            this_d.copy_from_slice(gm.column(v).as_slice());
+            for u in 0..nv {
+                let (g1, q1) = group_of_col[u];
+                // (At q1 = q2 = 0 the column's value, as the lag-0 column was always written last.)
+                gm[(u, v)] = if q2 == 0 {
+                    sums.first[(g2, u)]
+                } else if q1 == 0 {
+                    sums.first[(g1, v)]
+                } else {
+                    gm[(u - 1, v - 1)] + prev_d[u - 1]
+                };
             }
-            (At::Virtual(u), At::Virtual(v)) => gm[(u, v)],
+            std::mem::swap(&mut prev_d, &mut this_d);
         }
-    };
-    let mut ata = DMatrix::<f64>::zeros(p, p);
-    for i in 0..p {
-        for j in 0..p {
-            ata[(i, j)] = entry(at[i], at[j]);
-        }
+        gm
     }
-    let mut aty = DMatrix::<f64>::zeros(p, n_out);
-    for i in 0..p {
-        for o in 0..n_out {
-            aty[(i, o)] = entry(at[i], At::Lag0(n_now + o));
+
+    /// `[now channels, history, bias]` × the same (`AᵀA`) and × the targets (`AᵀY`), and Σy².
+    fn assemble(
+        &self,
+        sums: &Sums,
+        gm: &DMatrix<f64>,
+        n_now: usize,
+        n_out: usize,
+    ) -> (DMatrix<f64>, DMatrix<f64>, Vec<f64>) {
+        let n_lag0 = n_now + n_out + 1;
+        let p = n_now + self.hist_cols.len() + 1;
+        // Where each input of the result sits among the lag-0 values or the virtual columns.
+        #[derive(Clone, Copy)]
+        enum At {
+            Lag0(usize),
+            Virtual(usize),
         }
+        let at: Vec<At> = (0..n_now)
+            .map(At::Lag0)
+            .chain(self.hist_cols.iter().map(|&c| At::Virtual(c)))
+            .chain([At::Lag0(n_now + n_out)])
+            .collect();
+        let now = &sums.now;
+        let entry = |a: At, b: At| -> f64 {
+            match (a, b) {
+                (At::Lag0(i), At::Lag0(j)) => now[(i, j)],
+                (At::Lag0(i), At::Virtual(v)) | (At::Virtual(v), At::Lag0(i)) => {
+                    now[(i, n_lag0 + self.compact[v])]
+                }
+                (At::Virtual(u), At::Virtual(v)) => gm[(u, v)],
+            }
+        };
+        let mut ata = DMatrix::<f64>::zeros(p, p);
+        for i in 0..p {
+            for j in 0..p {
+                ata[(i, j)] = entry(at[i], at[j]);
+            }
+        }
+        let mut aty = DMatrix::<f64>::zeros(p, n_out);
+        for i in 0..p {
+            for o in 0..n_out {
+                aty[(i, o)] = entry(at[i], At::Lag0(n_now + o));
+            }
+        }
+        let yty = (0..n_out).map(|o| now[(n_now + o, n_now + o)]).collect();
+        (ata, aty, yty)
     }
-    let yty = (0..n_out).map(|o| now[(n_now + o, n_now + o)]).collect();
-    let count = runs.iter().map(|r| r.count).sum();
-    Some((ata, aty, yty, count))
 }
 
 /// A reusable buffer for a matrix of at most its length (column-major), handed out as a
