@@ -486,13 +486,25 @@ fn an_extreme_measurement_noise_is_refused_by_field() {
 /// The sprung-mass estimate of `vehicle` × `scale` driven by the linear plant (no prior, so
 /// nothing pulls it to the nominal mass): its value at the end of a 9 s run.
 fn estimated_mass(scale: f64) -> (f64, f64) {
-    let (m, truth) = mass_track(scale, false);
+    let (m, truth) = mass_track(scale, false, true);
     (*m.last().unwrap(), truth)
 }
 
 /// The sprung-mass estimate after each sample of a linear-plant run (see [`estimated_mass`]),
-/// the balance's damping linear or as a damper law with equal bump and rebound rates.
-fn mass_track(scale: f64, law: bool) -> (Vec<f64>, f64) {
+/// the balance's damping linear or as a damper law with equal bump and rebound rates, the
+/// filters' start-up transients fitted beside the mass or not.
+fn mass_track(scale: f64, law: bool, initial_transients: bool) -> (Vec<f64>, f64) {
+    mass_track_from(scale, law, initial_transients, 0)
+}
+
+/// [`mass_track`] on the run's signals from sample `start` on (a log that begins while the
+/// car moves).
+fn mass_track_from(
+    scale: f64,
+    law: bool,
+    initial_transients: bool,
+    start: usize,
+) -> (Vec<f64>, f64) {
     use roadsense::estimators::payload::{HeaveBalance, HeaveSignals, Tracking, track_sprung_mass};
     use roadsense::sim::{self, PlantKind, SimConfig, VehicleSource};
     let mut sim = SimConfig::load(std::path::Path::new(concat!(
@@ -513,8 +525,12 @@ fn mass_track(scale: f64, law: bool) -> (Vec<f64>, f64) {
     let road = sim::road_for(&sim, None).unwrap();
     let run = sim::simulate(&sim, &road).unwrap();
     let deg = std::f64::consts::PI / 180.0;
-    let si =
-        |name: &str, f: f64| -> Vec<f64> { run.get(name).unwrap().iter().map(|v| v * f).collect() };
+    let si = |name: &str, f: f64| -> Vec<f64> {
+        run.get(name).unwrap()[start..]
+            .iter()
+            .map(|v| v * f)
+            .collect()
+    };
     let body = si("meas_zs_ddot_mps2", 1.0);
     let (roll, pitch) = (
         si("meas_roll_rate_dps", deg),
@@ -553,6 +569,7 @@ fn mass_track(scale: f64, law: bool) -> (Vec<f64>, f64) {
     };
     let tracking = Tracking {
         prior_s: 1e-9,
+        initial_transients,
         ..Tracking::default()
     };
     let m = track_sprung_mass(&car, &signals, 1e-3, tracking);
@@ -563,10 +580,45 @@ fn mass_track(scale: f64, law: bool) -> (Vec<f64>, f64) {
 fn a_damper_law_with_equal_rates_is_the_linear_heave_balance() {
     // Independent reference: the linear form c·s·L²[δ̈] and the law's form HP[c·L[δ̈]] are the
     // same filter (bilinear transform: HP = 1 − ω·L), so the two estimates agree to rounding.
-    let ((linear, _), (law, _)) = (mass_track(1.15, false), mass_track(1.15, true));
+    let ((linear, _), (law, _)) = (mass_track(1.15, false, true), mass_track(1.15, true, true));
     for (k, (a, b)) in linear.iter().zip(&law).enumerate().step_by(11) {
         assert!((a - b).abs() < 1e-9 * a.abs(), "sample {k}: {a} vs {b}");
     }
+}
+
+#[test]
+fn the_start_up_transients_fitted_beside_the_mass_take_out_a_moving_start() {
+    // Independent reference: the linear plant obeys the heave balance exactly. A log that
+    // begins while the car moves (here the run from 2 s on) starts the filters' integrals of
+    // the travel from rest with the travel and its rate nonzero; what that adds to the force
+    // side is `[s·Σ(kδ₀ + cδ̇₀) + Σkδ̇₀]/(s + ω)²` (the Laplace transform of the truncated
+    // signals), in the span of the chain's two modes. Fitted beside the mass, the estimate is
+    // the true mass once the modes are told apart; the ratio alone reads them as mass until
+    // they decay (at writing: 0.04 % against 3.0 % from 0.2 to 1.5 s, 19 % at 0.05–0.1 s).
+    // From rest (sample 0) both are exact.
+    let start = 2000;
+    let ((with, truth), (without, _)) = (
+        mass_track_from(1.15, false, true, start),
+        mass_track_from(1.15, false, false, start),
+    );
+    let error = |m: &[f64], from_s: f64, to_s: f64| {
+        m[(from_s * 1e3) as usize..(to_s * 1e3) as usize]
+            .iter()
+            .map(|v| (v - truth).abs() / truth)
+            .fold(0.0, f64::max)
+    };
+    let (early_with, early_without) = (error(&with, 0.2, 1.5), error(&without, 0.2, 1.5));
+    assert!(
+        early_with < 0.01,
+        "with the transients: {:.2} % from 0.2 to 1.5 s",
+        100.0 * early_with
+    );
+    assert!(
+        early_with < 0.5 * early_without,
+        "with {:.2} %, without {:.2} %",
+        100.0 * early_with,
+        100.0 * early_without
+    );
 }
 
 #[test]

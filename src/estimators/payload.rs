@@ -9,6 +9,8 @@
 //! discretised by the bilinear transform, under which `HP = s·L` holds exactly. The mass is
 //! the running least-squares ratio with exponential forgetting, `m̂ = (Σ a f + ε m₀)/(Σ a² + ε)`,
 //! a = HP²[z̈_s], f the right-hand side; ε a prior of `prior_s` seconds at the nominal mass m₀.
+//! With `initial_transients` the fit is `f ≈ m a + α φ₁ + β φ₂`, φ the filter chain's own modes
+//! from the first sample (the integrals of the travel start from rest while the car moves).
 //! Roll and pitch accelerations are the gyro rates' backward differences (their noise is
 //! integrated twice by L², i.e. once). With the dampers' own law (bump and rebound rates,
 //! [`HeaveBalance::damper_law_nspm`]) the damping term is `HP[Σ_w c_w(r_w)·r_w]` with the
@@ -87,6 +89,12 @@ pub struct Tracking {
     pub lowpass_hz: f64,
     pub memory_s: f64,
     pub prior_s: f64,
+    /// Fit the filters' start-up transients beside the mass: the travel's integrals start
+    /// from rest while the car is already moving, so the force side carries
+    /// `[s·Σ(kδ₀ + cδ̇₀) + Σkδ̇₀]/(s + ω)²` (the initial travel δ₀ and its rate), two unknown
+    /// amplitudes of the chain's own modes, which the ratio alone reads as mass for the
+    /// first second.
+    pub initial_transients: bool,
 }
 
 impl Default for Tracking {
@@ -94,12 +102,14 @@ impl Default for Tracking {
         // Chosen on road seeds 1001–1005 (configs/dkfui/README.md), with the dampers' own law
         // in the balance (2026-12-21; before it: corner 0.2 Hz, low-pass 15 Hz, prior 3 s): a
         // heavier prior or a lower low-pass trades the payload's correction for the nominal
-        // and noisy accuracy.
+        // and noisy accuracy. The start-up transients and the prior (0.1 → 0.05 s) on seeds
+        // 1001–1020 (2026-12-21, late night).
         Tracking {
             corner_hz: 0.5,
             lowpass_hz: 40.0,
             memory_s: 30.0,
-            prior_s: 0.1,
+            prior_s: 0.05,
+            initial_transients: true,
         }
     }
 }
@@ -133,6 +143,7 @@ pub fn track_sprung_mass(
     // more high-pass (in the linear case c·s·L²[δ̈] = HP[c·L[δ̈]] exactly).
     let mut rates = [Section::default(); 4];
     let mut law_hp = Section::default();
+    let mut transients = tracking.initial_transients.then(Transients::default);
     for k in 0..n {
         let (roll_acc, pitch_acc) = if k == 0 {
             (0.0, 0.0)
@@ -170,9 +181,62 @@ pub fn track_sprung_mass(
         let a = lpa.step(&lp, a);
         saf = forget * saf + a * force;
         saa = forget * saa + a * a;
-        out.push((saf + eps * car.nominal_mass_kg) / (saa + eps));
+        if let Some(t) = transients.as_mut() {
+            let phi = t.step(&f, &lp, k == 0);
+            out.push(t.fit(forget, [a, phi[0], phi[1]], force, eps, car.nominal_mass_kg));
+        } else {
+            out.push((saf + eps * car.nominal_mass_kg) / (saa + eps));
+        }
     }
     out
+}
+
+/// The start-up transients' regressors and the least squares of the mass beside them.
+#[derive(Default)]
+struct Transients {
+    /// The chain's two modes: `1/(s + ω)²` and `s/(s + ω)²` of an impulse at the start,
+    /// low-passed as the force is.
+    double: [Section; 2],
+    single: [Section; 2],
+    lp: [BiquadState; 2],
+    /// Σ x xᵀ and Σ x f with forgetting, x = [a, φ₁, φ₂].
+    xx: [[f64; 3]; 3],
+    xf: [f64; 3],
+}
+
+impl Transients {
+    fn step(&mut self, f: &FirstOrder, lp: &crate::signal::Biquad, start: bool) -> [f64; 2] {
+        let impulse = if start { 1.0 } else { 0.0 };
+        let once = self.double[0].integrate(f, impulse);
+        let t_mode = self.double[1].integrate(f, once);
+        let once = self.single[0].integrate(f, impulse);
+        let e_mode = self.single[1].highpass(f, once);
+        [self.lp[0].step(lp, t_mode), self.lp[1].step(lp, e_mode)]
+    }
+
+    /// The mass of the least squares `f ≈ m a + α φ₁ + β φ₂` so far, with the prior `eps` at
+    /// `m0` on the mass alone (α and β scale-free: the solution does not depend on φ's units).
+    fn fit(&mut self, forget: f64, x: [f64; 3], force: f64, eps: f64, m0: f64) -> f64 {
+        for i in 0..3 {
+            for j in 0..3 {
+                self.xx[i][j] = forget * self.xx[i][j] + x[i] * x[j];
+            }
+            self.xf[i] = forget * self.xf[i] + x[i] * force;
+        }
+        let mut a = nalgebra::Matrix3::from_fn(|i, j| self.xx[i][j]);
+        a[(0, 0)] += eps;
+        let mut b = nalgebra::Vector3::from_fn(|i, _| self.xf[i]);
+        b[0] += eps * m0;
+        // φ's Gram stays positive once it has started; a tiny ridge relative to it keeps the
+        // first samples (where φ₂ ≈ φ₁ · const) solvable.
+        for i in 1..3 {
+            a[(i, i)] += 1e-9 * self.xx[i][i] + f64::MIN_POSITIVE;
+        }
+        match a.cholesky() {
+            Some(c) => c.solve(&b)[0],
+            None => (self.xf[0] + eps * m0) / (self.xx[0][0] + eps),
+        }
+    }
 }
 
 /// A biquad's state, stepped one sample at a time from rest.
