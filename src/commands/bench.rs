@@ -26,7 +26,7 @@ struct Report {
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
-    let (warmup, repeats) = if args.quick { (1, 3) } else { (5, 51) };
+    let reps = Repeats::of(args.quick);
     // A group runs when `--only` is absent or names it or a part of it (`lstm`,
     // `lstm-train`, `lstm-train-fused-flex-h64`, ...).
     let wanted = |group: &str| {
@@ -38,6 +38,70 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         Some(path) => Some(read_reference(path)?),
         None => None,
     };
+    let (mut timings, config, table) = simulation_timings(&wanted, reps)?;
+    if wanted("dkf-ui") {
+        timings.extend(dkf_ui_timings(&config, &table, reps)?);
+    }
+    if wanted("wheelbase") {
+        timings.extend(wheelbase_timings(&table, reps)?);
+    }
+    if wanted("csv") {
+        timings.push(bench::time(
+            "run CSV: format the 9 s run (9001 rows, all columns)",
+            reps.warmup,
+            reps.count.min(11),
+            None,
+            || table.to_csv_bytes(),
+        ));
+    }
+    if wanted("lstm") {
+        timings.extend(lstm::timings(args.quick, &table, args.only.as_deref())?);
+    }
+    if wanted("dataset") {
+        timings.push(dataset_timing(args.quick)?);
+    }
+    if let Some(reference) = &reference {
+        for t in &mut timings {
+            if let Some(key) = &t.key {
+                t.reference_s = reference.get(key).copied();
+            }
+        }
+    }
+    let report = Report {
+        roadsense_version: roadsense::VERSION,
+        git_revision: roadsense::GIT_REVISION,
+        date: bench::utc_date(),
+        machine: Machine::current(),
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        reference: args.pytorch.as_ref().map(|p| p.display().to_string()),
+        timings,
+    };
+    write_report(&args.out, &report)?;
+    print_timings(&report.timings);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Warm-up runs and timed repeats of the benchmarks (fewer with `--quick`).
+#[derive(Debug, Clone, Copy)]
+struct Repeats {
+    warmup: usize,
+    count: usize,
+}
+
+impl Repeats {
+    fn of(quick: bool) -> Self {
+        let (warmup, count) = if quick { (1, 3) } else { (5, 51) };
+        Repeats { warmup, count }
+    }
+}
+
+/// The road, the two plants and the tyre, as wanted; and the 9 s nonlinear-plant run (with
+/// its scenario) the estimators' benchmarks run on.
+fn simulation_timings(
+    wanted: &dyn Fn(&str) -> bool,
+    reps: Repeats,
+) -> anyhow::Result<(Vec<Timing>, SimConfig, roadsense::io::Table)> {
+    let (warmup, repeats) = (reps.warmup, reps.count);
     let mut timings = Vec::new();
     if wanted("road") {
         let road_config = RoadConfig::stationary(RoadClass::C);
@@ -73,135 +137,122 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         ));
     }
     if wanted("tire") {
-        let tire = sim::tire_of(config.vehicle_params()?)?;
-        timings.push(bench::time(
-            "MF 5.2: 1000 combined-slip evaluations (Fx, Fy, Mz)",
-            warmup,
-            repeats,
-            Some(0.001),
-            || {
-                let mut sum = 0.0;
-                for i in 0..1000 {
-                    let s = i as f64 * 1e-4;
-                    let f = tire.forces(std::hint::black_box(4000.0 + s), s, 0.5 * s, 0.0);
-                    sum += f.fx_n + f.fy_n + f.mz_nm;
-                }
-                sum
-            },
-        ));
+        timings.push(tire_timing(&config, reps)?);
     }
     let table = sim::simulate(&config, &road)?;
-    if wanted("dkf-ui") {
-        // Targets: 20 ms for the presets (the paper's 6.32 s on its machine, with margin);
-        // 10 ms for the default (#20).
-        for (label, file, target_s) in [
-            ("paper (Table 4)", "configs/dkfui/paper.json", 0.020),
-            ("tuned", "configs/dkfui/tuned.json", 0.020),
-            (
-                "default (linearised, FOH, steady state)",
-                "configs/dkfui/default.json",
-                0.010,
-            ),
-        ] {
-            let (dkf_config, vehicle) =
-                roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
-            let mut filter = roadsense::estimators::dkf_ui::DkfUi {
-                config: dkf_config,
-                vehicle,
-                noise: config.noise,
-                plant_is_linear: false,
-            };
-            timings.push(bench::time(
-                &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
-                warmup,
-                repeats.min(21),
-                Some(target_s),
-                || {
-                    use roadsense::estimators::Estimator;
-                    filter.estimate(&table, "bench run").expect("valid run")
-                },
-            ));
-        }
-    }
-    if wanted("wheelbase") {
-        // The shipped read-out (`checkpoints/paper-speed`) on the same 9 s run, at once.
-        let mut readout = roadsense::estimators::wheelbase::WheelbaseReadout::load(
-            std::path::Path::new("checkpoints/paper-speed"),
-        )?;
+    Ok((timings, config, table))
+}
+
+/// 1000 combined-slip evaluations of the scenario's MF 5.2 tyre.
+fn tire_timing(config: &SimConfig, reps: Repeats) -> anyhow::Result<Timing> {
+    let tire = sim::tire_of(config.vehicle_params()?)?;
+    Ok(bench::time(
+        "MF 5.2: 1000 combined-slip evaluations (Fx, Fy, Mz)",
+        reps.warmup,
+        reps.count,
+        Some(0.001),
+        || {
+            let mut sum = 0.0;
+            for i in 0..1000 {
+                let s = i as f64 * 1e-4;
+                let f = tire.forces(std::hint::black_box(4000.0 + s), s, 0.5 * s, 0.0);
+                sum += f.fx_n + f.fy_n + f.mz_nm;
+            }
+            sum
+        },
+    ))
+}
+
+/// The DKF-UI presets over the 9 s run. Targets: 20 ms for the presets (the paper's 6.32 s
+/// on its machine, with margin); 10 ms for the default (#20).
+fn dkf_ui_timings(
+    config: &SimConfig,
+    table: &roadsense::io::Table,
+    reps: Repeats,
+) -> anyhow::Result<Vec<Timing>> {
+    let mut timings = Vec::new();
+    for (label, file, target_s) in [
+        ("paper (Table 4)", "configs/dkfui/paper.json", 0.020),
+        ("tuned", "configs/dkfui/tuned.json", 0.020),
+        (
+            "default (linearised, FOH, steady state)",
+            "configs/dkfui/default.json",
+            0.010,
+        ),
+    ] {
+        let (dkf_config, vehicle) =
+            roadsense::estimators::dkf_ui::DkfUiConfig::load(std::path::Path::new(file))?;
+        let mut filter = roadsense::estimators::dkf_ui::DkfUi {
+            config: dkf_config,
+            vehicle,
+            noise: config.noise,
+            plant_is_linear: false,
+        };
         timings.push(bench::time(
-            "wheelbase read-out (checkpoints/paper-speed): a 9 s run at 1 kHz at once",
-            warmup,
-            repeats.min(11),
-            None,
+            &format!("DKF-UI {label}: a 9 s run at 1 kHz"),
+            reps.warmup,
+            reps.count.min(21),
+            Some(target_s),
             || {
                 use roadsense::estimators::Estimator;
-                readout.estimate(&table, "bench run").expect("valid run")
+                filter.estimate(table, "bench run").expect("valid run")
             },
         ));
-        // The same run step by step, as a car runs it: per step.
-        let model = &readout.model;
-        let columns: Vec<&[f64]> = model
-            .meta
-            .input_names
-            .iter()
-            .map(|n| table.column(n, "bench run"))
-            .collect::<roadsense::Result<_>>()?;
-        let speed = table.column("meas_speed_mps", "bench run")?;
-        timings.push(
-            bench::time(
-                "wheelbase read-out (checkpoints/paper-speed): one streaming step",
-                1,
-                repeats.min(5),
-                None,
-                || {
-                    let mut stream = model.stream();
-                    let mut x = vec![0.0; columns.len()];
-                    let mut last = [0.0; 8];
-                    for k in 0..speed.len() {
-                        for (v, c) in x.iter_mut().zip(&columns) {
-                            *v = c[k];
-                        }
-                        last = stream.step(&x, speed[k]);
-                    }
-                    last
-                },
-            )
-            .per(speed.len() as f64),
-        );
     }
-    if wanted("csv") {
-        timings.push(bench::time(
-            "run CSV: format the 9 s run (9001 rows, all columns)",
-            warmup,
-            repeats.min(11),
-            None,
-            || table.to_csv_bytes(),
-        ));
-    }
-    if wanted("lstm") {
-        timings.extend(lstm::timings(args.quick, &table, args.only.as_deref())?);
-    }
-    if wanted("dataset") {
-        timings.push(dataset_timing(args.quick)?);
-    }
-    if let Some(reference) = &reference {
-        for t in &mut timings {
-            if let Some(key) = &t.key {
-                t.reference_s = reference.get(key).copied();
+    Ok(timings)
+}
+
+/// The shipped wheelbase read-out (`checkpoints/paper-speed`) on the 9 s run: at once, and
+/// step by step as a car runs it (per step).
+fn wheelbase_timings(table: &roadsense::io::Table, reps: Repeats) -> anyhow::Result<Vec<Timing>> {
+    let mut readout = roadsense::estimators::wheelbase::WheelbaseReadout::load(
+        std::path::Path::new("checkpoints/paper-speed"),
+    )?;
+    let at_once = bench::time(
+        "wheelbase read-out (checkpoints/paper-speed): a 9 s run at 1 kHz at once",
+        reps.warmup,
+        reps.count.min(11),
+        None,
+        || {
+            use roadsense::estimators::Estimator;
+            readout.estimate(table, "bench run").expect("valid run")
+        },
+    );
+    let model = &readout.model;
+    let columns: Vec<&[f64]> = model
+        .meta
+        .input_names
+        .iter()
+        .map(|n| table.column(n, "bench run"))
+        .collect::<roadsense::Result<_>>()?;
+    let speed = table.column("meas_speed_mps", "bench run")?;
+    let per_step = bench::time(
+        "wheelbase read-out (checkpoints/paper-speed): one streaming step",
+        1,
+        reps.count.min(5),
+        None,
+        || {
+            let mut stream = model.stream();
+            let mut x = vec![0.0; columns.len()];
+            let mut last = [0.0; 8];
+            for k in 0..speed.len() {
+                for (v, c) in x.iter_mut().zip(&columns) {
+                    *v = c[k];
+                }
+                last = stream.step(&x, speed[k]);
             }
-        }
-    }
-    let report = Report {
-        roadsense_version: roadsense::VERSION,
-        git_revision: roadsense::GIT_REVISION,
-        date: bench::utc_date(),
-        machine: Machine::current(),
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-        reference: args.pytorch.as_ref().map(|p| p.display().to_string()),
-        timings,
-    };
-    let section = render(&report);
-    let existing = std::fs::read_to_string(&args.out).unwrap_or_default();
+            last
+        },
+    )
+    .per(speed.len() as f64);
+    Ok(vec![at_once, per_step])
+}
+
+/// The report into `out` between its generated markers (the rest of the file kept), and as
+/// JSON beside it.
+fn write_report(out: &std::path::Path, report: &Report) -> anyhow::Result<()> {
+    let section = render(report);
+    let existing = std::fs::read_to_string(out).unwrap_or_default();
     let text = match (existing.find(BEGIN), existing.find(END)) {
         (Some(b), Some(e)) if e > b => {
             format!("{}{section}{}", &existing[..b], &existing[e + END.len()..])
@@ -209,10 +260,14 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         _ if existing.is_empty() => format!("# roadsense benchmarks\n\n{section}\n"),
         _ => format!("{existing}\n{section}\n"),
     };
-    write_atomic(&args.out, text.as_bytes())
-        .with_context(|| format!("writing {}", args.out.display()))?;
-    write_atomic(&args.out.with_extension("json"), &to_json_bytes(&report))?;
-    for t in &report.timings {
+    write_atomic(out, text.as_bytes()).with_context(|| format!("writing {}", out.display()))?;
+    write_atomic(&out.with_extension("json"), &to_json_bytes(report))?;
+    Ok(())
+}
+
+/// One line per timing on stdout, with PyTorch's figure where there is one.
+fn print_timings(timings: &[Timing]) {
+    for t in timings {
         let reference = t
             .reference_s
             .map(|r| {
@@ -231,7 +286,6 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             bench::human(t.max_s)
         );
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// The PyTorch figures: `{"timings": [{"key": ..., "median_s": ...}, ...]}`.
