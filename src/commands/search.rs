@@ -254,24 +254,7 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
             out.join("leaderboard.md").display()
         );
     };
-    // The best trial's full (unbudgeted) config when the search config is at hand.
-    let mut config = match &search_cfg {
-        Some(s) => search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone()),
-        None => best.config.clone(),
-    };
-    // best-train.json is read relative to its own folder, like every train config.
-    let here = roadsense::io::absolute(out)?;
-    config.dataset =
-        roadsense::io::relative_to(&roadsense::io::absolute(Path::new(&config.dataset))?, &here)
-            .display()
-            .to_string();
-    let checkpoint = roadsense::io::absolute(Path::new(&format!(
-        "checkpoints/search-best-trial-{:04}",
-        best.trial
-    )))?;
-    config.checkpoint = roadsense::io::relative_to(&checkpoint, &here)
-        .display()
-        .to_string();
+    let config = best_train_config(out, search_cfg.as_ref(), best)?;
     write_atomic(&out.join("best-train.json"), &to_json_bytes(&config))?;
     println!(
         "best: trial {} (validation loss {:.5}); its train config: {}",
@@ -285,9 +268,48 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
             results.len()
         );
     }
-    let plots = out.join("plots");
-    std::fs::create_dir_all(&plots)?;
-    for n in &names {
+    write_plots(&out.join("plots"), &results, &names, search_cfg.as_ref())?;
+    println!("leaderboard: {}", out.join("leaderboard.md").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The best trial's config as a ready train config: its full (unbudgeted) config when the
+/// search config is at hand, the dataset and a checkpoint folder of its own given relative to
+/// `out` (best-train.json is read relative to its own folder, like every train config).
+fn best_train_config(
+    out: &Path,
+    search_cfg: Option<&SearchConfig>,
+    best: &TrialResult,
+) -> anyhow::Result<roadsense::train::TrainConfig> {
+    let mut config = match search_cfg {
+        Some(s) => search::trial_config(s, out, best.trial, false).unwrap_or(best.config.clone()),
+        None => best.config.clone(),
+    };
+    let here = roadsense::io::absolute(out)?;
+    config.dataset =
+        roadsense::io::relative_to(&roadsense::io::absolute(Path::new(&config.dataset))?, &here)
+            .display()
+            .to_string();
+    let checkpoint = roadsense::io::absolute(Path::new(&format!(
+        "checkpoints/search-best-trial-{:04}",
+        best.trial
+    )))?;
+    config.checkpoint = roadsense::io::relative_to(&checkpoint, &here)
+        .display()
+        .to_string();
+    Ok(config)
+}
+
+/// Validation loss against each hyper-parameter (`plots/<name>.png`; pruned trials marked,
+/// a log axis for log-uniform dimensions).
+fn write_plots(
+    plots: &Path,
+    results: &[TrialResult],
+    names: &[String],
+    search_cfg: Option<&SearchConfig>,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(plots)?;
+    for n in names {
         let points: Vec<(f64, f64, bool)> = results
             .iter()
             .filter_map(|r| {
@@ -302,13 +324,12 @@ fn summarize(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
             continue;
         }
         let log_x = matches!(
-            search_cfg.as_ref().and_then(|s| s.space.get(n)),
+            search_cfg.and_then(|s| s.space.get(n)),
             Some(Dimension::LogUniform { .. })
         );
         roadsense::report::search_scatter(n, &points, log_x, &plots.join(format!("{n}.png")))?;
     }
-    println!("leaderboard: {}", out.join("leaderboard.md").display());
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }
 
 fn status_name(r: &TrialResult) -> String {
