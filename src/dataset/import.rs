@@ -54,65 +54,10 @@ pub struct ImportMapping {
 pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Result<Manifest> {
     let mapping: ImportMapping = read_json(mapping_path)?;
     let place = mapping_path.display().to_string();
-    let needed: Vec<String> = input_names(mapping.input_set)
-        .into_iter()
-        .chain(output_names())
-        .collect();
-    for name in &needed {
-        if !mapping.columns.contains_key(name) {
-            return Err(Error::field(
-                format!("{place}: field columns"),
-                format!("has no entry for `{name}`"),
-            ));
-        }
-    }
-    for name in mapping.columns.keys() {
-        if !needed.contains(name) {
-            return Err(Error::field(
-                format!("{place}: field columns"),
-                format!(
-                    "`{name}` is not an input of set {:?} or an output",
-                    mapping.input_set
-                ),
-            ));
-        }
-    }
-    for (field, value) in [
-        ("window", mapping.window),
-        ("stride", mapping.stride),
-        ("decimation", mapping.decimation),
-    ] {
-        if value == 0 {
-            return Err(Error::field(
-                format!("{place}: field {field}"),
-                "must be at least 1",
-            ));
-        }
-    }
+    let needed = mapping.validate(&place)?;
     let log = Table::read_csv(csv)?;
     let source = csv.display().to_string();
-    let fetch = |m: &ColumnMap, target: &str| -> Result<Vec<f64>> {
-        let col = log.get(&m.column).ok_or_else(|| {
-            Error::Invalid(format!(
-                "{place}: `{target}` maps to column `{}`, which {source} does not have (it has: {})",
-                m.column,
-                log.names().join(", ")
-            ))
-        })?;
-        let values: Vec<f64> = col.iter().map(|v| v * m.scale + m.offset).collect();
-        // A value that overflows the scaling (1e300 × 1000) would be stored as inf.
-        if let Some(k) = values.iter().position(|v| !v.is_finite()) {
-            return Err(Error::line(
-                csv,
-                k + 2,
-                format!(
-                    "column `{}` ({target}): {} × scale {} + offset {} is not a finite number",
-                    m.column, col[k], m.scale, m.offset
-                ),
-            ));
-        }
-        Ok(values)
-    };
+    let fetch = |m: &ColumnMap, target: &str| mapped_column(&log, csv, &place, m, target);
     let t = fetch(&mapping.time, "time")?;
     // Two rows at least: the time step comes from the first two.
     if t.len() < mapping.window.saturating_mul(mapping.decimation).max(2) {
@@ -121,19 +66,7 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
             t.len()
         )));
     }
-    let dt = t[1] - t[0];
-    for (i, w) in t.windows(2).enumerate() {
-        if !(dt > 0.0 && ((w[1] - w[0]) - dt).abs() <= 1e-6 * dt.abs().max(1e-12)) {
-            return Err(Error::line(
-                csv,
-                i + 3,
-                format!(
-                    "time step {} s differs from the first step {dt} s: gaps or uneven sampling",
-                    w[1] - w[0]
-                ),
-            ));
-        }
-    }
+    let dt = uniform_time_step(&t, csv)?;
     let mut table = Table::new();
     for name in &needed {
         table.push(name.clone(), fetch(&mapping.columns[name], name)?);
@@ -148,8 +81,131 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
     )?;
     let bytes = data.to_bytes();
     let file = "runs/run_00000.bin".to_string();
-    let sha = sha256_hex(&bytes);
+    let run = RunEntry {
+        file: file.clone(),
+        sha256: sha256_hex(&bytes),
+        samples: data.samples,
+        scenario: "import".into(),
+        seed: 0,
+        speed_kmh: 0.0,
+        parameter_scales: [1.0; 6],
+        split,
+    };
     write_atomic(&dir.join(&file), &bytes)?;
+    let import = ImportSource {
+        csv: source.clone(),
+        csv_sha256: sha256_hex(&std::fs::read(csv).map_err(|e| Error::io(csv, e))?),
+        mapping: place.clone(),
+        mapping_sha256: sha256_hex(
+            &std::fs::read(mapping_path).map_err(|e| Error::io(mapping_path, e))?,
+        ),
+    };
+    let manifest = imported_manifest(&mapping, sample_rate_hz, &data, run, import);
+    finish(dir, manifest, vec![data])
+}
+
+impl ImportMapping {
+    /// Every input of the set and every output mapped, nothing else; window, stride and
+    /// decimation at least 1. Returns the roadsense names needed, inputs then outputs.
+    fn validate(&self, place: &str) -> Result<Vec<String>> {
+        let needed: Vec<String> = input_names(self.input_set)
+            .into_iter()
+            .chain(output_names())
+            .collect();
+        for name in &needed {
+            if !self.columns.contains_key(name) {
+                return Err(Error::field(
+                    format!("{place}: field columns"),
+                    format!("has no entry for `{name}`"),
+                ));
+            }
+        }
+        for name in self.columns.keys() {
+            if !needed.contains(name) {
+                return Err(Error::field(
+                    format!("{place}: field columns"),
+                    format!(
+                        "`{name}` is not an input of set {:?} or an output",
+                        self.input_set
+                    ),
+                ));
+            }
+        }
+        for (field, value) in [
+            ("window", self.window),
+            ("stride", self.stride),
+            ("decimation", self.decimation),
+        ] {
+            if value == 0 {
+                return Err(Error::field(
+                    format!("{place}: field {field}"),
+                    "must be at least 1",
+                ));
+            }
+        }
+        Ok(needed)
+    }
+}
+
+/// The log's column that `m` names, scaled and offset into roadsense's units; an error
+/// naming the mapping (`place`) and target, or the CSV line of a value that is not finite.
+fn mapped_column(
+    log: &Table,
+    csv: &Path,
+    place: &str,
+    m: &ColumnMap,
+    target: &str,
+) -> Result<Vec<f64>> {
+    let col = log.get(&m.column).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{place}: `{target}` maps to column `{}`, which {} does not have (it has: {})",
+            m.column,
+            csv.display(),
+            log.names().join(", ")
+        ))
+    })?;
+    let values: Vec<f64> = col.iter().map(|v| v * m.scale + m.offset).collect();
+    // A value that overflows the scaling (1e300 × 1000) would be stored as inf.
+    if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+        return Err(Error::line(
+            csv,
+            k + 2,
+            format!(
+                "column `{}` ({target}): {} × scale {} + offset {} is not a finite number",
+                m.column, col[k], m.scale, m.offset
+            ),
+        ));
+    }
+    Ok(values)
+}
+
+/// The time step of `t` (s), which must be positive and the same between every two rows
+/// (to 1e-6 of itself); an error names the CSV line where it is not.
+fn uniform_time_step(t: &[f64], csv: &Path) -> Result<f64> {
+    let dt = t[1] - t[0];
+    for (i, w) in t.windows(2).enumerate() {
+        if !(dt > 0.0 && ((w[1] - w[0]) - dt).abs() <= 1e-6 * dt.abs().max(1e-12)) {
+            return Err(Error::line(
+                csv,
+                i + 3,
+                format!(
+                    "time step {} s differs from the first step {dt} s: gaps or uneven sampling",
+                    w[1] - w[0]
+                ),
+            ));
+        }
+    }
+    Ok(dt)
+}
+
+/// The manifest of a one-run imported dataset.
+fn imported_manifest(
+    mapping: &ImportMapping,
+    sample_rate_hz: f64,
+    data: &crate::dataset::RunData,
+    run: RunEntry,
+    import: ImportSource,
+) -> Manifest {
     let config = DataConfig {
         input_set: mapping.input_set,
         window: mapping.window,
@@ -162,35 +218,18 @@ pub fn import(csv: &Path, mapping_path: &Path, dir: &Path, split: Split) -> Resu
         split: SplitMode::ByRun,
         seed: 0,
     };
-    let manifest = Manifest {
+    Manifest {
         roadsense_version: crate::VERSION.into(),
         git_revision: crate::GIT_REVISION.into(),
         config,
         input_names: input_names(mapping.input_set),
         output_names: output_names(),
         sample_rate_hz,
-        normalization: Normalization::of(&[&data]),
-        runs: vec![RunEntry {
-            file,
-            sha256: sha,
-            samples: data.samples,
-            scenario: "import".into(),
-            seed: 0,
-            speed_kmh: 0.0,
-            parameter_scales: [1.0; 6],
-            split,
-        }],
+        normalization: Normalization::of(&[data]),
+        runs: vec![run],
         train_windows: 0,
         validation_windows: 0,
         test_windows: 0,
-        import: Some(ImportSource {
-            csv: source.clone(),
-            csv_sha256: sha256_hex(&std::fs::read(csv).map_err(|e| Error::io(csv, e))?),
-            mapping: place.clone(),
-            mapping_sha256: sha256_hex(
-                &std::fs::read(mapping_path).map_err(|e| Error::io(mapping_path, e))?,
-            ),
-        }),
-    };
-    finish(dir, manifest, vec![data])
+        import: Some(import),
+    }
 }
