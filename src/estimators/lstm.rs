@@ -180,128 +180,136 @@ impl LstmRunner {
     /// The estimates at the nominal static load the checkpoint was trained on.
     fn estimate_nominal(&mut self, run: &Table, source: &str) -> Result<Estimates> {
         let cols = self.lstm_channels(self.normalised_inputs(run, source)?)?;
-        let n_in = cols.len();
-        let samples = run.rows();
+        let rows = match self.mode {
+            LstmMode::Streaming => self.streaming_rows(&cols, run.rows()),
+            LstmMode::Window => self.window_rows(&cols, run.rows())?,
+        };
         let mut out = Estimates::default();
-        match self.mode {
-            LstmMode::Streaming => {
-                // The allocation-free deployment path; a model trained on decimated data
-                // steps every `decimation` samples and holds its estimate in between.
-                let dec = self.checkpoint.meta.decimation.max(1);
-                if dec == 1 && !self.per_sample {
-                    let stream = &self.stream; // `run` starts from the zero state itself
-                    // A logged run: all samples at once (`StreamingLstm::run`, the same
-                    // function as the per-sample steps to float rounding, and faster).
-                    let mut xs = vec![0.0f32; samples * n_in];
-                    for (k, row) in xs.chunks_exact_mut(n_in).enumerate() {
-                        for (xi, c) in row.iter_mut().zip(&cols) {
-                            *xi = c[k];
-                        }
-                    }
-                    let mut rows = vec![0.0f32; samples * stream.outputs()];
-                    stream.run(&xs, &mut rows);
-                    self.denormalise(&rows, &mut out);
-                    return Ok(out);
-                }
-                // Step by step from the zero state: a reset copy.
-                let mut stream = self.stream.clone();
-                stream.reset();
-                let mut x = vec![0.0f32; n_in];
-                let mut y = vec![0.0f32; stream.outputs()];
-                let mut rows = Vec::with_capacity(samples * y.len());
-                for k in 0..samples {
-                    if k % dec == 0 {
-                        for (xi, c) in x.iter_mut().zip(&cols) {
-                            *xi = c[k];
-                        }
-                        stream.step(&x, &mut y);
-                    }
-                    rows.extend_from_slice(&y);
-                }
-                self.denormalise(&rows, &mut out);
-            }
-            LstmMode::Window => {
-                // The FIR read-out's history features of every sample, as in training.
-                let fir = self.model.fir_layout.as_ref().map(|layout| {
-                    // Per sample: the history features, then (more than one read-out) its
-                    // selector: the start-up band, blended over the measured noise level.
-                    let mut history = crate::model::fir::FirStream::new(layout);
-                    let mut meter = layout.meter();
-                    let (e, width) = (layout.extra(), layout.width());
-                    let mut all = vec![0.0f32; samples * width];
-                    let mut x = vec![0.0f32; layout.inputs];
-                    for k in 0..samples {
-                        for (xi, c) in x.iter_mut().zip(&cols) {
-                            *xi = c[k];
-                        }
-                        let level = if layout.adaptive() {
-                            meter.step(&x)
-                        } else {
-                            0.0
-                        };
-                        let row = &mut all[k * width..(k + 1) * width];
-                        history.step(&x, &mut row[..e]);
-                        layout.write_selector(k, level, &mut row[e..]);
-                    }
-                    (all, width)
-                });
-                let extra = |from: usize, count: usize| {
-                    fir.as_ref().map(|(all, e)| {
-                        Tensor::from_data(
-                            TensorData::new(
-                                all[from * e..(from + count) * e].to_vec(),
-                                [count, *e],
-                            ),
-                            &self.device,
-                        )
-                    })
-                };
-                let (window, dec) = (self.checkpoint.meta.window, self.checkpoint.meta.decimation);
-                let full = (window - 1) * dec;
-                // Before the first full window: the samples seen so far (shorter windows).
-                let mut k = 0;
-                while k < samples.min(full) {
-                    let len = k / dec + 1;
-                    let mut x = Vec::with_capacity(len * n_in);
-                    for step in 0..len {
-                        let idx = k - (len - 1 - step) * dec;
-                        x.extend(cols.iter().map(|c| c[idx]));
-                    }
-                    let y = self.model.forward_with(
-                        Tensor::from_data(TensorData::new(x, [1, len, n_in]), &self.device),
-                        extra(k, 1),
-                    );
-                    let row: Vec<f32> = y
-                        .into_data()
-                        .try_to_vec::<f32>()
-                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
-                    self.denormalise(&row, &mut out);
-                    k += 1;
-                }
-                while k < samples {
-                    let b = self.batch.min(samples - k);
-                    let mut x = Vec::with_capacity(b * window * n_in);
-                    for e in k..k + b {
-                        for step in 0..window {
-                            let idx = e - (window - 1 - step) * dec;
-                            x.extend(cols.iter().map(|c| c[idx]));
-                        }
-                    }
-                    let y = self.model.forward_with(
-                        Tensor::from_data(TensorData::new(x, [b, window, n_in]), &self.device),
-                        extra(k, b),
-                    );
-                    let rows: Vec<f32> = y
-                        .into_data()
-                        .try_to_vec::<f32>()
-                        .map_err(|e| Error::Invalid(format!("{e:?}")))?;
-                    self.denormalise(&rows, &mut out);
-                    k += b;
-                }
-            }
-        }
+        self.denormalise(&rows, &mut out);
         Ok(out)
     }
+
+    /// Streaming: the normalised outputs of every sample (row-major). The allocation-free
+    /// deployment path; a model trained on decimated data steps every `decimation` samples
+    /// and holds its estimate in between.
+    fn streaming_rows(&self, cols: &[Vec<f32>], samples: usize) -> Vec<f32> {
+        let n_in = cols.len();
+        let dec = self.checkpoint.meta.decimation.max(1);
+        if dec == 1 && !self.per_sample {
+            let stream = &self.stream; // `run` starts from the zero state itself
+            // A logged run: all samples at once (`StreamingLstm::run`, the same function as
+            // the per-sample steps to float rounding, and faster).
+            let mut xs = vec![0.0f32; samples * n_in];
+            for (k, row) in xs.chunks_exact_mut(n_in).enumerate() {
+                for (xi, c) in row.iter_mut().zip(cols) {
+                    *xi = c[k];
+                }
+            }
+            let mut rows = vec![0.0f32; samples * stream.outputs()];
+            stream.run(&xs, &mut rows);
+            return rows;
+        }
+        // Step by step from the zero state: a reset copy.
+        let mut stream = self.stream.clone();
+        stream.reset();
+        let mut x = vec![0.0f32; n_in];
+        let mut y = vec![0.0f32; stream.outputs()];
+        let mut rows = Vec::with_capacity(samples * y.len());
+        for k in 0..samples {
+            if k % dec == 0 {
+                for (xi, c) in x.iter_mut().zip(cols) {
+                    *xi = c[k];
+                }
+                stream.step(&x, &mut y);
+            }
+            rows.extend_from_slice(&y);
+        }
+        rows
+    }
+
+    /// Window mode (the paper): the normalised outputs of every sample, each from the window
+    /// ending there (before the first full window, the samples seen so far), in batches.
+    fn window_rows(&self, cols: &[Vec<f32>], samples: usize) -> Result<Vec<f32>> {
+        let n_in = cols.len();
+        let fir = self.fir_features(cols, samples);
+        let extra = |from: usize, count: usize| {
+            fir.as_ref().map(|(all, e)| {
+                Tensor::from_data(
+                    TensorData::new(all[from * e..(from + count) * e].to_vec(), [count, *e]),
+                    &self.device,
+                )
+            })
+        };
+        let (window, dec) = (self.checkpoint.meta.window, self.checkpoint.meta.decimation);
+        let full = (window - 1) * dec;
+        let mut rows = Vec::new();
+        let mut k = 0;
+        while k < samples.min(full) {
+            let len = k / dec + 1;
+            let mut x = Vec::with_capacity(len * n_in);
+            for step in 0..len {
+                let idx = k - (len - 1 - step) * dec;
+                x.extend(cols.iter().map(|c| c[idx]));
+            }
+            let y = self.model.forward_with(
+                Tensor::from_data(TensorData::new(x, [1, len, n_in]), &self.device),
+                extra(k, 1),
+            );
+            rows.extend(tensor_values(y)?);
+            k += 1;
+        }
+        while k < samples {
+            let b = self.batch.min(samples - k);
+            let mut x = Vec::with_capacity(b * window * n_in);
+            for e in k..k + b {
+                for step in 0..window {
+                    let idx = e - (window - 1 - step) * dec;
+                    x.extend(cols.iter().map(|c| c[idx]));
+                }
+            }
+            let y = self.model.forward_with(
+                Tensor::from_data(TensorData::new(x, [b, window, n_in]), &self.device),
+                extra(k, b),
+            );
+            rows.extend(tensor_values(y)?);
+            k += b;
+        }
+        Ok(rows)
+    }
+
+    /// The FIR read-out's history features of every sample, as in training, and their width:
+    /// per sample the history features, then (more than one read-out) its selector — the
+    /// start-up band, blended over the measured noise level. None without a read-out.
+    fn fir_features(&self, cols: &[Vec<f32>], samples: usize) -> Option<(Vec<f32>, usize)> {
+        self.model.fir_layout.as_ref().map(|layout| {
+            let mut history = crate::model::fir::FirStream::new(layout);
+            let mut meter = layout.meter();
+            let (e, width) = (layout.extra(), layout.width());
+            let mut all = vec![0.0f32; samples * width];
+            let mut x = vec![0.0f32; layout.inputs];
+            for k in 0..samples {
+                for (xi, c) in x.iter_mut().zip(cols) {
+                    *xi = c[k];
+                }
+                let level = if layout.adaptive() {
+                    meter.step(&x)
+                } else {
+                    0.0
+                };
+                let row = &mut all[k * width..(k + 1) * width];
+                history.step(&x, &mut row[..e]);
+                layout.write_selector(k, level, &mut row[e..]);
+            }
+            (all, width)
+        })
+    }
+}
+
+/// A tensor's values as f32, row-major.
+fn tensor_values<const D: usize>(y: Tensor<D>) -> Result<Vec<f32>> {
+    y.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Invalid(format!("{e:?}")))
 }
 
 impl Estimator for LstmRunner {
