@@ -316,99 +316,114 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
         s.push_str(&format!("> {n}\n\n"));
     }
     for case in &result.cases {
-        s.push_str(&format!("## {}\n\nSeeds: {:?}.\n\n", case.name, case.seeds));
-        let (wr, wrs) = mean_std(
-            &case
-                .references
-                .iter()
-                .map(|r| r.warp_reference_n)
-                .collect::<Vec<_>>(),
-        );
-        s.push_str(&format!(
-            "Warp reference (an estimator exact but for the force warp (lf − lr − rf + rr)/4 would score this on every wheel): **{wr:.1} ± {wrs:.1} N**.\n\n"
-        ));
-        s.push_str(&format!(
-            "| estimator | wheel | force MRMSE | force band | force RMSE t ≥ {} s | road MRMSE (raw) | road band | warp share of force error |\n|---|---|---|---|---|---|---|---|\n",
-            result.settle_s
-        ));
-        for (e, label) in result.labels.iter().enumerate() {
-            let runs = &case.scores[e];
-            if runs.is_empty() {
-                continue;
-            }
-            let warp = stat(runs, |r| r.force_warp_mrmse).0;
-            for w in Wheel::ALL {
-                let f = stat(runs, |r| r.force_mrmse[w]);
-                let fb = stat(runs, |r| r.force_mrmse_band[w]);
-                let fr = stat(runs, |r| r.force_rmse[w]);
-                let r = stat(runs, |r| r.road_mrmse[w]);
-                let rb = stat(runs, |r| r.road_mrmse_band[w]);
-                s.push_str(&format!(
-                    "| {label} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % |\n",
-                    w.name().to_uppercase(), f.0, f.1, fb.0, fb.1, fr.0, fr.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
-                ));
-            }
-        }
-        s.push_str("\nThe paper's Table 6 (CarSim; raw MRMSE):\n\n| wheel | LSTM force | LSTM road | DKF-UI force | DKF-UI road |\n|---|---|---|---|---|\n");
-        for w in Wheel::ALL {
-            s.push_str(&format!(
-                "| {} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
-                w.name().to_uppercase(),
-                PAPER_LSTM[w].0,
-                PAPER_LSTM[w].1 * 1e3,
-                PAPER_DKF[w].0,
-                PAPER_DKF[w].1 * 1e3
-            ));
-        }
-        s.push_str("\nComputation time for one 9 s run, this machine (the paper: LSTM 0.921 s, DKF-UI 6.32 s):\n\n");
-        for (e, label) in result.labels.iter().enumerate() {
-            if case.scores[e].is_empty() {
-                continue;
-            }
-            let (m, sd) = stat(&case.scores[e], |r| r.seconds);
-            s.push_str(&format!("- {label}: {:.3} ± {:.3} s\n", m, sd));
-        }
-        s.push('\n');
+        s.push_str(&case_markdown(result, case));
     }
     for (file, caption) in plot_files(result) {
         s.push_str(&format!("![{caption}]({file})\n\n*{caption}.*\n\n"));
     }
     if result.cases.len() > 1 {
-        let nominal = &result.cases[0];
-        s.push_str(&format!("## Relative error to nominal (paper Eq. 35, per cent; nominal = {})\n\nPositive = worse than nominal. Force uses raw MRMSE, road the band-limited MRMSE.\n\n", nominal.name));
-        s.push_str("| case | estimator | force lf | force lr | force rf | force rr | road lf | road lr | road rf | road rr |\n|---|---|---|---|---|---|---|---|---|---|\n");
-        for case in &result.cases[1..] {
-            for (e, label) in result.labels.iter().enumerate() {
-                if case.scores[e].is_empty() || nominal.scores[e].is_empty() {
-                    continue;
-                }
-                let mut row = format!("| {} | {label} |", case.name);
-                for w in Wheel::ALL {
-                    let (c, n) = (
-                        stat(&case.scores[e], |r| r.force_mrmse[w]).0,
-                        stat(&nominal.scores[e], |r| r.force_mrmse[w]).0,
-                    );
-                    row.push_str(&format!(
-                        " {:+.1} |",
-                        super::metrics::relative_error_percent(c, n)
-                    ));
-                }
-                for w in Wheel::ALL {
-                    let (c, n) = (
-                        stat(&case.scores[e], |r| r.road_mrmse_band[w]).0,
-                        stat(&nominal.scores[e], |r| r.road_mrmse_band[w]).0,
-                    );
-                    row.push_str(&format!(
-                        " {:+.1} |",
-                        super::metrics::relative_error_percent(c, n)
-                    ));
-                }
-                s.push_str(&row);
-                s.push('\n');
-            }
-        }
-        s.push('\n');
+        s.push_str(&relative_errors_markdown(result));
     }
+    s
+}
+
+/// One case's section: the warp reference, every estimator's scores per wheel, the paper's
+/// Table 6 beside them, and the computation times.
+fn case_markdown(result: &EvalResult, case: &CaseResult) -> String {
+    let mut s = String::new();
+    s.push_str(&format!("## {}\n\nSeeds: {:?}.\n\n", case.name, case.seeds));
+    let (wr, wrs) = mean_std(
+        &case
+            .references
+            .iter()
+            .map(|r| r.warp_reference_n)
+            .collect::<Vec<_>>(),
+    );
+    s.push_str(&format!(
+        "Warp reference (an estimator exact but for the force warp (lf − lr − rf + rr)/4 would score this on every wheel): **{wr:.1} ± {wrs:.1} N**.\n\n"
+    ));
+    s.push_str(&format!(
+        "| estimator | wheel | force MRMSE | force band | force RMSE t ≥ {} s | road MRMSE (raw) | road band | warp share of force error |\n|---|---|---|---|---|---|---|---|\n",
+        result.settle_s
+    ));
+    for (e, label) in result.labels.iter().enumerate() {
+        let runs = &case.scores[e];
+        if runs.is_empty() {
+            continue;
+        }
+        let warp = stat(runs, |r| r.force_warp_mrmse).0;
+        for w in Wheel::ALL {
+            let f = stat(runs, |r| r.force_mrmse[w]);
+            let fb = stat(runs, |r| r.force_mrmse_band[w]);
+            let fr = stat(runs, |r| r.force_rmse[w]);
+            let r = stat(runs, |r| r.road_mrmse[w]);
+            let rb = stat(runs, |r| r.road_mrmse_band[w]);
+            s.push_str(&format!(
+                "| {label} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.2} ± {:.2} | {:.2} ± {:.2} | {:.0} % |\n",
+                w.name().to_uppercase(), f.0, f.1, fb.0, fb.1, fr.0, fr.1, r.0 * 1e3, r.1 * 1e3, rb.0 * 1e3, rb.1 * 1e3, 100.0 * warp / f.0
+            ));
+        }
+    }
+    s.push_str("\nThe paper's Table 6 (CarSim; raw MRMSE):\n\n| wheel | LSTM force | LSTM road | DKF-UI force | DKF-UI road |\n|---|---|---|---|---|\n");
+    for w in Wheel::ALL {
+        s.push_str(&format!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            w.name().to_uppercase(),
+            PAPER_LSTM[w].0,
+            PAPER_LSTM[w].1 * 1e3,
+            PAPER_DKF[w].0,
+            PAPER_DKF[w].1 * 1e3
+        ));
+    }
+    s.push_str("\nComputation time for one 9 s run, this machine (the paper: LSTM 0.921 s, DKF-UI 6.32 s):\n\n");
+    for (e, label) in result.labels.iter().enumerate() {
+        if case.scores[e].is_empty() {
+            continue;
+        }
+        let (m, sd) = stat(&case.scores[e], |r| r.seconds);
+        s.push_str(&format!("- {label}: {:.3} ± {:.3} s\n", m, sd));
+    }
+    s.push('\n');
+    s
+}
+
+/// Paper Eq. 35: every case's error relative to the first (nominal) case, per wheel.
+fn relative_errors_markdown(result: &EvalResult) -> String {
+    let mut s = String::new();
+    let nominal = &result.cases[0];
+    s.push_str(&format!("## Relative error to nominal (paper Eq. 35, per cent; nominal = {})\n\nPositive = worse than nominal. Force uses raw MRMSE, road the band-limited MRMSE.\n\n", nominal.name));
+    s.push_str("| case | estimator | force lf | force lr | force rf | force rr | road lf | road lr | road rf | road rr |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    for case in &result.cases[1..] {
+        for (e, label) in result.labels.iter().enumerate() {
+            if case.scores[e].is_empty() || nominal.scores[e].is_empty() {
+                continue;
+            }
+            let mut row = format!("| {} | {label} |", case.name);
+            for w in Wheel::ALL {
+                let (c, n) = (
+                    stat(&case.scores[e], |r| r.force_mrmse[w]).0,
+                    stat(&nominal.scores[e], |r| r.force_mrmse[w]).0,
+                );
+                row.push_str(&format!(
+                    " {:+.1} |",
+                    super::metrics::relative_error_percent(c, n)
+                ));
+            }
+            for w in Wheel::ALL {
+                let (c, n) = (
+                    stat(&case.scores[e], |r| r.road_mrmse_band[w]).0,
+                    stat(&nominal.scores[e], |r| r.road_mrmse_band[w]).0,
+                );
+                row.push_str(&format!(
+                    " {:+.1} |",
+                    super::metrics::relative_error_percent(c, n)
+                ));
+            }
+            s.push_str(&row);
+            s.push('\n');
+        }
+    }
+    s.push('\n');
     s
 }
 
