@@ -117,13 +117,6 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
         return Ok(Vec::new());
     }
     let nominal = &result.cases[0];
-    let shown: Vec<usize> = result
-        .plotted
-        .iter()
-        .copied()
-        .filter(|&e| !nominal.scores[e].is_empty())
-        .collect();
-    let labels: Vec<String> = shown.iter().map(|&e| result.labels[e].clone()).collect();
     for s in &result.samples {
         let part = slug(&s.case);
         if s.case == nominal.name {
@@ -135,55 +128,94 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
         let road = dir.join(format!("estimates_road_{part}.png"));
         plot::estimates_vs_truth(&s.run, &s.estimates, false, &s.case, &road)?;
     }
-    // Per wheel, mean ± std over the seeds, the nominal case.
-    let per_wheel = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
-        shown
-            .iter()
-            .map(|&e| {
-                Wheel::ALL
-                    .iter()
-                    .map(|&w| {
-                        let (m, s) = stat(&nominal.scores[e], |r| f(r, w));
-                        (m * scale, s * scale)
-                    })
-                    .collect()
-            })
-            .collect()
-    };
-    let warp = mean_std(
-        &nominal
-            .references
-            .iter()
-            .map(|r| r.warp_reference_n)
-            .collect::<Vec<_>>(),
-    )
-    .0;
-    let groups: Vec<String> = Wheel::ALL.iter().map(|w| w.name().to_uppercase()).collect();
-    plot::bars_with_errors(
-        &groups,
-        &labels,
-        &[
-            (
-                "normal force MRMSE [N]".to_string(),
-                per_wheel(|r, w| r.force_mrmse[w], 1.0),
-                Some(("warp reference", warp)),
-            ),
-            (
-                "road MRMSE, band-limited [mm]".to_string(),
-                per_wheel(|r, w| r.road_mrmse_band[w], 1e3),
-                None,
-            ),
-        ],
-        &dir.join("mrmse_wheels.png"),
-    )?;
+    let bars = Bars::of(result);
+    bars.per_wheel(&dir.join("mrmse_wheels.png"))?;
     if result.cases.len() > 1 {
-        // Per case, the worst wheel's mean, ± its standard deviation over the seeds.
-        let worst = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
-            shown
+        bars.per_case(&dir.join("mrmse_cases.png"))?;
+    }
+    Ok(files.into_iter().map(|(f, _)| f).collect())
+}
+
+/// The MRMSE bar charts' data: the estimators shown (plotted and scored at nominal), their
+/// labels, and the nominal case's warp reference.
+struct Bars<'a> {
+    result: &'a EvalResult,
+    shown: Vec<usize>,
+    labels: Vec<String>,
+    warp: f64,
+}
+
+impl<'a> Bars<'a> {
+    fn of(result: &'a EvalResult) -> Self {
+        let nominal = &result.cases[0];
+        let shown: Vec<usize> = result
+            .plotted
+            .iter()
+            .copied()
+            .filter(|&e| !nominal.scores[e].is_empty())
+            .collect();
+        let labels = shown.iter().map(|&e| result.labels[e].clone()).collect();
+        let warp = mean_std(
+            &nominal
+                .references
+                .iter()
+                .map(|r| r.warp_reference_n)
+                .collect::<Vec<_>>(),
+        )
+        .0;
+        Bars {
+            result,
+            shown,
+            labels,
+            warp,
+        }
+    }
+
+    /// Per wheel, mean ± std over the seeds, the nominal case.
+    fn per_wheel(&self, path: &std::path::Path) -> crate::Result<()> {
+        let nominal = &self.result.cases[0];
+        let per_wheel = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+            self.shown
                 .iter()
                 .map(|&e| {
-                    result
-                        .cases
+                    Wheel::ALL
+                        .iter()
+                        .map(|&w| {
+                            let (m, s) = stat(&nominal.scores[e], |r| f(r, w));
+                            (m * scale, s * scale)
+                        })
+                        .collect()
+                })
+                .collect()
+        };
+        let groups: Vec<String> = Wheel::ALL.iter().map(|w| w.name().to_uppercase()).collect();
+        crate::report::bars_with_errors(
+            &groups,
+            &self.labels,
+            &[
+                (
+                    "normal force MRMSE [N]".to_string(),
+                    per_wheel(|r, w| r.force_mrmse[w], 1.0),
+                    Some(("warp reference", self.warp)),
+                ),
+                (
+                    "road MRMSE, band-limited [mm]".to_string(),
+                    per_wheel(|r, w| r.road_mrmse_band[w], 1e3),
+                    None,
+                ),
+            ],
+            path,
+        )
+    }
+
+    /// Per case, the worst wheel's mean, ± its standard deviation over the seeds.
+    fn per_case(&self, path: &std::path::Path) -> crate::Result<()> {
+        let cases = &self.result.cases;
+        let worst = |f: fn(&RunScores, Wheel) -> f64, scale: f64| -> Vec<Vec<(f64, f64)>> {
+            self.shown
+                .iter()
+                .map(|&e| {
+                    cases
                         .iter()
                         .map(|c| {
                             if c.scores[e].is_empty() {
@@ -200,15 +232,15 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
                 })
                 .collect()
         };
-        let names: Vec<String> = result.cases.iter().map(|c| c.name.clone()).collect();
-        plot::bars_with_errors(
+        let names: Vec<String> = cases.iter().map(|c| c.name.clone()).collect();
+        crate::report::bars_with_errors(
             &names,
-            &labels,
+            &self.labels,
             &[
                 (
                     "normal force MRMSE, worst wheel [N]".to_string(),
                     worst(|r, w| r.force_mrmse[w], 1.0),
-                    Some(("warp reference", warp)),
+                    Some(("warp reference", self.warp)),
                 ),
                 (
                     "road MRMSE, band-limited, worst wheel [mm]".to_string(),
@@ -216,10 +248,9 @@ pub fn plots(result: &EvalResult, dir: &std::path::Path) -> crate::Result<Vec<St
                     None,
                 ),
             ],
-            &dir.join("mrmse_cases.png"),
-        )?;
+            path,
+        )
     }
-    Ok(files.into_iter().map(|(f, _)| f).collect())
 }
 
 fn stat(runs: &[RunScores], f: impl Fn(&RunScores) -> f64) -> (f64, f64) {
