@@ -44,10 +44,6 @@ fn tiny_train(ds: &Path, ck: &Path, epochs: usize) -> TrainConfig {
     c
 }
 
-/// burn's device RNG is process-wide: two trainings in one process at once would share it.
-/// Tests here take turns (roadsense runs parallel trials as separate processes).
-static BURN_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 struct Quiet;
 impl TrainObserver for Quiet {}
 
@@ -65,9 +61,44 @@ impl TrainObserver for StopAfter {
     }
 }
 
+/// Two trainings side by side in one process give the bytes each gives alone: the weights'
+/// initialisation and the dropout masks come from each model's own generator seeded from its
+/// config, not from burn's process-wide one (which a parallel training would reseed and
+/// draw from in between). Two seeds, so a shared stream would show.
+#[test]
+fn trainings_side_by_side_in_one_process_give_the_bytes_each_gives_alone() {
+    let dir = scratch("side-by-side");
+    let ds = tiny_dataset(&dir);
+    let config = |name: &str, seed: u64| {
+        let mut c = tiny_train(&ds, &dir.join(name), 2);
+        c.seed = seed;
+        c
+    };
+    let run = |name: &str, seed: u64| {
+        train::train(
+            &config(name, seed),
+            Path::new("t.json"),
+            false,
+            None,
+            &Quiet,
+        )
+        .unwrap();
+        std::fs::read(dir.join(name).join("best.bpk")).unwrap()
+    };
+    let (alone_1, alone_2) = (run("alone-1", 1), run("alone-2", 2));
+    let (together_1, together_2) = std::thread::scope(|s| {
+        let one = s.spawn(|| run("together-1", 1));
+        let two = s.spawn(|| run("together-2", 2));
+        (one.join().unwrap(), two.join().unwrap())
+    });
+    assert_ne!(alone_1, alone_2, "the seeds give different weights");
+    assert_eq!(together_1, alone_1, "seed 1 beside seed 2");
+    assert_eq!(together_2, alone_2, "seed 2 beside seed 1");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn training_is_deterministic_and_resume_ends_with_the_same_weights() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("resume");
     let ds = tiny_dataset(&dir);
     let (a, b, c) = (dir.join("a"), dir.join("b"), dir.join("c"));
@@ -180,7 +211,6 @@ fn training_is_deterministic_and_resume_ends_with_the_same_weights() {
 
 #[test]
 fn streaming_and_window_inference_agree_before_the_first_full_window() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("infer");
     let ds = tiny_dataset(&dir);
     let ck = dir.join("ck");
@@ -407,7 +437,6 @@ fn exported_weights_reproduce_the_outputs_in_an_independent_implementation() {
         );
         return;
     }
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("export");
     let ds = tiny_dataset(&dir);
     let inputs = export_inputs();
@@ -500,7 +529,6 @@ fn export_agrees_with_the_committed_numpy_golden_files() {
 /// loss falls below the untrained model's), refuses window-mode inference and streams.
 #[test]
 fn sequence_training_learns_and_streams() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("sequence");
     let ds = tiny_dataset(&dir);
     let mut config = tiny_train(&ds, &dir.join("ck"), 6);
@@ -546,7 +574,6 @@ fn sequence_training_learns_and_streams() {
 /// not fit its front-end is refused by field.
 #[test]
 fn memory_front_end_trains_infers_and_checks_its_statistics() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("memory");
     let ds = tiny_dataset(&dir);
     let ck = dir.join("ck");
@@ -630,7 +657,6 @@ fn memory_front_end_trains_infers_and_checks_its_statistics() {
 /// path the option is refused, naming the field.
 #[test]
 fn least_squares_skip_start_beats_a_random_start() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("skip-init");
     let ds = tiny_dataset_with_stride(&dir, 4);
     let run = |name: &str, init: &str| {
@@ -663,7 +689,6 @@ fn least_squares_skip_start_beats_a_random_start() {
 /// with are refused by field.
 #[test]
 fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("fir");
     let ds = tiny_dataset_with_stride(&dir, 4);
     let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
@@ -870,7 +895,6 @@ fn fir_readout_starts_at_its_fit_stays_fixed_and_streams() {
 /// nothing saved.
 #[test]
 fn fir_fit_reports_progress_chooses_its_ridge_and_stops_cleanly() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("fir-fit");
     let ds = tiny_dataset_with_stride(&dir, 4);
     let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
@@ -995,7 +1019,6 @@ fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume()
     let e = bad.validate("t.json").unwrap_err().to_string();
     assert!(e.contains("noise_augmentation.scale_max"), "{e}");
     // Training with it is deterministic and resumes to the same bytes.
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let with = |ck: &Path, epochs: usize| {
         let mut c = tiny_train(&ds_dir, ck, epochs);
         c.noise_augmentation = Some(serde_json::from_value(serde_json::json!({})).unwrap());
@@ -1036,7 +1059,6 @@ fn noise_augmentation_is_deterministic_spans_its_levels_and_trains_with_resume()
 /// read-out at level 0 (its level-0 weights equal the non-adaptive fit's).
 #[test]
 fn noise_adaptive_readout_holds_under_noise_and_streams() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("fir-noise");
     let ds = tiny_dataset_with_stride(&dir, 4);
     let fir: roadsense::model::fir::FirConfig = serde_json::from_str(
@@ -1350,7 +1372,6 @@ fn the_lstm_load_transfer_option_moves_load_from_front_to_rear() {
 /// the even ones.
 #[test]
 fn a_decimated_model_trains_and_its_modes_agree_on_the_samples_it_steps() {
-    let _turn = BURN_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("decimated");
     let config: DataConfig = serde_json::from_value(serde_json::json!({
         "input_set": "paper", "window": 16, "stride": 25, "decimation": 2,

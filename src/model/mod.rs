@@ -12,7 +12,9 @@ pub mod stream;
 
 use burn::Tensor;
 use burn::module::Module;
-use burn::nn::{Dropout, DropoutConfig, Linear, LinearConfig, Lstm, LstmConfig, LstmState};
+use burn::nn::{
+    Dropout, DropoutConfig, Initializer, Linear, LinearConfig, Lstm, LstmConfig, LstmState,
+};
 use burn::prelude::Device;
 use burn::tensor::{Distribution, TensorData};
 use rand::{Rng, SeedableRng};
@@ -134,8 +136,16 @@ impl ModelConfig {
         self.inputs * self.memory.channels_per_input()
     }
 
-    /// A freshly initialised estimator on `device`.
+    /// A freshly initialised estimator on `device`, its weights drawn from seed 0 (for a
+    /// model whose weights are loaded next, or a test's).
     pub fn init(&self, device: &Device) -> LstmEstimator {
+        self.init_seeded(device, 0)
+    }
+
+    /// A freshly initialised estimator on `device`, its weights drawn from `seed` by its own
+    /// generator ([`draw_parameters`]: burn's default initialisers' distributions), not
+    /// burn's process-wide one.
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> LstmEstimator {
         let layers = (0..self.layers)
             .map(|i| {
                 LstmConfig::new(
@@ -147,29 +157,91 @@ impl ModelConfig {
                     self.hidden,
                     true,
                 )
+                .with_initializer(Initializer::Zeros)
                 .init(device)
             })
             .collect();
-        let model = LstmEstimator {
+        let mut model = LstmEstimator {
             layers,
             dropout: DropoutConfig::new(self.dropout).init(),
-            head: LinearConfig::new(self.hidden, self.outputs).init(device),
+            head: zeroed_linear(self.hidden, self.outputs, device),
             skip: self
                 .linear_skip
-                .then(|| LinearConfig::new(self.lstm_inputs(), self.outputs).init(device)),
+                .then(|| zeroed_linear(self.lstm_inputs(), self.outputs, device)),
             // One read-out per start-up band and noise level, side by side: outputs
             // `r·outputs..` are read-out r's.
             fir: self.fir_features().zip(self.fir.as_ref()).map(|(f, c)| {
                 let readouts = c.layout(self.inputs).readouts();
-                LinearConfig::new(f, self.outputs * readouts).init(device)
+                zeroed_linear(f, self.outputs * readouts, device)
             }),
             fir_layout: self.fir.as_ref().map(|f| f.layout(self.inputs)),
             kernel: self.kernel,
+            dropout_rng: DropoutRng::default(),
         };
+        draw_parameters(&mut model, seed);
         // burn draws parameter ids from a process-wide generator and writes them into every
         // record: number them in module order instead, so equal weights give equal bytes
         // (the optimizer's state is keyed by the same ids).
         model.map(&mut NumberParams(0))
+    }
+}
+
+/// A linear layer whose weights start at zero (no draw from burn's generator; the values
+/// come from [`draw_parameters`]).
+fn zeroed_linear(d_input: usize, d_output: usize, device: &Device) -> Linear {
+    LinearConfig::new(d_input, d_output)
+        .with_initializer(Initializer::Zeros)
+        .init(device)
+}
+
+/// Every weight and bias drawn from `seed` (rand's `StdRng`, burn's own sampling), in a fixed
+/// order — per LSTM layer its gates (input, forget, output, cell), each gate's input then
+/// hidden transform; then the head, the skip path, the read-out — with the distributions of
+/// burn's defaults: the LSTM's Xavier normal (σ = √(2 / (fan_in + fan_out)), gain 1) and the
+/// linear layers' Kaiming uniform (±1/√fan_in), biases as their weights.
+fn draw_parameters(model: &mut LstmEstimator, seed: u64) {
+    use rand::SeedableRng;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    for layer in &mut model.layers {
+        let gates = [
+            Some(&mut layer.input_gate),
+            layer.forget_gate.as_mut(),
+            Some(&mut layer.output_gate),
+            Some(&mut layer.cell_gate),
+        ];
+        for gate in gates.into_iter().flatten() {
+            for linear in [&mut gate.input_transform, &mut gate.hidden_transform] {
+                let [fan_in, fan_out] = linear.weight.dims();
+                let std = (2.0 / (fan_in + fan_out) as f64).sqrt();
+                fill_linear(linear, Distribution::Normal(0.0, std), &mut rng);
+            }
+        }
+    }
+    let linears = [
+        Some(&mut model.head),
+        model.skip.as_mut(),
+        model.fir.as_mut(),
+    ];
+    for linear in linears.into_iter().flatten() {
+        let [fan_in, _] = linear.weight.dims();
+        let a = 1.0 / (fan_in as f64).sqrt();
+        fill_linear(linear, Distribution::Uniform(-a, a), &mut rng);
+    }
+}
+
+/// A linear layer's weight, then its bias, drawn from `distribution`.
+fn fill_linear(layer: &mut Linear, distribution: Distribution, rng: &mut rand::rngs::StdRng) {
+    let [n_in, n_out] = layer.weight.dims();
+    let w = TensorData::random::<f32, _, _>([n_in, n_out], distribution, rng);
+    layer.weight = layer
+        .weight
+        .clone()
+        .map(|t| Tensor::from_data(w, &t.device()).set_require_grad(t.is_require_grad()));
+    if let Some(bias) = layer.bias.take() {
+        let b = TensorData::random::<f32, _, _>([n_out], distribution, rng);
+        layer.bias = Some(
+            bias.map(|t| Tensor::from_data(b, &t.device()).set_require_grad(t.is_require_grad())),
+        );
     }
 }
 
@@ -203,6 +275,49 @@ pub struct LstmEstimator {
     /// The LSTM implementation (not a parameter; not saved in the weights).
     #[module(skip)]
     pub kernel: LstmKernel,
+    /// Where dropout's masks come from in training (not saved in the weights): this
+    /// model's own generator, reseeded by the training loop each epoch.
+    #[module(skip)]
+    pub dropout_rng: DropoutRng,
+}
+
+/// The generator of an estimator's dropout masks: one per model (its copies share it), no
+/// process-wide state, so two trainings in one process do not draw from each other's
+/// stream. The same generator and draw as burn's Flex device RNG (`StdRng` from a `u64`,
+/// two uniform f32 per mask seed), so a model reseeded where the device was reseeded draws
+/// the same masks.
+#[derive(Debug, Clone)]
+pub struct DropoutRng(std::sync::Arc<std::sync::Mutex<rand::rngs::StdRng>>);
+
+impl Default for DropoutRng {
+    fn default() -> Self {
+        use rand::SeedableRng;
+        DropoutRng(std::sync::Arc::new(std::sync::Mutex::new(
+            rand::rngs::StdRng::seed_from_u64(0),
+        )))
+    }
+}
+
+impl DropoutRng {
+    /// Start the stream again from `seed`.
+    pub fn reseed(&self, seed: u64) {
+        use rand::SeedableRng;
+        if let Ok(mut rng) = self.0.lock() {
+            *rng = rand::rngs::StdRng::seed_from_u64(seed);
+        }
+    }
+
+    /// The next mask's seed: two uniform f32 in [0, 1) (as `Tensor::random` draws them), bits
+    /// side by side.
+    fn next_seed(&self) -> u64 {
+        let mut rng = match self.0.lock() {
+            Ok(rng) => rng,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let draw = TensorData::random::<f32, _, _>([2], Distribution::Uniform(0.0, 1.0), &mut *rng);
+        let halves: Vec<f32> = draw.try_to_vec::<f32>().expect("f32 draws");
+        (u64::from(halves[0].to_bits()) << 32) | u64::from(halves[1].to_bits())
+    }
 }
 
 impl LstmEstimator {
@@ -293,17 +408,16 @@ fn packed_weights(layer: &Lstm) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
 impl LstmEstimator {
     /// Dropout as burn's `Dropout` does it (active only on an autodiff device, in training;
     /// kept values scaled by 1/(1 − p)), with the mask drawn by ChaCha8 from a seed taken
-    /// from burn's device RNG — so training stays seeded and resumable — and applied in one
-    /// multiplication. burn's Bernoulli sampling was 10 % of a fused training step.
+    /// from the model's own [`DropoutRng`] — so training stays seeded and resumable — and
+    /// applied in one multiplication. burn's Bernoulli sampling was 10 % of a fused training
+    /// step.
     fn drop<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         let p = self.dropout.prob;
         let device = x.device();
         if p == 0.0 || !device.is_autodiff() || !self.dropout.training.is_enabled() {
             return x;
         }
-        let seed_draw = Tensor::<1>::random([2], Distribution::Uniform(0.0, 1.0), &device);
-        let halves = f32_values(seed_draw);
-        let seed = (u64::from(halves[0].to_bits()) << 32) | u64::from(halves[1].to_bits());
+        let seed = self.dropout_rng.next_seed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let keep = 1.0 - p;
         // P(u32 < threshold) = keep.
@@ -575,15 +689,15 @@ mod tests {
             fir: None,
         };
         let device = Device::flex().autodiff();
-        device.seed(3);
         let model = config.init(&device);
+        model.dropout_rng.reseed(3);
         let ones = || Tensor::<2>::ones([200, 500], &device);
         let a = f32_values(model.drop(ones()));
         let zeros = a.iter().filter(|v| **v == 0.0).count() as f64 / a.len() as f64;
         assert!((zeros - 0.2).abs() < 0.005, "zero fraction {zeros}");
         assert!(a.iter().all(|v| *v == 0.0 || (*v - 1.25).abs() < 1e-6));
-        device.seed(3);
         let model = config.init(&device);
+        model.dropout_rng.reseed(3);
         assert_eq!(a, f32_values(model.drop(ones())));
         let plain = Device::flex();
         let valid = config.init(&plain);

@@ -916,8 +916,7 @@ fn start_weights(
     init_from: Option<&Path>,
     device: &Device,
 ) -> Result<Start> {
-    device.seed(config.seed);
-    let model = config.model.init(device);
+    let model = config.model.init_seeded(device, config.seed);
     let optim = config.optimizer();
     if resume && checkpoint::exists(dir) {
         let ck = Checkpoint::read(dir)?;
@@ -1152,7 +1151,7 @@ fn run_epoch(
     let (config, views, fir) = (cx.config, cx.views, cx.fir);
     let begun = std::time::Instant::now();
     // Everything random in an epoch derives from (seed, epoch): resume = uninterrupted.
-    cx.device.seed(
+    model.dropout_rng.reseed(
         config
             .seed
             .wrapping_mul(0x9E37_79B9)
