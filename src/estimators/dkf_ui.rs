@@ -1753,25 +1753,7 @@ impl DkfUi {
         let static_share = static_load_per_kg(vehicle);
         // Measurements, then the pseudo-measurements (zero) of the priors.
         let mut y = DVector::<f64>::zeros(filter.measurements());
-        let g = vehicle.gravity_mps2;
-        let l = vehicle.wheelbase_m();
-        let wheel_acc: Vec<Option<usize>> = Wheel::ALL
-            .iter()
-            .map(|w| {
-                let name = wheel_column("zu_ddot", *w, "mps2");
-                self.config
-                    .measurements
-                    .iter()
-                    .position(|m| m.trim_start_matches("meas_") == name)
-            })
-            .collect();
-        if self.config.force_formula == ForceFormula::WheelBalance
-            && wheel_acc.iter().any(Option::is_none)
-        {
-            return Err(Error::Invalid(
-                "DKF-UI: force_formula \"wheel-balance\" needs all four wheel accelerometers among the measurements".into(),
-            ));
-        }
+        let wheel_acc = self.wheel_accelerometers()?;
         // The dampers' own law for the wheel-balance force (`asymmetric_dampers`), beside the
         // effective rate the model's damping matrix holds.
         let mut dampers = DamperLaw::new(
@@ -1788,7 +1770,7 @@ impl DkfUi {
         // estimated extra mass (`K q_s = −g e_heave` per kg, the tyres' stiffness in K); the
         // forces then add its static load (`static_share`) as before.
         let sag = match sprung_mass_kg {
-            Some(_) => self.payload_sag(&car, g)?,
+            Some(_) => self.payload_sag(&car, vehicle.gravity_mps2)?,
             None => Vec::new(),
         };
         for k in 0..n {
@@ -1804,18 +1786,7 @@ impl DkfUi {
             if let Some(f) = &mut floor
                 && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
             {
-                // Re-whiten only when a variance moved by more than 5 %: a settled filter
-                // keeps its steady-state gain.
-                let moved = tuned_r.as_ref().is_none_or(|old: &Vec<f64>| {
-                    r.iter().zip(old).any(|(a, b)| (a / b - 1.0).abs() > 0.05)
-                });
-                if moved {
-                    filter.retune(&r)?;
-                    if steady {
-                        filter.settle();
-                    }
-                    tuned_r = Some(r);
-                }
+                retune_if_moved(&mut filter, r, &mut tuned_r, steady)?;
             }
             if let (Some(p), Some(v)) = (&mut preview, speed) {
                 let last = y.len() - 1;
@@ -1838,48 +1809,17 @@ impl DkfUi {
             };
             previous_road = road.into();
             let damper_law = dampers.forces(&x);
+            let at = ForceInputs {
+                car: &car,
+                vehicle,
+                columns,
+                wheel_acc: &wheel_acc,
+                damper_law: &damper_law,
+                sample: k,
+            };
             for w in Wheel::ALL {
-                let i = w.index();
-                let (zu, road) = (x[zu_index(w)], road[i]);
-                let axle = vehicle.axle(w);
-                let corner_y = vehicle.corner_y_m(w);
-                let corner_x = vehicle.corner_x_m(w);
-                let zc = corner_height(&x.as_slice()[..NQ], corner_x, corner_y);
-                let fz = match self.config.force_formula {
-                    ForceFormula::Consistent => {
-                        car.static_force_n[w]
-                            + car.tire_stiffness_npm[w] * (road - zu)
-                            + car.extras.tire_damping_nspm * (road_rate[i] - x[NQ + zu_index(w)])
-                    }
-                    ForceFormula::WheelBalance => {
-                        // m_u z̈_u = F_tyre − F_susp: the suspension's share of the wheel row
-                        // of K q + C q̇ (the tyre's diagonal terms taken out).
-                        let (col, scale) = columns[wheel_acc[i].expect("checked above")];
-                        let u = zu_index(w);
-                        let mut suspension = -car.tire_stiffness_npm[w] * zu
-                            - car.extras.tire_damping_nspm * x[NQ + u];
-                        for j in 0..NQ {
-                            suspension +=
-                                car.stiffness[(u, j)] * x[j] + car.damping[(u, j)] * x[NQ + j];
-                        }
-                        suspension += damper_law[i];
-                        car.static_force_n[w] + car.mass[(u, u)] * col[k] * scale + suspension
-                    }
-                    ForceFormula::PaperPrinted => {
-                        // Eq. 21: N = (l_r/l)·m·g/2 at the front, (l_f/l)·m·g/2 at the rear.
-                        let lever = if w.is_front() {
-                            vehicle.a2_m
-                        } else {
-                            vehicle.a1_m
-                        };
-                        let n_static = lever / l * vehicle.sprung_mass_kg * g / 2.0;
-                        axle.unsprung_mass_kg * g
-                            + axle.damping_nspm * (zc - zu)
-                            + axle.spring_stiffness_npm * (zc - zu)
-                            - axle.tire_stiffness_npm * (zu - road)
-                            + n_static
-                    }
-                };
+                let road = road[w.index()];
+                let fz = self.wheel_force(&at, w, &x, road, road_rate[w.index()]);
                 // The payload: the static load of the estimated sprung mass instead of the
                 // nominal one (the extra mass at the nominal centre of gravity).
                 let fz = match sprung_mass_kg {
@@ -1892,6 +1832,116 @@ impl DkfUi {
         }
         Ok(out)
     }
+
+    /// Where each wheel's accelerometer sits among the measurements; an error when the
+    /// wheel-balance force formula lacks one.
+    fn wheel_accelerometers(&self) -> Result<Vec<Option<usize>>> {
+        let wheel_acc: Vec<Option<usize>> = Wheel::ALL
+            .iter()
+            .map(|w| {
+                let name = wheel_column("zu_ddot", *w, "mps2");
+                self.config
+                    .measurements
+                    .iter()
+                    .position(|m| m.trim_start_matches("meas_") == name)
+            })
+            .collect();
+        if self.config.force_formula == ForceFormula::WheelBalance
+            && wheel_acc.iter().any(Option::is_none)
+        {
+            return Err(Error::Invalid(
+                "DKF-UI: force_formula \"wheel-balance\" needs all four wheel accelerometers among the measurements".into(),
+            ));
+        }
+        Ok(wheel_acc)
+    }
+
+    /// Wheel `w`'s normal force at one sample from the filter's state `x` and road estimate
+    /// (`road`, `road_rate`), by the configured formula (the nominal static load).
+    fn wheel_force(
+        &self,
+        at: &ForceInputs,
+        w: Wheel,
+        x: &SVector<f64, NX>,
+        road: f64,
+        road_rate: f64,
+    ) -> f64 {
+        let (car, vehicle) = (at.car, at.vehicle);
+        let i = w.index();
+        let zu = x[zu_index(w)];
+        match self.config.force_formula {
+            ForceFormula::Consistent => {
+                car.static_force_n[w]
+                    + car.tire_stiffness_npm[w] * (road - zu)
+                    + car.extras.tire_damping_nspm * (road_rate - x[NQ + zu_index(w)])
+            }
+            ForceFormula::WheelBalance => {
+                // m_u z̈_u = F_tyre − F_susp: the suspension's share of the wheel row of
+                // K q + C q̇ (the tyre's diagonal terms taken out).
+                let (col, scale) = at.columns[at.wheel_acc[i].expect("checked at the start")];
+                let u = zu_index(w);
+                let mut suspension =
+                    -car.tire_stiffness_npm[w] * zu - car.extras.tire_damping_nspm * x[NQ + u];
+                for j in 0..NQ {
+                    suspension += car.stiffness[(u, j)] * x[j] + car.damping[(u, j)] * x[NQ + j];
+                }
+                suspension += at.damper_law[i];
+                car.static_force_n[w] + car.mass[(u, u)] * col[at.sample] * scale + suspension
+            }
+            ForceFormula::PaperPrinted => {
+                // Eq. 21: N = (l_r/l)·m·g/2 at the front, (l_f/l)·m·g/2 at the rear.
+                let (g, l) = (vehicle.gravity_mps2, vehicle.wheelbase_m());
+                let axle = vehicle.axle(w);
+                let zc = corner_height(
+                    &x.as_slice()[..NQ],
+                    vehicle.corner_x_m(w),
+                    vehicle.corner_y_m(w),
+                );
+                let lever = if w.is_front() {
+                    vehicle.a2_m
+                } else {
+                    vehicle.a1_m
+                };
+                let n_static = lever / l * vehicle.sprung_mass_kg * g / 2.0;
+                axle.unsprung_mass_kg * g
+                    + axle.damping_nspm * (zc - zu)
+                    + axle.spring_stiffness_npm * (zc - zu)
+                    - axle.tire_stiffness_npm * (zu - road)
+                    + n_static
+            }
+        }
+    }
+}
+
+/// What a wheel's force needs beside the state at one sample.
+struct ForceInputs<'a> {
+    car: &'a LinearFullCar,
+    vehicle: &'a VehicleParams,
+    columns: &'a [(&'a [f64], f64)],
+    wheel_acc: &'a [Option<usize>],
+    damper_law: &'a [f64; 4],
+    sample: usize,
+}
+
+/// Re-whiten the filter with the measured noise floor `r` only when a variance moved by more
+/// than 5 % since the last tuning: a settled filter keeps its steady-state gain.
+fn retune_if_moved(
+    filter: &mut Filter,
+    r: Vec<f64>,
+    tuned_r: &mut Option<Vec<f64>>,
+    steady: bool,
+) -> Result<()> {
+    let moved = tuned_r
+        .as_ref()
+        .is_none_or(|old| r.iter().zip(old).any(|(a, b)| (a / b - 1.0).abs() > 0.05));
+    if moved {
+        filter.retune(&r)?;
+        if steady {
+            filter.settle();
+        }
+        *tuned_r = Some(r);
+    }
+    Ok(())
 }
 
 #[cfg(test)]
