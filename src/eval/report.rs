@@ -189,23 +189,7 @@ impl<'a> Bars<'a> {
                 .collect()
         };
         let groups: Vec<String> = Wheel::ALL.iter().map(|w| w.name().to_uppercase()).collect();
-        crate::report::bars_with_errors(
-            &groups,
-            &self.labels,
-            &[
-                (
-                    "normal force MRMSE [N]".to_string(),
-                    per_wheel(|r, w| r.force_mrmse[w], 1.0),
-                    Some(("warp reference", self.warp)),
-                ),
-                (
-                    "road MRMSE, band-limited [mm]".to_string(),
-                    per_wheel(|r, w| r.road_mrmse_band[w], 1e3),
-                    None,
-                ),
-            ],
-            path,
-        )
+        self.draw(&groups, per_wheel, "", path)
     }
 
     /// Per case, the worst wheel's mean, ± its standard deviation over the seeds.
@@ -233,18 +217,30 @@ impl<'a> Bars<'a> {
                 .collect()
         };
         let names: Vec<String> = cases.iter().map(|c| c.name.clone()).collect();
+        self.draw(&names, worst, ", worst wheel", path)
+    }
+
+    /// The two panels, force (with the warp reference) and band-limited road, over `groups`;
+    /// `values(score, scale)` gives each shown estimator's (mean, std) per group.
+    fn draw(
+        &self,
+        groups: &[String],
+        values: impl Fn(fn(&RunScores, Wheel) -> f64, f64) -> Vec<Vec<(f64, f64)>>,
+        which: &str,
+        path: &std::path::Path,
+    ) -> crate::Result<()> {
         crate::report::bars_with_errors(
-            &names,
+            groups,
             &self.labels,
             &[
                 (
-                    "normal force MRMSE, worst wheel [N]".to_string(),
-                    worst(|r, w| r.force_mrmse[w], 1.0),
+                    format!("normal force MRMSE{which} [N]"),
+                    values(|r, w| r.force_mrmse[w], 1.0),
                     Some(("warp reference", self.warp)),
                 ),
                 (
-                    "road MRMSE, band-limited, worst wheel [mm]".to_string(),
-                    worst(|r, w| r.road_mrmse_band[w], 1e3),
+                    format!("road MRMSE, band-limited{which} [mm]"),
+                    values(|r, w| r.road_mrmse_band[w], 1e3),
                     None,
                 ),
             ],
