@@ -92,6 +92,28 @@ fn inference(kernel: LstmKernel, quick: bool) -> Timing {
 /// All LSTM figures; `run` is a 9 s run with the Table 1 columns.
 pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<Vec<Timing>> {
     let wanted = |group: &str| only.is_none_or(|o| group.contains(o));
+    let mut out = training_timings(&wanted, quick);
+    if wanted("lstm-infer-fused") {
+        out.push(inference(LstmKernel::Fused, quick).keyed("lstm_infer_b1000"));
+    }
+    if wanted("lstm-infer-burn") {
+        out.push(inference(LstmKernel::Burn, quick));
+    }
+    if !wanted("lstm-window-stream-run")
+        && !["lstm-window", "lstm-stream", "lstm-run"]
+            .iter()
+            .any(|g| wanted(g))
+    {
+        return Ok(out);
+    }
+    out.extend(streaming_timings(quick));
+    out.extend(checkpoint_timings(run, quick)?);
+    Ok(out)
+}
+
+/// A training step per window: the fused kernel on Flex and ndarray, burn's own `Lstm` on
+/// Flex, for 2 × 64 and 2 × 128.
+fn training_timings(wanted: &dyn Fn(&str) -> bool, quick: bool) -> Vec<Timing> {
     let mut out = Vec::new();
     for hidden in [64usize, 128] {
         if wanted(&format!("lstm-train-fused-flex-h{hidden}")) {
@@ -127,20 +149,13 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
             ));
         }
     }
-    if wanted("lstm-infer-fused") {
-        out.push(inference(LstmKernel::Fused, quick).keyed("lstm_infer_b1000"));
-    }
-    if wanted("lstm-infer-burn") {
-        out.push(inference(LstmKernel::Burn, quick));
-    }
-    if !wanted("lstm-window-stream-run")
-        && !["lstm-window", "lstm-stream", "lstm-run"]
-            .iter()
-            .any(|g| wanted(g))
-    {
-        return Ok(out);
-    }
+    out
+}
 
+/// The 2 × 64 LSTM one window at a time, a streaming step (plain and behind the shipped
+/// memory front-end and skip), a whole 9 s run at once, and a step through burn tensors.
+fn streaming_timings(quick: bool) -> Vec<Timing> {
+    let mut out = Vec::new();
     let (warmup, repeats) = if quick { (1, 3) } else { (5, 51) };
     let device = Device::flex();
     device.seed(1);
@@ -195,38 +210,7 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
         )
         .keyed("lstm_run9s_whole_2x64"),
     );
-    // The shipped architecture: the memory front-end's 12 channels per input and the skip path.
-    let memory: roadsense::model::memory::MemoryConfig = serde_json::from_str(
-        r#"{"delays_s": [0.1], "laguerre": [{"time_constant_s": 0.3, "order": 6},
-            {"time_constant_s": 1.0, "order": 4}]}"#,
-    )
-    .expect("valid memory config");
-    let shipped = ModelConfig {
-        memory: memory.clone(),
-        linear_skip: true,
-        fir: None,
-        ..config(64, LstmKernel::Fused)
-    };
-    let mut front = roadsense::model::memory::FrontEnd::new(&memory, 5, 1000.0, &[], &[]);
-    let mut channels = vec![0.0f32; front.channels()];
-    let mut stream_memory = StreamingLstm::new(&shipped.init(&device).valid());
-    out.push(
-        bench::time(
-            "LSTM 2×64 + memory front-end (60 channels) + skip, one streaming step (allocation-free)",
-            warmup,
-            repeats,
-            Some(20e-6),
-            || {
-                for _ in 0..steps {
-                    front.step(std::hint::black_box(&x), &mut channels);
-                    stream_memory.step(&channels, &mut y);
-                }
-                y[0]
-            },
-        )
-        .per(steps as f64)
-        .keyed("lstm_stream_step_memory"),
-    );
+    out.push(memory_step_timing(&device, warmup, repeats));
     let step_in = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [1, 5]), &device);
     let (_, state) = model.step(step_in.clone(), None);
     out.push(bench::time(
@@ -242,6 +226,49 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
         },
     ));
 
+    out
+}
+
+/// A streaming step of the shipped architecture: the memory front-end's 12 channels per
+/// input and the skip path, behind the 2 × 64 LSTM.
+fn memory_step_timing(device: &Device, warmup: usize, repeats: usize) -> Timing {
+    // The shipped architecture: the memory front-end's 12 channels per input and the skip path.
+    let memory: roadsense::model::memory::MemoryConfig = serde_json::from_str(
+        r#"{"delays_s": [0.1], "laguerre": [{"time_constant_s": 0.3, "order": 6},
+            {"time_constant_s": 1.0, "order": 4}]}"#,
+    )
+    .expect("valid memory config");
+    let shipped = ModelConfig {
+        memory: memory.clone(),
+        linear_skip: true,
+        fir: None,
+        ..config(64, LstmKernel::Fused)
+    };
+    let mut front = roadsense::model::memory::FrontEnd::new(&memory, 5, 1000.0, &[], &[]);
+    let mut channels = vec![0.0f32; front.channels()];
+    let mut stream_memory = StreamingLstm::new(&shipped.init(device).valid());
+    let (x, mut y, steps) = ([0.3f32, -0.2, 0.1, 0.5, -0.4], [0.0f32; 8], 1000);
+    bench::time(
+        "LSTM 2×64 + memory front-end (60 channels) + skip, one streaming step (allocation-free)",
+        warmup,
+        repeats,
+        Some(20e-6),
+        || {
+            for _ in 0..steps {
+                front.step(std::hint::black_box(&x), &mut channels);
+                stream_memory.step(&channels, &mut y);
+            }
+            y[0]
+        },
+    )
+    .per(steps as f64)
+    .keyed("lstm_stream_step_memory")
+}
+
+/// The shipped `checkpoints/paper` over the 9 s run end to end (window mode, streaming a
+/// step per sample and at once), when it is there.
+fn checkpoint_timings(run: &Table, quick: bool) -> anyhow::Result<Vec<Timing>> {
+    let mut out = Vec::new();
     let dir = std::path::Path::new("checkpoints/paper");
     if dir.join("checkpoint.json").exists() {
         for (mode, label, key, target) in [
