@@ -175,14 +175,13 @@ fn streaming() -> String {
     "streaming".into()
 }
 
-impl Fusion {
-    /// Read and validate a fusion config and load its two members.
-    pub fn load(path: &Path) -> Result<Fusion> {
-        let c: FusionConfig = crate::io::read_json(path)?;
-        let place = path.display().to_string();
+impl FusionConfig {
+    /// The weights in [0, 1], the mode, the DKF-UI's speed limit in [5, 300] km/h; returns the
+    /// LSTM mode.
+    fn check(&self, place: &str) -> Result<LstmMode> {
         for (name, w) in [
-            ("lstm_weight_force", c.lstm_weight_force),
-            ("lstm_weight_road", c.lstm_weight_road),
+            ("lstm_weight_force", self.lstm_weight_force),
+            ("lstm_weight_road", self.lstm_weight_road),
         ] {
             if !(0.0..=1.0).contains(&w) {
                 return Err(Error::field(
@@ -191,16 +190,81 @@ impl Fusion {
                 ));
             }
         }
-        let mode = match c.mode.as_str() {
-            "streaming" => LstmMode::Streaming,
-            "window" => LstmMode::Window,
-            m => {
-                return Err(Error::field(
-                    format!("{place}: field mode"),
-                    format!("must be streaming or window, got `{m}`"),
-                ));
-            }
-        };
+        if let Some(v) = self.dkf_force_below_kmh
+            && !(v.is_finite() && (5.0..=300.0).contains(&v))
+        {
+            return Err(Error::field(
+                format!("{place}: field dkf_force_below_kmh"),
+                format!("must lie in [5, 300] km/h, got {v}"),
+            ));
+        }
+        match self.mode.as_str() {
+            "streaming" => Ok(LstmMode::Streaming),
+            "window" => Ok(LstmMode::Window),
+            m => Err(Error::field(
+                format!("{place}: field mode"),
+                format!("must be streaming or window, got `{m}`"),
+            )),
+        }
+    }
+}
+
+/// The speed expert (an LSTM or a wheelbase read-out, from `e.checkpoint` beside the config
+/// in `dir`) and its gate, its fields checked against their ranges.
+fn speed_expert(
+    e: &SpeedExpertConfig,
+    c: &FusionConfig,
+    place: &str,
+    dir: &Path,
+    mode: LstmMode,
+    vehicle: &crate::vehicle::VehicleParams,
+    config: &DkfUiConfig,
+) -> Result<(Box<dyn Estimator + Send>, SpeedGate)> {
+    for (name, v, lo, hi) in [
+        ("training_speed_kmh", e.training_speed_kmh, 1.0, 300.0),
+        ("speed_deadband_kmh", e.speed_deadband_kmh, 0.0, 100.0),
+        ("speed_ramp_kmh", e.speed_ramp_kmh, 1e-3, 100.0),
+        ("accel_deadband_mps2", e.accel_deadband_mps2, 0.0, 20.0),
+        ("accel_ramp_mps2", e.accel_ramp_mps2, 1e-3, 20.0),
+        ("hold_s", e.hold_s, 1e-3, 60.0),
+        ("expert_min_speed_kmh", e.expert_min_speed_kmh, 0.0, 300.0),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(Error::field(
+                format!("{place}: field speed_expert.{name}"),
+                format!("must lie in [{lo}, {hi}], got {v}"),
+            ));
+        }
+    }
+    let folder = crate::io::normalize(&dir.join(&e.checkpoint));
+    let expert: Box<dyn Estimator + Send> = if folder.join(super::wheelbase::MODEL_FILE).exists() {
+        if c.payload {
+            return Err(Error::field(
+                format!("{place}: field payload"),
+                "the payload option needs LSTM members; the speed expert is a wheelbase read-out",
+            ));
+        }
+        Box::new(super::wheelbase::WheelbaseReadout::load(&folder)?)
+    } else {
+        let mut runner = LstmRunner::load(&folder, crate::train::Backend::Flex, mode)?;
+        if c.payload {
+            runner.enable_payload(vehicle.clone())?;
+        }
+        Box::new(runner)
+    };
+    let gate = SpeedGate {
+        config: e.clone(),
+        lowpass_hz: config.load_transfer_lowpass_hz,
+    };
+    Ok((expert, gate))
+}
+
+impl Fusion {
+    /// Read and validate a fusion config and load its two members.
+    pub fn load(path: &Path) -> Result<Fusion> {
+        let c: FusionConfig = crate::io::read_json(path)?;
+        let place = path.display().to_string();
+        let mode = c.check(&place)?;
         let dir = path.parent().unwrap_or(Path::new("."));
         let mut lstm = LstmRunner::load(
             &crate::io::normalize(&dir.join(&c.checkpoint)),
@@ -214,62 +278,13 @@ impl Fusion {
                 crate::vehicle::VehicleParams::paper_sedan(),
             ),
         };
-        if let Some(v) = c.dkf_force_below_kmh
-            && !(v.is_finite() && (5.0..=300.0).contains(&v))
-        {
-            return Err(Error::field(
-                format!("{place}: field dkf_force_below_kmh"),
-                format!("must lie in [5, 300] km/h, got {v}"),
-            ));
-        }
         if c.payload {
             lstm.enable_payload(vehicle.clone())?;
             config.estimate_payload = true;
         }
         let speed_expert = match &c.speed_expert {
             None => None,
-            Some(e) => {
-                for (name, v, lo, hi) in [
-                    ("training_speed_kmh", e.training_speed_kmh, 1.0, 300.0),
-                    ("speed_deadband_kmh", e.speed_deadband_kmh, 0.0, 100.0),
-                    ("speed_ramp_kmh", e.speed_ramp_kmh, 1e-3, 100.0),
-                    ("accel_deadband_mps2", e.accel_deadband_mps2, 0.0, 20.0),
-                    ("accel_ramp_mps2", e.accel_ramp_mps2, 1e-3, 20.0),
-                    ("hold_s", e.hold_s, 1e-3, 60.0),
-                    ("expert_min_speed_kmh", e.expert_min_speed_kmh, 0.0, 300.0),
-                ] {
-                    if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                        return Err(Error::field(
-                            format!("{place}: field speed_expert.{name}"),
-                            format!("must lie in [{lo}, {hi}], got {v}"),
-                        ));
-                    }
-                }
-                let folder = crate::io::normalize(&dir.join(&e.checkpoint));
-                let expert: Box<dyn Estimator + Send> = if folder
-                    .join(super::wheelbase::MODEL_FILE)
-                    .exists()
-                {
-                    if c.payload {
-                        return Err(Error::field(
-                            format!("{place}: field payload"),
-                            "the payload option needs LSTM members; the speed expert is a wheelbase read-out",
-                        ));
-                    }
-                    Box::new(super::wheelbase::WheelbaseReadout::load(&folder)?)
-                } else {
-                    let mut runner = LstmRunner::load(&folder, crate::train::Backend::Flex, mode)?;
-                    if c.payload {
-                        runner.enable_payload(vehicle.clone())?;
-                    }
-                    Box::new(runner)
-                };
-                let gate = SpeedGate {
-                    config: e.clone(),
-                    lowpass_hz: config.load_transfer_lowpass_hz,
-                };
-                Some((expert, gate))
-            }
+            Some(e) => Some(speed_expert(e, &c, &place, dir, mode, &vehicle, &config)?),
         };
         if c.load_transfer {
             // The DKF-UI member's car and low-pass, quasi-static whatever the member's own
