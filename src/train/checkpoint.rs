@@ -193,8 +193,22 @@ pub fn write(
     .into_iter()
     .collect();
     let state = &state;
+    let csv = log_csv(&state.logs, &dir.join("log.csv"))?;
+    write_atomic(&dir.join("log.csv"), &csv)?;
+    write_atomic(&dir.join("state.json"), &to_json_bytes(state))?;
+    if improved {
+        std::fs::rename(dir.join(BEST_NEXT), dir.join("best.bpk"))
+            .map_err(|e| Error::io(&dir.join("best.bpk"), e))?;
+    }
+    // Older epochs' files are no longer needed once state.json names this one.
+    remove_older_epochs(dir, epoch);
+    Ok(())
+}
+
+/// The epochs' log as CSV (epoch, learning rate, losses, seconds); errors name `path`.
+fn log_csv(logs: &[EpochLog], path: &Path) -> Result<Vec<u8>> {
     let mut csv = csv::Writer::from_writer(Vec::new());
-    let io = |e: csv::Error| Error::Invalid(format!("{}: {e}", dir.join("log.csv").display()));
+    let io = |e: csv::Error| Error::Invalid(format!("{}: {e}", path.display()));
     csv.write_record([
         "epoch",
         "learning_rate",
@@ -203,7 +217,7 @@ pub fn write(
         "seconds",
     ])
     .map_err(io)?;
-    for l in &state.logs {
+    for l in logs {
         csv.write_record([
             l.epoch.to_string(),
             l.learning_rate.to_string(),
@@ -213,16 +227,13 @@ pub fn write(
         ])
         .map_err(io)?;
     }
-    let csv = csv
-        .into_inner()
-        .map_err(|e| Error::Invalid(format!("{}: {e}", dir.join("log.csv").display())))?;
-    write_atomic(&dir.join("log.csv"), &csv)?;
-    write_atomic(&dir.join("state.json"), &to_json_bytes(state))?;
-    if improved {
-        std::fs::rename(dir.join(BEST_NEXT), dir.join("best.bpk"))
-            .map_err(|e| Error::io(&dir.join("best.bpk"), e))?;
-    }
-    // Older epochs' files are no longer needed once state.json names this one.
+    csv.into_inner()
+        .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+}
+
+/// Remove the `last-*.bpk` and `optimizer-*.bpk` of epochs other than `epoch` (best effort:
+/// what cannot be removed stays and is removed next time).
+fn remove_older_epochs(dir: &Path, epoch: usize) {
     if let Ok(entries) = std::fs::read_dir(dir) {
         for e in entries.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
@@ -234,7 +245,6 @@ pub fn write(
             }
         }
     }
-    Ok(())
 }
 
 impl Checkpoint {
