@@ -518,51 +518,23 @@ pub fn evaluate(
     // Progress counts estimator runs, so a bar moves within a run of many estimators.
     let total = jobs.len() * labels.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    type Job = (usize, RunReference, Vec<Option<RunScores>>, Option<Sample>);
-    let results: Vec<Result<Job>> = jobs
-        .par_iter()
-        .map(|&(c, seed)| {
-            let mut estimators = load_estimators(config, path, checkpoint_override)?;
-            let sim = case_config(config, path, &config.cases[c], seed)?;
-            let run = simulate_case(&sim).map_err(|e| {
-                Error::Invalid(format!(
-                    "{}: case `{}`, seed {seed}: {e}",
-                    path.display(),
-                    config.cases[c].name
-                ))
-            })?;
-            let reference = reference(&run, config.settle_s)?;
-            let mut scores = Vec::with_capacity(estimators.len());
-            // The first seed of each case is kept for its plots.
-            let keep = seed == config.seeds[0];
-            let mut kept = Vec::new();
-            for (e, (label, est)) in estimators.iter_mut().enumerate() {
-                let r = run_estimator(est, &run, &sim, config.settle_s, config.road_cutoff_hz)?;
-                if keep
-                    && plotted.contains(&e)
-                    && let Some((_, estimates)) = &r
-                {
-                    kept.push((label.clone(), estimates.clone()));
-                }
-                scores.push(r.map(|(s, _)| s));
-                progress(
-                    done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
-                    total,
-                );
-            }
-            let sample = if keep {
-                Some(Sample {
-                    case: config.cases[c].name.clone(),
-                    road: sim::road_for(&sim, None)?,
-                    run,
-                    estimates: kept,
-                })
-            } else {
-                None
-            };
-            Ok((c, reference, scores, sample))
-        })
-        .collect();
+    let run_one = |&(c, seed): &(usize, u64)| -> Result<Job> {
+        let on_estimator = || {
+            progress(
+                done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1,
+                total,
+            )
+        };
+        evaluate_run(
+            config,
+            path,
+            checkpoint_override,
+            &plotted,
+            (c, seed),
+            &on_estimator,
+        )
+    };
+    let results: Vec<Result<Job>> = jobs.par_iter().map(run_one).collect();
     let mut cases: Vec<CaseResult> = config
         .cases
         .iter()
@@ -594,6 +566,58 @@ pub fn evaluate(
         plotted,
         samples,
     })
+}
+
+/// One run's result: its case, reference, every estimator's scores (none where one does not
+/// apply) and, for the first seed of a case, what its plots need.
+type Job = (usize, RunReference, Vec<Option<RunScores>>, Option<Sample>);
+
+/// Case `c` at road seed `seed`: simulated, scored by every estimator (each worker loads its
+/// own), `on_estimator()` after each.
+fn evaluate_run(
+    config: &EvalConfig,
+    path: &Path,
+    checkpoint_override: Option<&Path>,
+    plotted: &[usize],
+    (c, seed): (usize, u64),
+    on_estimator: &dyn Fn(),
+) -> Result<Job> {
+    let mut estimators = load_estimators(config, path, checkpoint_override)?;
+    let sim = case_config(config, path, &config.cases[c], seed)?;
+    let run = simulate_case(&sim).map_err(|e| {
+        Error::Invalid(format!(
+            "{}: case `{}`, seed {seed}: {e}",
+            path.display(),
+            config.cases[c].name
+        ))
+    })?;
+    let reference = reference(&run, config.settle_s)?;
+    let mut scores = Vec::with_capacity(estimators.len());
+    // The first seed of each case is kept for its plots.
+    let keep = seed == config.seeds[0];
+    let mut kept = Vec::new();
+    for (e, (label, est)) in estimators.iter_mut().enumerate() {
+        let r = run_estimator(est, &run, &sim, config.settle_s, config.road_cutoff_hz)?;
+        if keep
+            && plotted.contains(&e)
+            && let Some((_, estimates)) = &r
+        {
+            kept.push((label.clone(), estimates.clone()));
+        }
+        scores.push(r.map(|(s, _)| s));
+        on_estimator();
+    }
+    let sample = if keep {
+        Some(Sample {
+            case: config.cases[c].name.clone(),
+            road: sim::road_for(&sim, None)?,
+            run,
+            estimates: kept,
+        })
+    } else {
+        None
+    };
+    Ok((c, reference, scores, sample))
 }
 
 /// The estimators (indices in config order) a report plots: those marked `plot`, or the
