@@ -693,42 +693,51 @@ pub fn run_trial(
             r.reason = Some(e.to_string());
         }
         Ok(_) => {
-            let ck = super::checkpoint::Checkpoint::read(Path::new(&config.checkpoint))?;
-            r.epochs = ck.state.next_epoch;
-            r.best_epoch = ck.state.best_epoch;
-            r.validation_loss = Some(ck.state.best_validation_loss).filter(|v| v.is_finite());
-            r.status = match trial_obs.stop.load(std::sync::atomic::Ordering::SeqCst) {
-                PRUNED => TrialStatus::Pruned,
-                OUT_OF_TIME => TrialStatus::Budget,
-                _ => TrialStatus::Done,
-            };
-            if config.training_mode == super::TrainingMode::Window {
-                let test = split_scores(&config, Split::Test)?;
-                r.test_rmse = test.rmse;
-                r.test_mrmse = test.mrmse;
-                r.validation_mrmse = split_scores(&config, Split::Validation)?.mrmse;
-                let mean_of = |map: &BTreeMap<String, f64>, prefix: &str, scale: f64| {
-                    let v: Vec<f64> = map
-                        .iter()
-                        .filter(|(n, _)| n.starts_with(prefix))
-                        .map(|(_, v)| v * scale)
-                        .collect();
-                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-                };
-                r.test_force_rmse_n = mean_of(&r.test_rmse, "fz_", 1.0);
-                r.test_road_rmse_mm = mean_of(&r.test_rmse, "road_", 1e3);
-                r.test_force_mrmse_n = mean_of(&r.test_mrmse, "fz_", 1.0);
-                r.test_road_mrmse_mm = mean_of(&r.test_mrmse, "road_", 1e3);
-            }
-            if r.validation_loss.is_none() {
-                r.status = TrialStatus::Failed;
-                r.reason = Some("no finite validation loss".into());
-            }
+            let stopped = trial_obs.stop.load(std::sync::atomic::Ordering::SeqCst);
+            finished_trial(&mut r, &config, stopped)?;
         }
     }
     r.wall_s = start.elapsed().as_secs_f64();
     write_result(out, &r)?;
     Ok(r)
+}
+
+/// A trial that trained to its end (or was pruned or ran out of time, as `stopped` says):
+/// its epochs and best validation loss from its checkpoint, and in window mode its test and
+/// validation scores; failed when no validation loss is finite.
+fn finished_trial(r: &mut TrialResult, config: &TrainConfig, stopped: u8) -> Result<()> {
+    let ck = super::checkpoint::Checkpoint::read(Path::new(&config.checkpoint))?;
+    r.epochs = ck.state.next_epoch;
+    r.best_epoch = ck.state.best_epoch;
+    r.validation_loss = Some(ck.state.best_validation_loss).filter(|v| v.is_finite());
+    r.status = match stopped {
+        PRUNED => TrialStatus::Pruned,
+        OUT_OF_TIME => TrialStatus::Budget,
+        _ => TrialStatus::Done,
+    };
+    if config.training_mode == super::TrainingMode::Window {
+        let test = split_scores(config, Split::Test)?;
+        r.test_rmse = test.rmse;
+        r.test_mrmse = test.mrmse;
+        r.validation_mrmse = split_scores(config, Split::Validation)?.mrmse;
+        let mean_of = |map: &BTreeMap<String, f64>, prefix: &str, scale: f64| {
+            let v: Vec<f64> = map
+                .iter()
+                .filter(|(n, _)| n.starts_with(prefix))
+                .map(|(_, v)| v * scale)
+                .collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        r.test_force_rmse_n = mean_of(&r.test_rmse, "fz_", 1.0);
+        r.test_road_rmse_mm = mean_of(&r.test_rmse, "road_", 1e3);
+        r.test_force_mrmse_n = mean_of(&r.test_mrmse, "fz_", 1.0);
+        r.test_road_mrmse_mm = mean_of(&r.test_mrmse, "road_", 1e3);
+    }
+    if r.validation_loss.is_none() {
+        r.status = TrialStatus::Failed;
+        r.reason = Some("no finite validation loss".into());
+    }
+    Ok(())
 }
 
 /// All results found under the given search folders (any number of machines' copies),
