@@ -155,14 +155,7 @@ impl<'a> Bars<'a> {
             .filter(|&e| !nominal.scores[e].is_empty())
             .collect();
         let labels = shown.iter().map(|&e| result.labels[e].clone()).collect();
-        let warp = mean_std(
-            &nominal
-                .references
-                .iter()
-                .map(|r| r.warp_reference_n)
-                .collect::<Vec<_>>(),
-        )
-        .0;
+        let warp = nominal.warp_reference().0;
         Bars {
             result,
             shown,
@@ -359,13 +352,7 @@ pub fn markdown(result: &EvalResult, title: &str, command: &str) -> String {
 fn case_markdown(result: &EvalResult, case: &CaseResult) -> String {
     let mut s = String::new();
     s.push_str(&format!("## {}\n\nSeeds: {:?}.\n\n", case.name, case.seeds));
-    let (wr, wrs) = mean_std(
-        &case
-            .references
-            .iter()
-            .map(|r| r.warp_reference_n)
-            .collect::<Vec<_>>(),
-    );
+    let (wr, wrs) = case.warp_reference();
     s.push_str(&format!(
         "Warp reference (an estimator exact but for the force warp (lf − lr − rf + rr)/4 would score this on every wheel): **{wr:.1} ± {wrs:.1} N**.\n\n"
     ));
@@ -512,13 +499,7 @@ pub fn terminal(result: &EvalResult) -> String {
         s.push_str(line.trim_end());
         s.push('\n');
     }
-    let (wr, _) = mean_std(
-        &case
-            .references
-            .iter()
-            .map(|r| r.warp_reference_n)
-            .collect::<Vec<_>>(),
-    );
+    let (wr, _) = case.warp_reference();
     s.push_str(&format!(
         "warp reference (floor for body-only force estimates): {wr:.0} N\n"
     ));

@@ -653,6 +653,14 @@ pub struct CaseResult {
     pub references: Vec<RunReference>,
 }
 
+impl CaseResult {
+    /// The warp reference's mean and standard deviation over the case's seeds, N.
+    pub fn warp_reference(&self) -> (f64, f64) {
+        let values: Vec<f64> = self.references.iter().map(|r| r.warp_reference_n).collect();
+        mean_std(&values)
+    }
+}
+
 /// A whole evaluation.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalResult {
