@@ -269,3 +269,34 @@ fn vertical_force_lifts_off_and_rolling_radius_shrinks_with_load() {
     let re = t.effective_rolling_radius_m(fz);
     assert!(re > t.unloaded_radius_m - fz / t.vertical_stiffness_npm && re < t.unloaded_radius_m);
 }
+
+/// Aligning moment and camber against MFPy, an independent MF 5.2 implementation
+/// (github.com/jmcavalcante/MFPy, `mfpy/equations.py`, Pacejka 2006 eqs. 4.E9–4.E78),
+/// evaluated with `scripts/mfpy_reference.py` at κ = 0 (its combined-slip Mz, which
+/// carries cos α once in both the trail and Mzr, as roadsense does). Printed to 1e-4.
+#[test]
+fn mz_and_camber_match_the_mfpy_reference_values() {
+    // (file, Fz N, α rad, γ rad, Fy N, Mz N·m)
+    let cases = [
+        ("sedan", 4850.0, 0.05, 0.0, -3161.3007, 84.1553),
+        ("sedan", 4850.0, -0.10, 0.0, 4590.5504, -88.9673),
+        ("sedan", 2000.0, 0.05, 0.0, -1599.1420, 13.6091),
+        ("sedan", 4850.0, 0.05, 0.03, -3322.3675, 76.0655),
+        ("sedan", 4850.0, -0.05, -0.03, 3386.7466, -107.2381),
+        ("sedan", 4850.0, 0.0, 0.05, -278.2067, -13.1769),
+        ("example", 6000.0, 0.08, 0.0, -3291.4114, 41.2921),
+        ("example", 6000.0, -0.15, 0.0, 4773.1037, -40.2972),
+        ("example", 9416.6, 0.03, 0.0, -2320.3430, 58.9262),
+        ("example", 6000.0, 0.08, 0.04, -3282.2535, 36.1121),
+        ("example", 6000.0, -0.08, 0.04, 2987.8367, -64.6542),
+        ("example", 6000.0, 0.0, 0.05, -224.9826, -3.7004),
+    ];
+    let (s, e) = (sedan(), example());
+    for (file, fz, alpha, gamma, fy, mz) in cases {
+        let t = if file == "sedan" { &s } else { &e };
+        let f = t.forces(fz, 0.0, alpha, gamma);
+        let what = format!("{file} Fz {fz} α {alpha} γ {gamma}");
+        close(f.fy_n, fy, 6e-4, &format!("{what} Fy"));
+        close(f.mz_nm, mz, 6e-4, &format!("{what} Mz"));
+    }
+}
