@@ -13,6 +13,7 @@ pub mod model;
 pub mod report;
 pub mod ridge;
 pub mod road;
+pub mod seeds;
 pub mod sensors;
 pub mod signal;
 pub mod sim;

@@ -4,6 +4,7 @@
 use crate::error::{Error, Result};
 use crate::io::{self, Table};
 use crate::road::{RoadConfig, RoadProfile};
+use crate::seeds::{self, Purpose};
 use crate::sensors::{self, NoiseCase, SensorConfig, TrueSignals};
 use crate::units;
 use crate::vehicle::VehicleParams;
@@ -12,8 +13,6 @@ use crate::vehicle::plant::{LinearPlant, NonlinearPlant, Plant, PlantSample, Roa
 pub use crate::vehicle::speed::{SpeedPoint, SpeedSchedule};
 use crate::vehicle::tire::Mf52Tire;
 use crate::wheel::{Wheel, wheel_column};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -318,8 +317,7 @@ fn run_plant(config: &SimConfig, mut plant: impl Plant) -> Result<Table> {
         }
         rec.push(k as f64 * dt, &sample);
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    rng.set_stream(3);
+    let mut rng = seeds::rng(config.seed, Purpose::SensorNoise, &[]);
     let meas = sensors::measure(
         &rec.truth,
         dt,
@@ -328,8 +326,7 @@ fn run_plant(config: &SimConfig, mut plant: impl Plant) -> Result<Table> {
         &mut rng,
     );
     // The speed signal draws from its own stream: the other signals' noise is unchanged.
-    let mut speed_rng = ChaCha8Rng::seed_from_u64(config.seed);
-    speed_rng.set_stream(4);
+    let mut speed_rng = seeds::rng(config.seed, Purpose::SpeedNoise, &[]);
     let speed = sensors::measure_speed(
         &rec.v_mps,
         dt,

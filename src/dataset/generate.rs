@@ -14,11 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-pub use super::store::splitmix64;
-
-fn uniform(state: &mut u64) -> f64 {
-    (splitmix64(state) >> 11) as f64 / (1u64 << 53) as f64
-}
+use crate::seeds::{plan_run_seed, plan_split_order, plan_uniform as uniform};
 
 /// One planned run: its simulation config and bookkeeping.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -35,13 +31,7 @@ pub struct PlannedRun {
 /// The runs a config asks for, with seeds, parameter draws and splits, in order.
 pub fn plan(config: &DataConfig) -> Result<Vec<PlannedRun>> {
     let total = config.total_runs();
-    // Split by a seeded shuffle of the run indices (Fisher–Yates).
-    let mut order: Vec<usize> = (0..total).collect();
-    let mut state = config.seed ^ 0x5151_5151;
-    for i in (1..total).rev() {
-        let j = (splitmix64(&mut state) % (i as u64 + 1)) as usize;
-        order.swap(i, j);
-    }
+    let order = plan_split_order(config.seed, total);
     let n_test = (total as f64 * config.test_fraction).round() as usize;
     let n_val = (total as f64 * config.validation_fraction).round() as usize;
     let mut split = vec![Split::Train; total];
@@ -58,8 +48,7 @@ pub fn plan(config: &DataConfig) -> Result<Vec<PlannedRun>> {
     let mut index = 0;
     for scenario in &config.scenarios {
         for _ in 0..scenario.runs {
-            let mut state = config.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ (index as u64);
-            let seed = splitmix64(&mut state);
+            let (seed, mut state) = plan_run_seed(config.seed, index);
             runs.push(plan_run(
                 config,
                 scenario,

@@ -264,15 +264,6 @@ pub struct Dataset {
 
 pub use crate::io::sha256_hex;
 
-/// SplitMix64: a tiny, well-known seed mixer (Steele, Lea & Flood 2014).
-pub fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 impl Dataset {
     /// Load a dataset folder, verifying every run file's checksum.
     pub fn load(dir: &Path) -> Result<Dataset> {
@@ -381,9 +372,7 @@ impl Dataset {
 
 /// The leaky paper split: each window's split drawn from a hash of (seed, run, end).
 fn shuffled_split(c: &DataConfig, run: usize, end: usize) -> Split {
-    let mut h = c.seed ^ 0x9E37_79B9_7F4A_7C15 ^ ((run as u64) << 32) ^ end as u64;
-    h = splitmix64(&mut h);
-    let u = (h >> 11) as f64 / (1u64 << 53) as f64;
+    let u = crate::seeds::plan_window_uniform(c.seed, run, end);
     if u < c.test_fraction {
         Split::Test
     } else if u < c.test_fraction + c.validation_fraction {

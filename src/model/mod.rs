@@ -194,14 +194,14 @@ fn zeroed_linear(d_input: usize, d_output: usize, device: &Device) -> Linear {
         .init(device)
 }
 
-/// Every weight and bias drawn from `seed` (rand's `StdRng`, burn's own sampling), in a fixed
+/// Every weight and bias drawn from `seed` (the [`Purpose::Init`](crate::seeds::Purpose)
+/// stream, sampled as burn samples), in a fixed
 /// order — per LSTM layer its gates (input, forget, output, cell), each gate's input then
 /// hidden transform; then the head, the skip path, the read-out — with the distributions of
 /// burn's defaults: the LSTM's Xavier normal (σ = √(2 / (fan_in + fan_out)), gain 1) and the
 /// linear layers' Kaiming uniform (±1/√fan_in), biases as their weights.
 fn draw_parameters(model: &mut LstmEstimator, seed: u64) {
-    use rand::SeedableRng;
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut rng = crate::seeds::rng(seed, crate::seeds::Purpose::Init, &[]);
     for layer in &mut model.layers {
         let gates = [
             Some(&mut layer.input_gate),
@@ -230,7 +230,7 @@ fn draw_parameters(model: &mut LstmEstimator, seed: u64) {
 }
 
 /// A linear layer's weight, then its bias, drawn from `distribution`.
-fn fill_linear(layer: &mut Linear, distribution: Distribution, rng: &mut rand::rngs::StdRng) {
+fn fill_linear(layer: &mut Linear, distribution: Distribution, rng: &mut rand_chacha::ChaCha8Rng) {
     let [n_in, n_out] = layer.weight.dims();
     let w = TensorData::random::<f32, _, _>([n_in, n_out], distribution, rng);
     layer.weight = layer
@@ -283,27 +283,25 @@ pub struct LstmEstimator {
 
 /// The generator of an estimator's dropout masks: one per model (its copies share it), no
 /// process-wide state, so two trainings in one process do not draw from each other's
-/// stream. The same generator and draw as burn's Flex device RNG (`StdRng` from a `u64`,
-/// two uniform f32 per mask seed), so a model reseeded where the device was reseeded draws
-/// the same masks.
+/// stream. Training reseeds it each epoch with the epoch's
+/// [`Purpose::Dropout`](crate::seeds::Purpose) stream; each mask's seed is two uniform f32
+/// drawn as burn's device RNG draws them.
 #[derive(Debug, Clone)]
-pub struct DropoutRng(std::sync::Arc<std::sync::Mutex<rand::rngs::StdRng>>);
+pub struct DropoutRng(std::sync::Arc<std::sync::Mutex<rand_chacha::ChaCha8Rng>>);
 
 impl Default for DropoutRng {
     fn default() -> Self {
-        use rand::SeedableRng;
         DropoutRng(std::sync::Arc::new(std::sync::Mutex::new(
-            rand::rngs::StdRng::seed_from_u64(0),
+            crate::seeds::rng(0, crate::seeds::Purpose::Dropout, &[]),
         )))
     }
 }
 
 impl DropoutRng {
-    /// Start the stream again from `seed`.
-    pub fn reseed(&self, seed: u64) {
-        use rand::SeedableRng;
-        if let Ok(mut rng) = self.0.lock() {
-            *rng = rand::rngs::StdRng::seed_from_u64(seed);
+    /// Continue from `rng` (every copy of the model shares the change).
+    pub fn reseed(&self, rng: rand_chacha::ChaCha8Rng) {
+        if let Ok(mut current) = self.0.lock() {
+            *current = rng;
         }
     }
 
@@ -690,14 +688,18 @@ mod tests {
         };
         let device = Device::flex().autodiff();
         let model = config.init(&device);
-        model.dropout_rng.reseed(3);
+        model
+            .dropout_rng
+            .reseed(crate::seeds::rng(3, crate::seeds::Purpose::Dropout, &[]));
         let ones = || Tensor::<2>::ones([200, 500], &device);
         let a = f32_values(model.drop(ones()));
         let zeros = a.iter().filter(|v| **v == 0.0).count() as f64 / a.len() as f64;
         assert!((zeros - 0.2).abs() < 0.005, "zero fraction {zeros}");
         assert!(a.iter().all(|v| *v == 0.0 || (*v - 1.25).abs() < 1e-6));
         let model = config.init(&device);
-        model.dropout_rng.reseed(3);
+        model
+            .dropout_rng
+            .reseed(crate::seeds::rng(3, crate::seeds::Purpose::Dropout, &[]));
         assert_eq!(a, f32_values(model.drop(ones())));
         let plain = Device::flex();
         let valid = config.init(&plain);

@@ -3,8 +3,7 @@
 use super::iso8608::{self, Band, IsoSpectrum, RoadClass};
 use crate::error::{Error, Result};
 use crate::io::Table;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use crate::seeds::Purpose;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -210,10 +209,8 @@ impl RoadConfig {
             min_cpm: self.band_min_cpm,
             max_cpm: self.band_max_cpm,
         };
-        let mut rng_left = ChaCha8Rng::seed_from_u64(seed);
-        rng_left.set_stream(1);
-        let mut rng_right = ChaCha8Rng::seed_from_u64(seed);
-        rng_right.set_stream(2);
+        let mut rng_left = crate::seeds::rng(seed, Purpose::RoadLeft, &[]);
+        let mut rng_right = crate::seeds::rng(seed, Purpose::RoadRight, &[]);
         let left_unit = iso8608::synthesize(unit, band, self.dx_m, count, &mut rng_left)?;
         let independent = iso8608::synthesize(unit, band, self.dx_m, count, &mut rng_right)?;
         let c = self.track_coherence;

@@ -12,7 +12,7 @@
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
 use crate::sensors::NoiseCase;
-use rand::{RngExt, SeedableRng};
+use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
@@ -107,11 +107,10 @@ impl NoiseAugmentation {
         let mut out = ds.clone();
         let amplitude = self.scale_max.sqrt();
         out.runs.par_iter_mut().enumerate().for_each(|(i, run)| {
-            let mut state = seed ^ draw.key().wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            let _ = crate::dataset::store::splitmix64(&mut state);
-            state ^= (i as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                crate::dataset::store::splitmix64(&mut state),
+            let mut rng = crate::seeds::rng(
+                seed,
+                crate::seeds::Purpose::Augment,
+                &[draw.key(), i as u64],
             );
             if rng.random::<f64>() < self.clean_fraction {
                 return;

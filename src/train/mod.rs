@@ -21,7 +21,6 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::Device;
 use burn::tensor::TensorData;
 use checkpoint::{Checkpoint, TrainState};
-use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -1151,12 +1150,11 @@ fn run_epoch(
     let (config, views, fir) = (cx.config, cx.views, cx.fir);
     let begun = std::time::Instant::now();
     // Everything random in an epoch derives from (seed, epoch): resume = uninterrupted.
-    model.dropout_rng.reseed(
-        config
-            .seed
-            .wrapping_mul(0x9E37_79B9)
-            .wrapping_add(epoch as u64),
-    );
+    model.dropout_rng.reseed(crate::seeds::rng(
+        config.seed,
+        crate::seeds::Purpose::Dropout,
+        &[epoch as u64],
+    ));
     let epoch_ds = views.noisy(augment::Draw::Epoch(epoch))?;
     // The read-out's history of this epoch's (noisy) inputs.
     let epoch_fir = epoch_ds
@@ -1265,9 +1263,7 @@ fn window_epoch(
 
 /// The shuffling RNG of an epoch, a function of (seed, epoch).
 fn epoch_rng(seed: u64, epoch: usize) -> rand_chacha::ChaCha8Rng {
-    rand_chacha::ChaCha8Rng::seed_from_u64(
-        seed ^ (epoch as u64).wrapping_mul(0x2545_F491_4F6C_DD1D),
-    )
+    crate::seeds::rng(seed, crate::seeds::Purpose::EpochShuffle, &[epoch as u64])
 }
 
 /// An epoch of sequence training: the training runs shuffled, `mini_batch_size` side by

@@ -14,7 +14,7 @@ use super::{TrainConfig, TrainObserver};
 use crate::dataset::{Dataset, Split};
 use crate::error::{Error, Result};
 use crate::io::{to_json_bytes, write_atomic};
-use rand::{RngExt, SeedableRng};
+use rand::RngExt;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -200,9 +200,7 @@ impl SearchConfig {
 
     /// Trial k's hyper-parameters and training seed: a pure function of (seed, k).
     pub fn trial(&self, k: usize) -> (BTreeMap<String, Value>, u64) {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-            self.seed ^ (k as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        );
+        let mut rng = crate::seeds::rng(self.seed, crate::seeds::Purpose::Trial, &[k as u64]);
         let mut params = BTreeMap::new();
         // BTreeMap: dimensions are drawn in name order, whatever the file's order.
         for (name, dim) in &self.space {
