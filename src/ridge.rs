@@ -39,6 +39,101 @@ pub(crate) struct Gram {
     pub(crate) yty: Vec<f64>,
 }
 
+/// One part's running sums of the normal equations, with the block buffers it fills
+/// (allocated once: a fresh p × p product per block was a page fault per entry at ≈ 4000
+/// features).
+struct PartSums {
+    n_in: usize,
+    n_out: usize,
+    ata: Vec<f64>,
+    aty: Vec<f64>,
+    yy: Vec<f64>,
+    a: Vec<f64>,
+    t: Vec<f64>,
+}
+
+impl PartSums {
+    fn new(n_in: usize, n_out: usize) -> PartSums {
+        let p = n_in + 1;
+        PartSums {
+            n_in,
+            n_out,
+            ata: vec![0.0; p * p],
+            aty: vec![0.0; p * n_out],
+            yy: vec![0.0; n_out],
+            a: vec![0.0; BLOCK_ROWS * p],
+            t: vec![0.0; BLOCK_ROWS * n_out],
+        }
+    }
+
+    /// Add rows `start..start + len` (`len` ≤ `BLOCK_ROWS`), filled by `fill`; the row count.
+    fn add_block(
+        &mut self,
+        start: usize,
+        len: usize,
+        fill: &(impl Fn(usize, &mut [f32], &mut Vec<f32>) + Sync),
+    ) -> Result<usize> {
+        let (n_in, n_out, p) = (self.n_in, self.n_out, self.n_in + 1);
+        let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
+        for r in 0..len {
+            y.clear();
+            fill(start + r, &mut x, &mut y);
+            if y.len() != n_out {
+                return Err(Error::Invalid(format!(
+                    "least-squares fit: a sample has {} targets, expected {n_out}",
+                    y.len()
+                )));
+            }
+            for (j, v) in x.iter().enumerate() {
+                self.a[r * p + j] = *v as f64;
+            }
+            self.a[r * p + n_in] = 1.0;
+            for (j, v) in y.iter().enumerate() {
+                self.t[r * n_out + j] = *v as f64;
+                self.yy[j] += (*v as f64) * (*v as f64);
+            }
+        }
+        // SAFETY: the buffers hold exactly the shapes and strides passed (the first `len`
+        // rows of `a` and `t`).
+        unsafe {
+            let ap = self.a.as_ptr();
+            matrixmultiply::dgemm(
+                p,
+                len,
+                p,
+                1.0,
+                ap,
+                1,
+                p as isize,
+                ap,
+                p as isize,
+                1,
+                1.0,
+                self.ata.as_mut_ptr(),
+                p as isize,
+                1,
+            );
+            matrixmultiply::dgemm(
+                p,
+                len,
+                n_out,
+                1.0,
+                ap,
+                1,
+                p as isize,
+                self.t.as_ptr(),
+                n_out as isize,
+                1,
+                1.0,
+                self.aty.as_mut_ptr(),
+                n_out as isize,
+                1,
+            );
+        }
+        Ok(len)
+    }
+}
+
 impl Gram {
     /// Sum the normal equations over `count` rows; `fill` as in `fit_rows`. `progress(rows)`
     /// is told each group of rows summed and stops the sums (an error) by returning false.
@@ -50,101 +145,27 @@ impl Gram {
         progress: &dyn Fn(usize) -> bool,
     ) -> Result<Gram> {
         use rayon::prelude::*;
-        let p = n_in + 1;
         // The rows in a fixed number of contiguous parts (the same on any machine), each
-        // summed block by block into its own AᵀA, Aᵀ[Y] and Σ y² (buffers allocated once:
-        // a fresh p × p product per block was a page fault per entry at ≈ 4000 features),
-        // the parts added in order at the end: deterministic on any thread count.
+        // summed block by block into its own sums, the parts added in order at the end:
+        // deterministic on any thread count.
         let parts = PARTS.min(count.div_ceil(BLOCK_ROWS)).max(1);
         let bound = |k: usize| k * count / parts;
-        struct Part {
-            ata: Vec<f64>,
-            aty: Vec<f64>,
-            yy: Vec<f64>,
-            a: Vec<f64>,
-            t: Vec<f64>,
-        }
-        let mut accs: Vec<Part> = (0..parts)
-            .map(|_| Part {
-                ata: vec![0.0; p * p],
-                aty: vec![0.0; p * n_out],
-                yy: vec![0.0; n_out],
-                a: vec![0.0; BLOCK_ROWS * p],
-                t: vec![0.0; BLOCK_ROWS * n_out],
-            })
-            .collect();
+        let mut sums: Vec<PartSums> = (0..parts).map(|_| PartSums::new(n_in, n_out)).collect();
         let rounds = (0..parts)
             .map(|k| (bound(k + 1) - bound(k)).div_ceil(BLOCK_ROWS))
             .max()
             .unwrap_or(0);
         for round in 0..rounds {
-            let done: Vec<Result<usize>> = accs
+            let done: Vec<Result<usize>> = sums
                 .par_iter_mut()
                 .enumerate()
-                .map(|(k, acc)| {
+                .map(|(k, part)| {
                     let start = bound(k) + round * BLOCK_ROWS;
                     let end = bound(k + 1);
                     if start >= end {
                         return Ok(0);
                     }
-                    let len = BLOCK_ROWS.min(end - start);
-                    let (mut x, mut y) = (vec![0.0f32; n_in], Vec::new());
-                    for r in 0..len {
-                        y.clear();
-                        fill(start + r, &mut x, &mut y);
-                        if y.len() != n_out {
-                            return Err(Error::Invalid(format!(
-                                "least-squares fit: a sample has {} targets, expected {n_out}",
-                                y.len()
-                            )));
-                        }
-                        for (j, v) in x.iter().enumerate() {
-                            acc.a[r * p + j] = *v as f64;
-                        }
-                        acc.a[r * p + n_in] = 1.0;
-                        for (j, v) in y.iter().enumerate() {
-                            acc.t[r * n_out + j] = *v as f64;
-                            acc.yy[j] += (*v as f64) * (*v as f64);
-                        }
-                    }
-                    // SAFETY: the buffers hold exactly the shapes and strides passed (the
-                    // first `len` rows of `a` and `t`).
-                    unsafe {
-                        let ap = acc.a.as_ptr();
-                        matrixmultiply::dgemm(
-                            p,
-                            len,
-                            p,
-                            1.0,
-                            ap,
-                            1,
-                            p as isize,
-                            ap,
-                            p as isize,
-                            1,
-                            1.0,
-                            acc.ata.as_mut_ptr(),
-                            p as isize,
-                            1,
-                        );
-                        matrixmultiply::dgemm(
-                            p,
-                            len,
-                            n_out,
-                            1.0,
-                            ap,
-                            1,
-                            p as isize,
-                            acc.t.as_ptr(),
-                            n_out as isize,
-                            1,
-                            1.0,
-                            acc.aty.as_mut_ptr(),
-                            n_out as isize,
-                            1,
-                        );
-                    }
-                    Ok(len)
+                    part.add_block(start, BLOCK_ROWS.min(end - start), &fill)
                 })
                 .collect();
             let mut rows = 0;
@@ -157,13 +178,14 @@ impl Gram {
                 ));
             }
         }
+        let p = n_in + 1;
         let mut ata = DMatrix::<f64>::zeros(p, p);
         let mut aty = DMatrix::<f64>::zeros(p, n_out);
         let mut yty = vec![0.0f64; n_out];
-        for acc in &accs {
-            ata += DMatrix::from_row_slice(p, p, &acc.ata);
-            aty += DMatrix::from_row_slice(p, n_out, &acc.aty);
-            for (s, v) in yty.iter_mut().zip(&acc.yy) {
+        for part in &sums {
+            ata += DMatrix::from_row_slice(p, p, &part.ata);
+            aty += DMatrix::from_row_slice(p, n_out, &part.aty);
+            for (s, v) in yty.iter_mut().zip(&part.yy) {
                 *s += v;
             }
         }
@@ -422,12 +444,11 @@ mod tests {
     #[test]
     fn validation_chooses_the_ridge_per_output() {
         let n_in = 40;
-        // Deterministic pseudo-random numbers (splitmix64), independent per (row, column).
+        // Deterministic pseudo-random numbers in [-1, 1), independent per (row, column).
         let rnd = |r: usize, j: usize| {
-            let mut z = (r as u64 * 1_000_003 + j as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+            let mut state = (r as u64) * 1_000_003 + j as u64;
+            let z = crate::seeds::plan_splitmix64(&mut state);
+            (z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
         };
         let rows = |offset: usize| {
             move |r: usize, x: &mut [f32], y: &mut Vec<f32>| {

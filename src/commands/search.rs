@@ -76,6 +76,90 @@ fn print_result(r: &TrialResult) {
 }
 
 /// All unfinished trials on `jobs` worker processes, each `--trial-index K` with one thread.
+/// The pool's progress bar over `trials`, `done` of them finished before.
+fn trials_bar(trials: usize, done: usize) -> ProgressBar {
+    let bar = ProgressBar::new(trials as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{bar:30}] {pos}/{len} trials {elapsed} (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(done as u64);
+    bar
+}
+
+/// Start trial `k` as its own process (one thread), its output appended to its `log.txt`.
+fn spawn_trial(exe: &Path, config_path: &Path, out: &Path, k: usize) -> anyhow::Result<Child> {
+    let dir = search::trial_dir(out, k);
+    std::fs::create_dir_all(&dir)?;
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("log.txt"))?;
+    Command::new(exe)
+        .arg("search")
+        .arg("--config")
+        .arg(config_path)
+        .arg("--out")
+        .arg(out)
+        .arg("--trial-index")
+        .arg(k.to_string())
+        .env("RAYON_NUM_THREADS", "1")
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .context("starting a trial process")
+}
+
+/// Trial `k`'s process ended with `status`: report its result, or record the failure of a
+/// process that died without one (unless the pool was `stopped`). True when another
+/// process claimed the trial (it runs elsewhere).
+fn trial_ended(
+    search: &SearchConfig,
+    out: &Path,
+    k: usize,
+    status: std::process::ExitStatus,
+    stopped: bool,
+    bar: &ProgressBar,
+) -> anyhow::Result<bool> {
+    match search::read_result(out, k) {
+        Some(r) => {
+            bar.inc(1);
+            bar.println(format!(
+                "trial {k}: {:?}, validation loss {}",
+                r.status,
+                r.validation_loss.map_or("–".into(), |v| format!("{v:.5}"))
+            ));
+        }
+        None if stopped => {}
+        None if search::claimed_by_other(out, k).is_some() => {
+            // Lost the race for the claim to another pool: not a failure.
+            bar.inc(1);
+            bar.println(format!("trial {k}: claimed by another process; skipped"));
+            return Ok(true);
+        }
+        None => {
+            // The process died without a result (crash, killed): record it.
+            search::record_failure(
+                search,
+                out,
+                k,
+                format!(
+                    "trial process ended with {status} without a result (see {})",
+                    search::trial_dir(out, k).join("log.txt").display()
+                ),
+                0.0,
+            )?;
+            bar.inc(1);
+            bar.println(format!("trial {k}: failed ({status})"));
+        }
+    }
+    Ok(false)
+}
+
 fn pool(
     search: &SearchConfig,
     config_path: &Path,
@@ -90,15 +174,7 @@ fn pool(
         .filter(|&k| search::needs_run(out, k))
         .collect();
     let done = search.trials - todo.len();
-    let bar = ProgressBar::new(search.trials as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{bar:30}] {pos}/{len} trials {elapsed} (eta {eta}) {msg}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    bar.set_position(done as u64);
+    let bar = trials_bar(search.trials, done);
     if done > 0 {
         eprintln!(
             "{done} trials already finished in {}; skipping them (failed trials run again)",
@@ -119,27 +195,7 @@ fn pool(
                 elsewhere += 1;
                 continue;
             }
-            let dir = search::trial_dir(out, k);
-            std::fs::create_dir_all(&dir)?;
-            let log = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(dir.join("log.txt"))?;
-            let child = Command::new(&exe)
-                .arg("search")
-                .arg("--config")
-                .arg(config_path)
-                .arg("--out")
-                .arg(out)
-                .arg("--trial-index")
-                .arg(k.to_string())
-                .env("RAYON_NUM_THREADS", "1")
-                .stdout(log.try_clone()?)
-                .stderr(log)
-                .stdin(Stdio::null())
-                .spawn()
-                .context("starting a trial process")?;
-            running.push((k, child));
+            running.push((k, spawn_trial(&exe, config_path, out, k)?));
         }
         if running.is_empty() {
             break;
@@ -151,37 +207,9 @@ fn pool(
                 None => i += 1,
                 Some(status) => {
                     let (k, _) = running.remove(i);
-                    match search::read_result(out, k) {
-                        Some(r) => {
-                            bar.inc(1);
-                            bar.println(format!(
-                                "trial {k}: {:?}, validation loss {}",
-                                r.status,
-                                r.validation_loss.map_or("–".into(), |v| format!("{v:.5}"))
-                            ));
-                        }
-                        None if stop.load(Ordering::SeqCst) => {}
-                        None if search::claimed_by_other(out, k).is_some() => {
-                            // Lost the race for the claim to another pool: not a failure.
-                            bar.inc(1);
-                            elsewhere += 1;
-                            bar.println(format!("trial {k}: claimed by another process; skipped"));
-                        }
-                        None => {
-                            // The process died without a result (crash, killed): record it.
-                            search::record_failure(
-                                search,
-                                out,
-                                k,
-                                format!(
-                                    "trial process ended with {status} without a result (see {})",
-                                    search::trial_dir(out, k).join("log.txt").display()
-                                ),
-                                0.0,
-                            )?;
-                            bar.inc(1);
-                            bar.println(format!("trial {k}: failed ({status})"));
-                        }
+                    let stopped = stop.load(Ordering::SeqCst);
+                    if trial_ended(search, out, k, status, stopped, &bar)? {
+                        elsewhere += 1;
                     }
                 }
             }

@@ -1739,16 +1739,11 @@ impl DkfUi {
             None => None,
         };
         let (c_rows, _, _, _) = self.measurement_model(&car);
-        let pitch_acc_rows: Vec<usize> = (self.config.measurements.iter().enumerate())
-            .filter(|(_, m)| matches!(measurement_row(m), Some((Observed::Acceleration(PITCH), _))))
-            .map(|(i, _)| i)
-            .collect();
-        let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
+        let pitch_acc_rows = self.pitch_acc_rows();
         let steady = self.config.covariance == CovarianceMode::SteadyState;
+        let mut filter = Filter::new(system, x0, d0, self.config.p0_si, dt)?;
         // A system whose Riccati equation has no stabilising solution keeps the recursion.
-        if steady {
-            filter.settle();
-        }
+        steady.then(|| filter.settle());
         let mut out = Estimates::default();
         let static_share = static_load_per_kg(vehicle);
         // Measurements, then the pseudo-measurements (zero) of the priors.
@@ -1774,15 +1769,8 @@ impl DkfUi {
             None => Vec::new(),
         };
         for k in 0..n {
-            for (i, (col, scale)) in columns.iter().enumerate() {
-                y[i] = col[k] * scale;
-            }
-            if let Some(m) = sprung_mass_kg {
-                let extra_kg = m[k] - vehicle.sprung_mass_kg;
-                for &(i, per_kg) in &sag {
-                    y[i] -= extra_kg * per_kg;
-                }
-            }
+            let extra_kg = sprung_mass_kg.map(|m| m[k] - vehicle.sprung_mass_kg);
+            measurements_at(&mut y, columns, k, extra_kg, &sag);
             if let Some(f) = &mut floor
                 && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
             {
@@ -1798,9 +1786,7 @@ impl DkfUi {
             });
             if let Some((xu, direct)) = &known {
                 y.gemv(-1.0, &c_rows, xu, 1.0);
-                for &i in &pitch_acc_rows {
-                    y[i] -= direct;
-                }
+                pitch_acc_rows.iter().for_each(|&i| y[i] -= direct);
             }
             let FilterStep { x, road, road_rate } = filter.step(&y);
             let x = match &known {
@@ -1817,20 +1803,41 @@ impl DkfUi {
                 damper_law: &damper_law,
                 sample: k,
             };
-            for w in Wheel::ALL {
-                let road = road[w.index()];
-                let fz = self.wheel_force(&at, w, &x, road, road_rate[w.index()]);
-                // The payload: the static load of the estimated sprung mass instead of the
-                // nominal one (the extra mass at the nominal centre of gravity).
-                let fz = match sprung_mass_kg {
-                    Some(m) => fz + (m[k] - vehicle.sprung_mass_kg) * static_share[w],
-                    None => fz,
-                };
-                out.fz_n[w].push(fz);
-                out.road_m[w].push(road);
-            }
+            let payload = extra_kg.map(|kg| (kg, &static_share));
+            self.push_estimates(&mut out, &at, &x, (&road, &road_rate), payload);
         }
         Ok(out)
+    }
+
+    /// Append one sample's force and road per wheel to `out`; with a payload (extra kg, static
+    /// load per kg) the static load of the estimated sprung mass instead of the nominal one
+    /// (the extra mass at the nominal centre of gravity).
+    fn push_estimates(
+        &self,
+        out: &mut Estimates,
+        at: &ForceInputs,
+        x: &SVector<f64, NX>,
+        (road, road_rate): (&SVector<f64, 4>, &SVector<f64, 4>),
+        payload: Option<(f64, &PerWheel<f64>)>,
+    ) {
+        for w in Wheel::ALL {
+            let road = road[w.index()];
+            let fz = self.wheel_force(at, w, x, road, road_rate[w.index()]);
+            let fz = match payload {
+                Some((extra_kg, static_share)) => fz + extra_kg * static_share[w],
+                None => fz,
+            };
+            out.fz_n[w].push(fz);
+            out.road_m[w].push(road);
+        }
+    }
+
+    /// The measurement rows that observe the pitch acceleration.
+    fn pitch_acc_rows(&self) -> Vec<usize> {
+        (self.config.measurements.iter().enumerate())
+            .filter(|(_, m)| matches!(measurement_row(m), Some((Observed::Acceleration(PITCH), _))))
+            .map(|(i, _)| i)
+            .collect()
     }
 
     /// Where each wheel's accelerometer sits among the measurements; an error when the
@@ -1921,6 +1928,25 @@ struct ForceInputs<'a> {
     wheel_acc: &'a [Option<usize>],
     damper_law: &'a [f64; 4],
     sample: usize,
+}
+
+/// Sample `k`'s measurements into `y` (each column times its scale); with a payload
+/// estimate `extra_kg`, the positions less the static sag of that mass (`sag`: row, m per kg).
+fn measurements_at(
+    y: &mut DVector<f64>,
+    columns: &[(&[f64], f64)],
+    k: usize,
+    extra_kg: Option<f64>,
+    sag: &[(usize, f64)],
+) {
+    for (i, (col, scale)) in columns.iter().enumerate() {
+        y[i] = col[k] * scale;
+    }
+    if let Some(extra_kg) = extra_kg {
+        for &(i, per_kg) in sag {
+            y[i] -= extra_kg * per_kg;
+        }
+    }
 }
 
 /// Re-whiten the filter with the measured noise floor `r` only when a variance moved by more

@@ -358,6 +358,50 @@ pub fn rmse_k(run: &Table, estimates: &[(String, Estimates)], path: &Path) -> Re
 /// and an optional reference line (label, value).
 pub type BarPanel = (String, Vec<Vec<(f64, f64)>>, Option<(&'static str, f64)>);
 
+/// A bar panel's log-axis range: the bars' mean ± std (the lower end no lower than a third
+/// of the mean) and the reference line, with a margin.
+fn panel_range(values: &[Vec<(f64, f64)>], reference: Option<(&str, f64)>) -> (f64, f64) {
+    let finite = || {
+        values
+            .iter()
+            .flatten()
+            .filter(|(m, _)| m.is_finite() && *m > 0.0)
+    };
+    let mut hi = finite()
+        .map(|(m, s)| m + s)
+        .fold(f64::MIN_POSITIVE, f64::max);
+    let mut lo = finite()
+        .map(|(m, s)| (m - s).max(m / 3.0))
+        .fold(hi, f64::min);
+    if let Some((_, r)) = reference {
+        hi = hi.max(r);
+        lo = lo.min(r);
+    }
+    (lo / 1.6, hi * 1.6)
+}
+
+/// A bar from `x0` to `x1` up to `mean` and its ± `sd` whisker, clipped to `lo..hi`.
+fn bar_with_whisker(
+    x0: f64,
+    x1: f64,
+    mean: f64,
+    sd: f64,
+    (lo, hi): (f64, f64),
+    color: RGBColor,
+) -> (Rectangle<(f64, f64)>, [PathElement<(f64, f64)>; 3]) {
+    let xm = 0.5 * (x0 + x1);
+    let (a, b) = ((mean - sd).max(lo), (mean + sd).min(hi));
+    let whisker = 0.25 * (x1 - x0);
+    let bar = Rectangle::new([(x0, lo), (x1, mean)], color.mix(0.75).filled());
+    let segments = [
+        vec![(xm, a), (xm, b)],
+        vec![(xm - whisker, a), (xm + whisker, a)],
+        vec![(xm - whisker, b), (xm + whisker, b)],
+    ]
+    .map(|seg| PathElement::new(seg, BLACK));
+    (bar, segments)
+}
+
 /// Grouped bars with error bars (mean ± standard deviation over seeds) on a log axis, one
 /// panel per quantity; `groups` along x, one bar per estimator in each group.
 pub fn bars_with_errors(
@@ -377,23 +421,7 @@ pub fn bars_with_errors(
         legend_strip(&top, &entries, path)?;
         let areas = body.split_evenly((panels.len(), 1));
         for (area, (title, values, reference)) in areas.iter().zip(panels) {
-            let finite = || {
-                values
-                    .iter()
-                    .flatten()
-                    .filter(|(m, _)| m.is_finite() && *m > 0.0)
-            };
-            let mut hi = finite()
-                .map(|(m, s)| m + s)
-                .fold(f64::MIN_POSITIVE, f64::max);
-            let mut lo = finite()
-                .map(|(m, s)| (m - s).max(m / 3.0))
-                .fold(hi, f64::min);
-            if let Some((_, r)) = reference {
-                hi = hi.max(*r);
-                lo = lo.min(*r);
-            }
-            let (lo, hi) = (lo / 1.6, hi * 1.6);
+            let (lo, hi) = panel_range(values, *reference);
             let n = groups.len() as f64;
             let mut c = ChartBuilder::on(area)
                 .margin(12)
@@ -418,17 +446,10 @@ pub fn bars_with_errors(
                 .map_err(err(path))?;
             // plotters labels a log axis at its decades only: 1, 2 and 5 × 10^k here.
             for v in log_ticks(lo, hi) {
-                c.draw_series(std::iter::once(PathElement::new(
-                    vec![(-0.5, v), (n - 0.5, v)],
-                    BLACK.mix(0.15),
-                )))
-                .map_err(err(path))?;
-                c.draw_series(std::iter::once(Text::new(
-                    significant(v),
-                    (-0.49, v),
-                    ("sans-serif", 13),
-                )))
-                .map_err(err(path))?;
+                let line = PathElement::new(vec![(-0.5, v), (n - 0.5, v)], BLACK.mix(0.15));
+                c.draw_series(std::iter::once(line)).map_err(err(path))?;
+                let label = Text::new(significant(v), (-0.49, v), ("sans-serif", 13));
+                c.draw_series(std::iter::once(label)).map_err(err(path))?;
             }
             let m = labels.len().max(1) as f64;
             for (ei, row) in values.iter().enumerate() {
@@ -438,23 +459,10 @@ pub fn bars_with_errors(
                         continue;
                     }
                     let x0 = gi as f64 - 0.4 + 0.8 * ei as f64 / m;
-                    let x1 = x0 + 0.8 / m;
-                    let xm = 0.5 * (x0 + x1);
-                    c.draw_series(std::iter::once(Rectangle::new(
-                        [(x0, lo), (x1, *mean)],
-                        color.mix(0.75).filled(),
-                    )))
-                    .map_err(err(path))?;
-                    let (a, b) = ((mean - sd).max(lo), (mean + sd).min(hi));
-                    let whisker = 0.25 * (x1 - x0);
-                    for seg in [
-                        vec![(xm, a), (xm, b)],
-                        vec![(xm - whisker, a), (xm + whisker, a)],
-                        vec![(xm - whisker, b), (xm + whisker, b)],
-                    ] {
-                        c.draw_series(std::iter::once(PathElement::new(seg, BLACK)))
-                            .map_err(err(path))?;
-                    }
+                    let (bar, whisker) =
+                        bar_with_whisker(x0, x0 + 0.8 / m, *mean, *sd, (lo, hi), color);
+                    c.draw_series(std::iter::once(bar)).map_err(err(path))?;
+                    c.draw_series(whisker).map_err(err(path))?;
                 }
             }
             if let Some((name, r)) = reference {

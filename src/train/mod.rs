@@ -930,48 +930,7 @@ fn start_weights(
         });
     }
     if let Some(from) = init_from {
-        let ck = Checkpoint::read(from)?;
-        // With the read-out refitted, its own config (taps, bands, noise levels) may change:
-        // everything else must be the checkpoint's.
-        let without_read_out = |m: &crate::model::ModelConfig| crate::model::ModelConfig {
-            fir: None,
-            ..m.clone()
-        };
-        let read_out_only = config.refit_fir_on_init_from
-            && ck.model.fir.is_some()
-            && config.model.fir.is_some()
-            && without_read_out(&ck.model) == without_read_out(&config.model);
-        if ck.model != config.model && !read_out_only {
-            return Err(Error::Invalid(format!(
-                "{}: its model architecture differs from the train config's{}",
-                from.display(),
-                if config.refit_fir_on_init_from {
-                    ""
-                } else {
-                    " (a different model.fir needs \"refit_fir_on_init_from\": true)"
-                }
-            )));
-        }
-        let model = if ck.model == config.model {
-            ck.load_model_best(model)?
-        } else {
-            // The checkpoint's weights in its own shape, then the train config's read-out
-            // (fitted again before the first epoch).
-            let old = ck.load_model_best(ck.model.init(device))?;
-            crate::model::LstmEstimator {
-                fir: model.fir,
-                fir_layout: model.fir_layout,
-                ..old
-            }
-        };
-        return Ok(Start {
-            model,
-            optim,
-            state: TrainState::new(),
-            normalization: ck.normalization.clone(),
-            origin: Some(ck.meta.clone()),
-            kind: StartKind::InitFrom,
-        });
+        return start_from_checkpoint(config, from, model, optim, device);
     }
     Ok(Start {
         model,
@@ -980,6 +939,59 @@ fn start_weights(
         normalization: ds.manifest.normalization.clone(),
         origin: None,
         kind: StartKind::Fresh,
+    })
+}
+
+/// `init_from`: the checkpoint's best weights (with the train config's read-out when only
+/// that differs and `refit_fir_on_init_from` allows it), a fresh optimiser and state.
+fn start_from_checkpoint(
+    config: &TrainConfig,
+    from: &Path,
+    model: crate::model::LstmEstimator,
+    optim: ModuleOptimizer,
+    device: &Device,
+) -> Result<Start> {
+    let ck = Checkpoint::read(from)?;
+    // With the read-out refitted, its own config (taps, bands, noise levels) may change:
+    // everything else must be the checkpoint's.
+    let without_read_out = |m: &crate::model::ModelConfig| crate::model::ModelConfig {
+        fir: None,
+        ..m.clone()
+    };
+    let read_out_only = config.refit_fir_on_init_from
+        && ck.model.fir.is_some()
+        && config.model.fir.is_some()
+        && without_read_out(&ck.model) == without_read_out(&config.model);
+    if ck.model != config.model && !read_out_only {
+        return Err(Error::Invalid(format!(
+            "{}: its model architecture differs from the train config's{}",
+            from.display(),
+            if config.refit_fir_on_init_from {
+                ""
+            } else {
+                " (a different model.fir needs \"refit_fir_on_init_from\": true)"
+            }
+        )));
+    }
+    let model = if ck.model == config.model {
+        ck.load_model_best(model)?
+    } else {
+        // The checkpoint's weights in its own shape, then the train config's read-out
+        // (fitted again before the first epoch).
+        let old = ck.load_model_best(ck.model.init(device))?;
+        crate::model::LstmEstimator {
+            fir: model.fir,
+            fir_layout: model.fir_layout,
+            ..old
+        }
+    };
+    Ok(Start {
+        model,
+        optim,
+        state: TrainState::new(),
+        normalization: ck.normalization.clone(),
+        origin: Some(ck.meta.clone()),
+        kind: StartKind::InitFrom,
     })
 }
 

@@ -11,7 +11,7 @@
 
 use super::integrate::rk4_step;
 use super::linear::{LinearFullCar, NQ, NX, PITCH, ROLL, ZS, corner_height, zu_index};
-use super::params::{DrivenAxle, NonlinearParams, VehicleParams};
+use super::params::{DrivenAxle, LongitudinalParams, NonlinearParams, VehicleParams};
 use super::speed::SpeedSchedule;
 use super::tire::Mf52Tire;
 use crate::error::{Error, Result};
@@ -277,15 +277,18 @@ impl<'a> NonlinearPlant<'a> {
         }
     }
 
-    fn evaluate(&self, t_s: f64, s: &SVector<f64, NS>) -> Evaluation {
+    /// Suspension forces on the body (spring preload and rate, damper, bump stop, anti-roll
+    /// bar) and tyre normal forces, N, per wheel, at state `s` on road heights `road_m` of
+    /// slopes `slope` at speed `v_mps`.
+    #[inline]
+    fn corner_forces(
+        &self,
+        s: &SVector<f64, NS>,
+        road_m: &[f64; 4],
+        slope: &[f64; 4],
+        v_mps: f64,
+    ) -> ([f64; 4], [f64; 4]) {
         let p = &self.p;
-        let g = p.gravity_mps2;
-        let long = self.n.longitudinal.as_ref();
-        let (x_m, v_mps) = match long {
-            Some(_) => (s[X_POS], s[VX]),
-            None => (self.schedule.distance_m(t_s), self.schedule.speed_mps(t_s)),
-        };
-        let (road_m, slope) = self.road.at(x_m);
         let mut travel = [0.0; 4];
         let mut travel_rate = [0.0; 4];
         for w in Wheel::ALL {
@@ -324,6 +327,76 @@ impl<'a> NonlinearPlant<'a> {
                 force
             };
         }
+        (suspension, fz)
+    }
+
+    /// The longitudinal dynamics' derivatives (wheel spins, position, speed, the speed
+    /// controller's integral) written into `d`; the car's acceleration and the pitch moment
+    /// of the longitudinal forces at the ground.
+    #[inline]
+    fn longitudinal(
+        &self,
+        l: &LongitudinalParams,
+        t_s: f64,
+        s: &SVector<f64, NS>,
+        v_mps: f64,
+        fz: &[f64; 4],
+        d: &mut SVector<f64, NS>,
+    ) -> (f64, f64) {
+        let drag = 0.5 * l.air_density_kgpm3 * l.drag_area_m2 * v_mps * v_mps.abs();
+        let fz_sum: f64 = fz.iter().sum();
+        let error = self.schedule.speed_mps(t_s) - v_mps;
+        let demand = self.total_mass_kg() * self.schedule.accel_mps2(t_s)
+            + drag
+            + l.rolling_resistance_coefficient * fz_sum
+            + l.speed_gain_nspm * error
+            + l.speed_integral_gain_npm * s[XI];
+        let mut fx_sum = 0.0;
+        for w in Wheel::ALL {
+            let i = w.index();
+            let re = self.tire.effective_rolling_radius_m(fz[i]);
+            let loaded = (self.tire.unloaded_radius_m - (fz[i] / self.tire_stiffness_npm[w]))
+                .max(0.5 * self.tire.unloaded_radius_m);
+            let omega = s[OMEGA + i];
+            let kappa = (omega * re - v_mps) / v_mps.abs().max(1.0);
+            let fx = self.tire.longitudinal_force_n(fz[i], kappa);
+            let driven = match l.driven_axle {
+                DrivenAxle::Front => w.is_front(),
+                DrivenAxle::Rear => !w.is_front(),
+            };
+            let torque = if demand >= 0.0 {
+                if driven { 0.5 * demand * re } else { 0.0 }
+            } else {
+                let share = if w.is_front() {
+                    l.brake_front_share
+                } else {
+                    1.0 - l.brake_front_share
+                };
+                0.5 * share * demand * re
+            };
+            let rolling = l.rolling_resistance_coefficient * fz[i] * loaded * omega.signum();
+            d[OMEGA + i] = (torque - fx * loaded - rolling) / l.wheel_inertia_kgm2;
+            fx_sum += fx;
+        }
+        let ax = (fx_sum - drag) / self.total_mass_kg();
+        d[X_POS] = v_mps;
+        d[VX] = ax;
+        d[XI] = error;
+        // Longitudinal forces at the ground, h below the centre of gravity: the whole
+        // car's inertial force m·a acts at h, pitching the body nose-up under drive.
+        (ax, -l.cg_height_m * (fx_sum - drag))
+    }
+
+    fn evaluate(&self, t_s: f64, s: &SVector<f64, NS>) -> Evaluation {
+        let p = &self.p;
+        let g = p.gravity_mps2;
+        let long = self.n.longitudinal.as_ref();
+        let (x_m, v_mps) = match long {
+            Some(_) => (s[X_POS], s[VX]),
+            None => (self.schedule.distance_m(t_s), self.schedule.speed_mps(t_s)),
+        };
+        let (road_m, slope) = self.road.at(x_m);
+        let (suspension, fz) = self.corner_forces(s, &road_m, &slope, v_mps);
         let mut d = SVector::<f64, NS>::zeros();
         for i in 0..NQ {
             d[i] = s[NQ + i];
@@ -331,48 +404,7 @@ impl<'a> NonlinearPlant<'a> {
         let mut pitch_moment = 0.0;
         let mut ax = self.schedule.accel_mps2(t_s);
         if let Some(l) = long {
-            let drag = 0.5 * l.air_density_kgpm3 * l.drag_area_m2 * v_mps * v_mps.abs();
-            let fz_sum: f64 = fz.iter().sum();
-            let error = self.schedule.speed_mps(t_s) - v_mps;
-            let demand = self.total_mass_kg() * self.schedule.accel_mps2(t_s)
-                + drag
-                + l.rolling_resistance_coefficient * fz_sum
-                + l.speed_gain_nspm * error
-                + l.speed_integral_gain_npm * s[XI];
-            let mut fx_sum = 0.0;
-            for w in Wheel::ALL {
-                let i = w.index();
-                let re = self.tire.effective_rolling_radius_m(fz[i]);
-                let loaded = (self.tire.unloaded_radius_m - (fz[i] / self.tire_stiffness_npm[w]))
-                    .max(0.5 * self.tire.unloaded_radius_m);
-                let omega = s[OMEGA + i];
-                let kappa = (omega * re - v_mps) / v_mps.abs().max(1.0);
-                let fx = self.tire.longitudinal_force_n(fz[i], kappa);
-                let driven = match l.driven_axle {
-                    DrivenAxle::Front => w.is_front(),
-                    DrivenAxle::Rear => !w.is_front(),
-                };
-                let torque = if demand >= 0.0 {
-                    if driven { 0.5 * demand * re } else { 0.0 }
-                } else {
-                    let share = if w.is_front() {
-                        l.brake_front_share
-                    } else {
-                        1.0 - l.brake_front_share
-                    };
-                    0.5 * share * demand * re
-                };
-                let rolling = l.rolling_resistance_coefficient * fz[i] * loaded * omega.signum();
-                d[OMEGA + i] = (torque - fx * loaded - rolling) / l.wheel_inertia_kgm2;
-                fx_sum += fx;
-            }
-            ax = (fx_sum - drag) / self.total_mass_kg();
-            d[X_POS] = v_mps;
-            d[VX] = ax;
-            d[XI] = error;
-            // Longitudinal forces at the ground, h below the centre of gravity: the whole
-            // car's inertial force m·a acts at h, pitching the body nose-up under drive.
-            pitch_moment = -l.cg_height_m * (fx_sum - drag);
+            (ax, pitch_moment) = self.longitudinal(l, t_s, s, v_mps, &fz, &mut d);
         }
         let sum_s: f64 = suspension.iter().sum();
         let roll_m: f64 = Wheel::ALL
