@@ -567,9 +567,11 @@ fn mass_track_from(
         pitch_rate: &pitch,
         wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
     };
+    // No prior and no threshold: the balance alone.
     let tracking = Tracking {
         prior_s: 1e-9,
         initial_transients,
+        threshold_kg: 0.0,
         ..Tracking::default()
     };
     let m = track_sprung_mass(&car, &signals, 1e-3, tracking);

@@ -8,7 +8,8 @@
 //! `L = 1/(s + ω)` a leaky integrator and `s·L²[x] = L[x] − ω L²[x]`. Both sides are
 //! discretised by the bilinear transform, under which `HP = s·L` holds exactly. The mass is
 //! the running least-squares ratio with exponential forgetting, `m̂ = (Σ a f + ε m₀)/(Σ a² + ε)`,
-//! a = HP²[z̈_s], f the right-hand side; ε a prior of `prior_s` seconds at the nominal mass m₀.
+//! a = HP²[z̈_s], f the right-hand side; ε a prior of `prior_s` seconds at the nominal mass m₀;
+//! the departure from m₀ then shrunk by a garrote of `threshold_kg` (the wander at nominal load).
 //! With `initial_transients` the fit is `f ≈ m a + α φ₁ + β φ₂`, φ the filter chain's own modes
 //! from the first sample (the integrals of the travel start from rest while the car moves).
 //! Roll and pitch accelerations are the gyro rates' backward differences (their noise is
@@ -95,6 +96,23 @@ pub struct Tracking {
     /// amplitudes of the chain's own modes, which the ratio alone reads as mass for the
     /// first second.
     pub initial_transients: bool,
+    /// The payload's threshold τ, kg: the estimate's departure Δ from the nominal mass is
+    /// shrunk by the non-negative garrote, Δ·max(0, 1 − τ²/Δ²) — departures within the
+    /// estimator's own wander at the nominal load (a few kg) are read as none, a real payload
+    /// (hundreds of kg) loses τ²/Δ of it.
+    pub threshold_kg: f64,
+}
+
+/// The non-negative garrote of `m` toward `m0` with threshold `tau` (kg).
+fn garrote(m: f64, m0: f64, tau: f64) -> f64 {
+    let d = m - m0;
+    if tau <= 0.0 {
+        m
+    } else if d.abs() <= tau {
+        m0
+    } else {
+        m0 + d * (1.0 - tau * tau / (d * d))
+    }
 }
 
 impl Default for Tracking {
@@ -103,13 +121,16 @@ impl Default for Tracking {
         // in the balance (2026-12-21; before it: corner 0.2 Hz, low-pass 15 Hz, prior 3 s): a
         // heavier prior or a lower low-pass trades the payload's correction for the nominal
         // and noisy accuracy. The start-up transients and the prior (0.1 → 0.05 s) on seeds
-        // 1001–1020 (2026-12-21, late night).
+        // 1001–1020 (2026-12-21, late night). The threshold 0 → 30 kg on seeds 1001–1020
+        // (2026-12-22), by the same rule (lowest mean worst-wheel force over nominal, case 2
+        // and ±15 %) over 0, 5, 10, 15, 20, 30, 40, 60, 80 and 120 kg.
         Tracking {
             corner_hz: 0.5,
             lowpass_hz: 40.0,
             memory_s: 30.0,
             prior_s: 0.05,
             initial_transients: true,
+            threshold_kg: 30.0,
         }
     }
 }
@@ -181,12 +202,13 @@ pub fn track_sprung_mass(
         let a = lpa.step(&lp, a);
         saf = forget * saf + a * force;
         saa = forget * saa + a * a;
-        if let Some(t) = transients.as_mut() {
+        let m = if let Some(t) = transients.as_mut() {
             let phi = t.step(&f, &lp, k == 0);
-            out.push(t.fit(forget, [a, phi[0], phi[1]], force, eps, car.nominal_mass_kg));
+            t.fit(forget, [a, phi[0], phi[1]], force, eps, car.nominal_mass_kg)
         } else {
-            out.push((saf + eps * car.nominal_mass_kg) / (saa + eps));
-        }
+            (saf + eps * car.nominal_mass_kg) / (saa + eps)
+        };
+        out.push(garrote(m, car.nominal_mass_kg, tracking.threshold_kg));
     }
     out
 }
@@ -254,5 +276,25 @@ impl BiquadState {
         let y = c[0] * x + c[1] * self.x1 + c[2] * self.x2 - c[3] * self.y1 - c[4] * self.y2;
         (self.x2, self.x1, self.y2, self.y1) = (self.x1, x, self.y1, y);
         y
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::garrote;
+
+    /// The non-negative garrote (Breiman 1995) in one variable: zero within the threshold,
+    /// continuous at it, the departure less τ²/Δ outside, the identity at τ = 0.
+    #[test]
+    fn the_garrote_keeps_a_payload_and_drops_the_wander() {
+        let (m0, tau) = (1370.0, 30.0);
+        assert_eq!(garrote(m0 + 29.0, m0, tau), m0);
+        assert_eq!(garrote(m0 - 30.0, m0, tau), m0);
+        assert!((garrote(m0 + 30.0 + 1e-9, m0, tau) - m0).abs() < 1e-6);
+        // +15 % of the Table 2 car: 205.5 kg, of which 900/205.5 = 4.38 kg are lost.
+        let m = m0 * 1.15;
+        assert!((garrote(m, m0, tau) - (m - 900.0 / 205.5)).abs() < 1e-9);
+        assert!((garrote(m0 * 0.85, m0, tau) - (m0 * 0.85 + 900.0 / 205.5)).abs() < 1e-9);
+        assert_eq!(garrote(m, m0, 0.0), m);
     }
 }
