@@ -280,7 +280,7 @@ impl<'a> NonlinearPlant<'a> {
     /// Suspension forces on the body (spring preload and rate, damper, bump stop, anti-roll
     /// bar) and tyre normal forces, N, per wheel, at state `s` on road heights `road_m` of
     /// slopes `slope` at speed `v_mps`.
-    #[inline]
+    #[inline(always)]
     fn corner_forces(
         &self,
         s: &SVector<f64, NS>,
@@ -333,7 +333,7 @@ impl<'a> NonlinearPlant<'a> {
     /// The longitudinal dynamics' derivatives (wheel spins, position, speed, the speed
     /// controller's integral) written into `d`; the car's acceleration and the pitch moment
     /// of the longitudinal forces at the ground.
-    #[inline]
+    #[inline(always)]
     fn longitudinal(
         &self,
         l: &LongitudinalParams,
