@@ -413,25 +413,19 @@ fn relative_errors_markdown(result: &EvalResult) -> String {
                 continue;
             }
             let mut row = format!("| {} | {label} |", case.name);
-            for w in Wheel::ALL {
-                let (c, n) = (
-                    stat(&case.scores[e], |r| r.force_mrmse[w]).0,
-                    stat(&nominal.scores[e], |r| r.force_mrmse[w]).0,
-                );
-                row.push_str(&format!(
-                    " {:+.1} |",
-                    super::metrics::relative_error_percent(c, n)
-                ));
-            }
-            for w in Wheel::ALL {
-                let (c, n) = (
-                    stat(&case.scores[e], |r| r.road_mrmse_band[w]).0,
-                    stat(&nominal.scores[e], |r| r.road_mrmse_band[w]).0,
-                );
-                row.push_str(&format!(
-                    " {:+.1} |",
-                    super::metrics::relative_error_percent(c, n)
-                ));
+            let quantities: [fn(&RunScores) -> PerWheel<f64>; 2] =
+                [|r| r.force_mrmse, |r| r.road_mrmse_band];
+            for quantity in quantities {
+                for w in Wheel::ALL {
+                    let (c, n) = (
+                        stat(&case.scores[e], |r| quantity(r)[w]).0,
+                        stat(&nominal.scores[e], |r| quantity(r)[w]).0,
+                    );
+                    row.push_str(&format!(
+                        " {:+.1} |",
+                        super::metrics::relative_error_percent(c, n)
+                    ));
+                }
             }
             s.push_str(&row);
             s.push('\n');
