@@ -87,8 +87,7 @@ pub fn plan_run_seed(seed: u64, index: usize) -> (u64, u64) {
 /// A uniform draw in [0, 1) for the leaky window split of (run, window end).
 pub fn plan_window_uniform(seed: u64, run: usize, end: usize) -> f64 {
     let mut h = seed ^ 0x9E37_79B9_7F4A_7C15 ^ ((run as u64) << 32) ^ end as u64;
-    h = plan_splitmix64(&mut h);
-    (h >> 11) as f64 / (1u64 << 53) as f64
+    plan_uniform(&mut h)
 }
 
 #[cfg(test)]
