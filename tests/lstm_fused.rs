@@ -245,3 +245,47 @@ fn whole_run_equals_the_streaming_steps() {
         );
     }
 }
+
+/// Window mode (the paper's training): the fused top layer returns only its final state
+/// (`fused_lstm_last`), so its backward never sees the zero gradients of the earlier steps;
+/// outputs and every gradient against burn's `Lstm` over the whole window, sliced.
+fn compare_window(device: Device, batch: usize, time: usize, hidden: usize, layers: usize) {
+    device.seed(9);
+    let config = ModelConfig {
+        inputs: 5,
+        layers,
+        hidden,
+        dropout: 0.0,
+        outputs: 8,
+        kernel: LstmKernel::Burn,
+        memory: Default::default(),
+        linear_skip: false,
+        fir: None,
+    };
+    let reference = config.init(&device);
+    let mut fused = reference.clone();
+    fused.kernel = LstmKernel::Fused;
+    let x = Tensor::<3>::random([batch, time, 5], Distribution::Normal(0.0, 1.0), &device);
+    let weights = Tensor::<2>::random([batch, 8], Distribution::Normal(0.0, 1.0), &device);
+    let mut results = Vec::new();
+    for model in [&fused, &reference] {
+        let xg = x.clone().require_grad();
+        let y = model.forward(xg.clone());
+        let grads = ((y.clone() * weights.clone()).sum()).backward();
+        let mut grads_all = param_grads(model, &grads);
+        grads_all.push(values(xg.grad(&grads).unwrap()));
+        results.push((values(y), grads_all));
+    }
+    let shape = format!("window b{batch} t{time} h{hidden} l{layers}");
+    let (f, r) = (&results[0], &results[1]);
+    assert_close(&format!("{shape} outputs"), &f.0, &r.0, 1e-5);
+    for (k, (gf, gr)) in f.1.iter().zip(&r.1).enumerate() {
+        assert_close(&format!("{shape} gradient #{k}"), gf, gr, 1e-4);
+    }
+}
+
+#[test]
+fn window_mode_gradients_match_burn_lstm() {
+    compare_window(Device::flex().autodiff(), 4, 11, 6, 1);
+    compare_window(Device::flex().autodiff(), 6, 20, 16, 2);
+}

@@ -460,6 +460,26 @@ impl LstmEstimator {
         }
     }
 
+    /// One LSTM layer over `[batch, time, in]` from a zero state, its final hidden state
+    /// `[batch, hidden]` only (a window model's top layer: the fused kernel then neither
+    /// returns the output sequence nor back-propagates its zeros).
+    fn layer_last(&self, layer: &Lstm, x: Tensor<3>) -> Tensor<2> {
+        let [batch, time, _] = x.dims();
+        match self.kernel {
+            LstmKernel::Burn => {
+                let (out, _) = layer.forward(x, None);
+                let hidden = out.dims()[2];
+                out.slice([0..batch, time - 1..time, 0..hidden])
+                    .reshape([batch, hidden])
+            }
+            LstmKernel::Fused => {
+                let (w_ih, w_hh, bias) = packed_weights(layer);
+                let zeros = Tensor::zeros([batch, w_hh.dims()[0]], &x.device());
+                fused::fused_lstm_last(x, w_ih, w_hh, bias, zeros.clone(), zeros).0
+            }
+        }
+    }
+
     /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
     /// A model with a FIR read-out needs [`LstmEstimator::forward_with`].
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
@@ -503,19 +523,16 @@ impl LstmEstimator {
                     .reshape([batch, inputs]),
             )
         });
+        let (top, below) = self
+            .layers
+            .split_last()
+            .expect("a model has at least one LSTM layer");
         let mut h = x;
-        for (i, layer) in self.layers.iter().enumerate() {
+        for layer in below {
             let (out, _) = self.layer_forward(layer, h, None);
-            h = if i + 1 < self.layers.len() {
-                self.drop(out)
-            } else {
-                out
-            };
+            h = self.drop(out);
         }
-        let hidden = h.dims()[2];
-        let last = h
-            .slice([0..batch, time - 1..time, 0..hidden])
-            .reshape([batch, hidden]);
+        let last = self.layer_last(top, h);
         let y = self.head.forward(self.drop(last));
         let y = match skip {
             Some(s) => y + s,

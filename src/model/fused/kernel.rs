@@ -342,13 +342,44 @@ fn forward_chunk(
     }
 }
 
-/// Backward pass. `grad_out` is the gradient of the loss with respect to the outputs
-/// `[batch, time, hidden]`, `grad_cell` (optional) with respect to the final cell state.
+/// The gradient of the loss with respect to the layer's hidden states.
+#[derive(Debug, Clone, Copy)]
+pub enum OutputGrad<'a> {
+    /// At every step, `[batch, time, hidden]`.
+    Every(&'a [f32]),
+    /// At the last step only, `[batch, hidden]` (a window model's top layer): the same
+    /// result as `Every` with zeros before the last step, without reading them.
+    Last(&'a [f32]),
+}
+
+impl OutputGrad<'_> {
+    fn len(&self) -> usize {
+        match self {
+            OutputGrad::Every(g) | OutputGrad::Last(g) => g.len(),
+        }
+    }
+
+    /// Add the gradient of step `t` of row `row` to `dh`.
+    fn add_to(&self, dh: &mut [f32], row: usize, t: usize, dims: Dims) {
+        let hidden = dims.hidden;
+        let src = match *self {
+            OutputGrad::Every(g) => &g[(row * dims.time + t) * hidden..][..hidden],
+            OutputGrad::Last(g) if t + 1 == dims.time => &g[row * hidden..][..hidden],
+            OutputGrad::Last(_) => return,
+        };
+        for (d, s) in dh.iter_mut().zip(src) {
+            *d += s;
+        }
+    }
+}
+
+/// Backward pass. `grad_out` is the gradient of the loss with respect to the outputs (every
+/// step's or the last step's), `grad_cell` (optional) with respect to the final cell state.
 /// `want_x` asks for the input gradient (not needed for the first layer).
 pub fn backward(
     cache: &Cache,
     w: Weights,
-    grad_out: &[f32],
+    grad_out: OutputGrad,
     grad_cell: Option<&[f32]>,
     want_x: bool,
 ) -> Gradients {
@@ -360,9 +391,13 @@ pub fn backward(
         hidden,
     } = dims;
     let g4 = dims.gates();
+    let steps = match grad_out {
+        OutputGrad::Every(_) => time,
+        OutputGrad::Last(_) => 1,
+    };
     assert_eq!(
         grad_out.len(),
-        batch * time * hidden,
+        batch * steps * hidden,
         "fused lstm: grad size"
     );
     // W_hhᵀ [4·hidden × hidden], packed once for every step's dA_t · W_hhᵀ.
@@ -419,7 +454,7 @@ fn backward_chunk(
     chunk: &Chunk,
     w: Weights,
     w_hh_t: &math::PackedMatrix,
-    grad_out: &[f32],
+    grad_out: OutputGrad,
     grad_cell: Option<&[f32]>,
     want_x: bool,
 ) -> ChunkGrads {
@@ -441,10 +476,7 @@ fn backward_chunk(
     };
     for t in (0..time).rev() {
         for r in 0..rows {
-            let src = &grad_out[((start + r) * time + t) * hidden..][..hidden];
-            for (d, s) in dh[r * hidden..(r + 1) * hidden].iter_mut().zip(src) {
-                *d += s;
-            }
+            grad_out.add_to(&mut dh[r * hidden..(r + 1) * hidden], start + r, t, dims);
         }
         let dat = &mut da[t * rows * g4..(t + 1) * rows * g4];
         math::cell_backward(
@@ -593,7 +625,7 @@ mod tests {
             bias: &bias,
         };
         let (_, cache) = forward(dims, &x, w, &h0, &c0);
-        let g = backward(&cache, w, &a, Some(&b), true);
+        let g = backward(&cache, w, OutputGrad::Every(&a), Some(&b), true);
         let eps = 1e-2f32;
         let check = |name: &str, analytic: &[f32], perturb: &dyn Fn(usize, f32) -> f64| {
             for (k, &an) in analytic.iter().enumerate() {
@@ -634,5 +666,50 @@ mod tests {
         check("c0", &g.c0, &|k, e| {
             loss(dims, &x, w, &h0, &bump(&c0, k, e), &a, &b)
         });
+    }
+
+    /// The last-step gradient is `Every` with zeros before the last step, to the bit.
+    #[test]
+    fn the_last_step_gradient_is_every_step_with_zeros_before_it() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let dims = Dims {
+            batch: 9,
+            time: 7,
+            input: 3,
+            hidden: 5,
+        };
+        let g4 = 4 * dims.hidden;
+        let x = random(&mut rng, dims.batch * dims.time * dims.input, 1.0);
+        let w_ih = random(&mut rng, dims.input * g4, 0.6);
+        let w_hh = random(&mut rng, dims.hidden * g4, 0.6);
+        let bias = random(&mut rng, g4, 0.3);
+        let h0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let c0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let last = random(&mut rng, dims.batch * dims.hidden, 1.0);
+        let cell = random(&mut rng, dims.batch * dims.hidden, 1.0);
+        let mut every = vec![0.0f32; dims.batch * dims.time * dims.hidden];
+        for b in 0..dims.batch {
+            let at = (b * dims.time + dims.time - 1) * dims.hidden;
+            every[at..at + dims.hidden].copy_from_slice(&last[b * dims.hidden..][..dims.hidden]);
+        }
+        let w = Weights {
+            w_ih: &w_ih,
+            w_hh: &w_hh,
+            bias: &bias,
+        };
+        let (_, cache) = forward(dims, &x, w, &h0, &c0);
+        let a = backward(&cache, w, OutputGrad::Every(&every), Some(&cell), true);
+        let b = backward(&cache, w, OutputGrad::Last(&last), Some(&cell), true);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(a.x.as_ref().unwrap()), bits(b.x.as_ref().unwrap()));
+        for (u, v) in [
+            (&a.w_ih, &b.w_ih),
+            (&a.w_hh, &b.w_hh),
+            (&a.bias, &b.bias),
+            (&a.h0, &b.h0),
+            (&a.c0, &b.c0),
+        ] {
+            assert_eq!(bits(u), bits(v));
+        }
     }
 }

@@ -42,6 +42,35 @@ pub trait FusedLstmBackend: Backend {
         h0: FloatTensor<Self>,
         c0: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
+
+    /// The same layer when only its final state is wanted (a window model's top layer):
+    /// returns `[batch, 2, hidden]`, the final hidden state then the final cell state — no
+    /// output sequence to copy out, slice and back-propagate zeros through.
+    fn fused_lstm_last(
+        x: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+}
+
+/// What a call returns: every step's hidden state then the final cell
+/// (`[batch, time + 1, hidden]`), or the final hidden and cell states (`[batch, 2, hidden]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Returns {
+    Every,
+    Last,
+}
+
+impl Returns {
+    fn steps(self, dims: kernel::Dims) -> usize {
+        match self {
+            Returns::Every => dims.time,
+            Returns::Last => 1,
+        }
+    }
 }
 
 fn to_vec<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
@@ -107,20 +136,27 @@ impl Inputs {
     }
 }
 
-/// Pack the forward outputs as `[batch, time + 1, hidden]`.
-fn pack(dims: kernel::Dims, f: kernel::Forward) -> Vec<f32> {
+/// Pack the forward outputs as `[batch, steps + 1, hidden]`: the hidden state of every step
+/// (or of the last), then the final cell state.
+fn pack(dims: kernel::Dims, f: kernel::Forward, returns: Returns) -> Vec<f32> {
     let kernel::Dims {
         batch,
         time,
         hidden,
         ..
     } = dims;
-    let mut packed = Vec::with_capacity(batch * (time + 1) * hidden);
+    let steps = returns.steps(dims);
+    let mut packed = Vec::with_capacity(batch * (steps + 1) * hidden);
     for b in 0..batch {
-        packed.extend_from_slice(&f.out[b * time * hidden..(b + 1) * time * hidden]);
+        packed
+            .extend_from_slice(&f.out[(b * time + time - steps) * hidden..(b + 1) * time * hidden]);
         packed.extend_from_slice(&f.cell[b * hidden..(b + 1) * hidden]);
     }
     packed
+}
+
+fn packed_shape(dims: kernel::Dims, returns: Returns) -> Vec<usize> {
+    vec![dims.batch, returns.steps(dims) + 1, dims.hidden]
 }
 
 fn forward_cpu<B: Backend>(
@@ -130,16 +166,13 @@ fn forward_cpu<B: Backend>(
     bias: FloatTensor<B>,
     h0: FloatTensor<B>,
     c0: FloatTensor<B>,
+    returns: Returns,
 ) -> FloatTensor<B> {
     let like = x.clone();
     let inputs = read_inputs::<B>(x, w_ih, w_hh, bias, h0, c0);
     let dims = inputs.dims;
     let f = kernel::forward_inference(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
-    from_vec::<B>(
-        pack(dims, f),
-        vec![dims.batch, dims.time + 1, dims.hidden],
-        &like,
-    )
+    from_vec::<B>(pack(dims, f, returns), packed_shape(dims, returns), &like)
 }
 
 impl FusedLstmBackend for burn::backend::Flex {
@@ -151,7 +184,17 @@ impl FusedLstmBackend for burn::backend::Flex {
         h0: FloatTensor<Self>,
         c0: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0)
+        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
+    }
+    fn fused_lstm_last(
+        x: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
     }
 }
 
@@ -165,7 +208,17 @@ impl FusedLstmBackend for burn::backend::NdArray {
         h0: FloatTensor<Self>,
         c0: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0)
+        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
+    }
+    fn fused_lstm_last(
+        x: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
     }
 }
 
@@ -177,6 +230,7 @@ struct Saved {
     w_hh: Arc<Vec<f32>>,
     bias: Arc<Vec<f32>>,
     dims: kernel::Dims,
+    returns: Returns,
 }
 
 #[derive(Debug)]
@@ -196,19 +250,24 @@ impl<B: Backend> Backward<B, 6> for FusedLstmStep {
             hidden,
         } = saved.dims;
         let packed = to_vec::<B>(packed);
-        let mut grad_out = Vec::with_capacity(batch * time * hidden);
+        let steps = saved.returns.steps(saved.dims);
+        let mut grad_out = Vec::with_capacity(batch * steps * hidden);
         let mut grad_cell = Vec::with_capacity(batch * hidden);
-        for row in packed.chunks_exact((time + 1) * hidden) {
-            grad_out.extend_from_slice(&row[..time * hidden]);
-            grad_cell.extend_from_slice(&row[time * hidden..]);
+        for row in packed.chunks_exact((steps + 1) * hidden) {
+            grad_out.extend_from_slice(&row[..steps * hidden]);
+            grad_cell.extend_from_slice(&row[steps * hidden..]);
         }
+        let grad_out = match saved.returns {
+            Returns::Every => kernel::OutputGrad::Every(&grad_out),
+            Returns::Last => kernel::OutputGrad::Last(&grad_out),
+        };
         let [px, pih, phh, pb, ph0, pc0] = ops.parents;
         let w = kernel::Weights {
             w_ih: &saved.w_ih,
             w_hh: &saved.w_hh,
             bias: &saved.bias,
         };
-        let g = kernel::backward(&saved.cache, w, &grad_out, Some(&grad_cell), px.is_some());
+        let g = kernel::backward(&saved.cache, w, grad_out, Some(&grad_cell), px.is_some());
         let g4 = 4 * hidden;
         macro_rules! put {
             ($node:expr, $data:expr, $shape:expr) => {
@@ -228,6 +287,63 @@ impl<B: Backend> Backward<B, 6> for FusedLstmStep {
     }
 }
 
+/// The autodiff operation: the forward pass with its cache, the backward step registered.
+fn forward_autodiff<B: Backend, C: CheckpointStrategy>(
+    x: FloatTensor<Autodiff<B, C>>,
+    w_ih: FloatTensor<Autodiff<B, C>>,
+    w_hh: FloatTensor<Autodiff<B, C>>,
+    bias: FloatTensor<Autodiff<B, C>>,
+    h0: FloatTensor<Autodiff<B, C>>,
+    c0: FloatTensor<Autodiff<B, C>>,
+    returns: Returns,
+) -> FloatTensor<Autodiff<B, C>> {
+    let nodes = [
+        x.node(),
+        w_ih.node(),
+        w_hh.node(),
+        bias.node(),
+        h0.node(),
+        c0.node(),
+    ];
+    let like = x.primitive().clone();
+    let inputs = read_inputs::<B>(
+        x.into_primitive(),
+        w_ih.into_primitive(),
+        w_hh.into_primitive(),
+        bias.into_primitive(),
+        h0.into_primitive(),
+        c0.into_primitive(),
+    );
+    let dims = inputs.dims;
+    let shape = packed_shape(dims, returns);
+    match FusedLstmStep.prepare::<C>(nodes).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let (f, cache) =
+                kernel::forward(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
+            let output = from_vec::<B>(pack(dims, f, returns), shape, &like);
+            let saved = Saved {
+                cache: Arc::new(cache),
+                w_ih: Arc::new(inputs.w_ih),
+                w_hh: Arc::new(inputs.w_hh),
+                bias: Arc::new(inputs.bias),
+                dims,
+                returns,
+            };
+            prep.finish(saved, output)
+        }
+        OpsKind::UnTracked(prep) => {
+            let f = kernel::forward_inference(
+                dims,
+                &inputs.x,
+                inputs.weights(),
+                &inputs.h0,
+                &inputs.c0,
+            );
+            prep.finish(from_vec::<B>(pack(dims, f, returns), shape, &like))
+        }
+    }
+}
+
 impl<B: Backend, C: CheckpointStrategy> FusedLstmBackend for Autodiff<B, C> {
     fn fused_lstm(
         x: FloatTensor<Self>,
@@ -237,50 +353,18 @@ impl<B: Backend, C: CheckpointStrategy> FusedLstmBackend for Autodiff<B, C> {
         h0: FloatTensor<Self>,
         c0: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        let nodes = [
-            x.node(),
-            w_ih.node(),
-            w_hh.node(),
-            bias.node(),
-            h0.node(),
-            c0.node(),
-        ];
-        let like = x.primitive().clone();
-        let inputs = read_inputs::<B>(
-            x.into_primitive(),
-            w_ih.into_primitive(),
-            w_hh.into_primitive(),
-            bias.into_primitive(),
-            h0.into_primitive(),
-            c0.into_primitive(),
-        );
-        let dims = inputs.dims;
-        let shape = vec![dims.batch, dims.time + 1, dims.hidden];
-        match FusedLstmStep.prepare::<C>(nodes).compute_bound().stateful() {
-            OpsKind::Tracked(prep) => {
-                let (f, cache) =
-                    kernel::forward(dims, &inputs.x, inputs.weights(), &inputs.h0, &inputs.c0);
-                let output = from_vec::<B>(pack(dims, f), shape, &like);
-                let saved = Saved {
-                    cache: Arc::new(cache),
-                    w_ih: Arc::new(inputs.w_ih),
-                    w_hh: Arc::new(inputs.w_hh),
-                    bias: Arc::new(inputs.bias),
-                    dims,
-                };
-                prep.finish(saved, output)
-            }
-            OpsKind::UnTracked(prep) => {
-                let f = kernel::forward_inference(
-                    dims,
-                    &inputs.x,
-                    inputs.weights(),
-                    &inputs.h0,
-                    &inputs.c0,
-                );
-                prep.finish(from_vec::<B>(pack(dims, f), shape, &like))
-            }
-        }
+        forward_autodiff::<B, C>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
+    }
+
+    fn fused_lstm_last(
+        x: FloatTensor<Self>,
+        w_ih: FloatTensor<Self>,
+        w_hh: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        h0: FloatTensor<Self>,
+        c0: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        forward_autodiff::<B, C>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
     }
 }
 
@@ -314,4 +398,36 @@ pub fn fused_lstm(
         .slice([0..batch, time - 1..time, 0..hidden])
         .reshape([batch, hidden]);
     (out, last, cell)
+}
+
+/// One fused LSTM layer on burn tensors when only its final state is wanted: returns (final
+/// hidden `[batch, hidden]`, final cell `[batch, hidden]`), the same values and gradients as
+/// [`fused_lstm`]'s last two without its output sequence. Differentiable on an autodiff
+/// device.
+pub fn fused_lstm_last(
+    x: Tensor<3>,
+    w_ih: Tensor<2>,
+    w_hh: Tensor<2>,
+    bias: Tensor<1>,
+    h0: Tensor<2>,
+    c0: Tensor<2>,
+) -> (Tensor<2>, Tensor<2>) {
+    let batch = x.dims()[0];
+    let hidden = w_hh.dims()[0];
+    let packed: Tensor<3> = Tensor::from_dispatch(<Dispatch as FusedLstmBackend>::fused_lstm_last(
+        x.into_dispatch(),
+        w_ih.into_dispatch(),
+        w_hh.into_dispatch(),
+        bias.into_dispatch(),
+        h0.into_dispatch(),
+        c0.into_dispatch(),
+    ));
+    let last = packed
+        .clone()
+        .slice([0..batch, 0..1, 0..hidden])
+        .reshape([batch, hidden]);
+    let cell = packed
+        .slice([0..batch, 1..2, 0..hidden])
+        .reshape([batch, hidden]);
+    (last, cell)
 }
