@@ -48,8 +48,13 @@ fn param_grads(model: &LstmEstimator, grads: &burn::tensor::Gradients) -> Vec<Ve
     out
 }
 
-fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usize, layers: usize) {
-    device.seed(7);
+/// The same randomly initialised model twice: burn's `Lstm` (the reference) and fused.
+fn model_pair(
+    device: &Device,
+    inputs: usize,
+    hidden: usize,
+    layers: usize,
+) -> (LstmEstimator, LstmEstimator) {
     let config = ModelConfig {
         inputs,
         layers,
@@ -61,9 +66,15 @@ fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usi
         linear_skip: false,
         fir: None,
     };
-    let reference = config.init(&device);
+    let reference = config.init(device);
     let mut fused = reference.clone();
     fused.kernel = LstmKernel::Fused;
+    (fused, reference)
+}
+
+fn compare(device: Device, batch: usize, time: usize, inputs: usize, hidden: usize, layers: usize) {
+    device.seed(7);
+    let (fused, reference) = model_pair(&device, inputs, hidden, layers);
     let x = Tensor::<3>::random(
         [batch, time, inputs],
         Distribution::Normal(0.0, 1.0),
@@ -251,20 +262,7 @@ fn whole_run_equals_the_streaming_steps() {
 /// outputs and every gradient against burn's `Lstm` over the whole window, sliced.
 fn compare_window(device: Device, batch: usize, time: usize, hidden: usize, layers: usize) {
     device.seed(9);
-    let config = ModelConfig {
-        inputs: 5,
-        layers,
-        hidden,
-        dropout: 0.0,
-        outputs: 8,
-        kernel: LstmKernel::Burn,
-        memory: Default::default(),
-        linear_skip: false,
-        fir: None,
-    };
-    let reference = config.init(&device);
-    let mut fused = reference.clone();
-    fused.kernel = LstmKernel::Fused;
+    let (fused, reference) = model_pair(&device, 5, hidden, layers);
     let x = Tensor::<3>::random([batch, time, 5], Distribution::Normal(0.0, 1.0), &device);
     let weights = Tensor::<2>::random([batch, 8], Distribution::Normal(0.0, 1.0), &device);
     let mut results = Vec::new();

@@ -543,6 +543,38 @@ mod tests {
         (0..n).map(|_| rng.random_range(-scale..scale)).collect()
     }
 
+    /// A layer's inputs, weights and initial state drawn at random (in this order).
+    struct Layer {
+        x: Vec<f32>,
+        w_ih: Vec<f32>,
+        w_hh: Vec<f32>,
+        bias: Vec<f32>,
+        h0: Vec<f32>,
+        c0: Vec<f32>,
+    }
+
+    impl Layer {
+        fn random(rng: &mut ChaCha8Rng, dims: Dims, weight_scale: f32) -> Self {
+            let g4 = 4 * dims.hidden;
+            Layer {
+                x: random(rng, dims.batch * dims.time * dims.input, 1.0),
+                w_ih: random(rng, dims.input * g4, weight_scale),
+                w_hh: random(rng, dims.hidden * g4, weight_scale),
+                bias: random(rng, g4, 0.3),
+                h0: random(rng, dims.batch * dims.hidden, 0.5),
+                c0: random(rng, dims.batch * dims.hidden, 0.5),
+            }
+        }
+
+        fn weights(&self) -> Weights<'_> {
+            Weights {
+                w_ih: &self.w_ih,
+                w_hh: &self.w_hh,
+                bias: &self.bias,
+            }
+        }
+    }
+
     /// A scalar loss L = Σ a·out + Σ b·c_T with fixed random a, b, in f64 from the f32 kernel.
     fn loss(
         dims: Dims,
@@ -580,20 +612,9 @@ mod tests {
                 input,
                 hidden,
             };
-            let g4 = 4 * hidden;
-            let x = random(&mut rng, batch * time * input, 1.0);
-            let w_ih = random(&mut rng, input * g4, 0.5);
-            let w_hh = random(&mut rng, hidden * g4, 0.5);
-            let bias = random(&mut rng, g4, 0.3);
-            let h0 = random(&mut rng, batch * hidden, 0.5);
-            let c0 = random(&mut rng, batch * hidden, 0.5);
-            let w = Weights {
-                w_ih: &w_ih,
-                w_hh: &w_hh,
-                bias: &bias,
-            };
-            let (a, _) = forward(dims, &x, w, &h0, &c0);
-            let b = forward_inference(dims, &x, w, &h0, &c0);
+            let l = Layer::random(&mut rng, dims, 0.5);
+            let (a, _) = forward(dims, &l.x, l.weights(), &l.h0, &l.c0);
+            let b = forward_inference(dims, &l.x, l.weights(), &l.h0, &l.c0);
             for (u, v) in a.out.iter().chain(&a.cell).zip(b.out.iter().chain(&b.cell)) {
                 assert!((u - v).abs() < 1e-5, "{u} vs {v}");
             }
@@ -610,13 +631,14 @@ mod tests {
             input: 2,
             hidden: 3,
         };
-        let g4 = 4 * dims.hidden;
-        let x = random(&mut rng, dims.batch * dims.time * dims.input, 1.0);
-        let w_ih = random(&mut rng, dims.input * g4, 0.6);
-        let w_hh = random(&mut rng, dims.hidden * g4, 0.6);
-        let bias = random(&mut rng, g4, 0.3);
-        let h0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
-        let c0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let Layer {
+            x,
+            w_ih,
+            w_hh,
+            bias,
+            h0,
+            c0,
+        } = Layer::random(&mut rng, dims, 0.6);
         let a = random(&mut rng, dims.batch * dims.time * dims.hidden, 1.0);
         let b = random(&mut rng, dims.batch * dims.hidden, 1.0);
         let w = Weights {
@@ -678,13 +700,7 @@ mod tests {
             input: 3,
             hidden: 5,
         };
-        let g4 = 4 * dims.hidden;
-        let x = random(&mut rng, dims.batch * dims.time * dims.input, 1.0);
-        let w_ih = random(&mut rng, dims.input * g4, 0.6);
-        let w_hh = random(&mut rng, dims.hidden * g4, 0.6);
-        let bias = random(&mut rng, g4, 0.3);
-        let h0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
-        let c0 = random(&mut rng, dims.batch * dims.hidden, 0.5);
+        let l = Layer::random(&mut rng, dims, 0.6);
         let last = random(&mut rng, dims.batch * dims.hidden, 1.0);
         let cell = random(&mut rng, dims.batch * dims.hidden, 1.0);
         let mut every = vec![0.0f32; dims.batch * dims.time * dims.hidden];
@@ -692,12 +708,8 @@ mod tests {
             let at = (b * dims.time + dims.time - 1) * dims.hidden;
             every[at..at + dims.hidden].copy_from_slice(&last[b * dims.hidden..][..dims.hidden]);
         }
-        let w = Weights {
-            w_ih: &w_ih,
-            w_hh: &w_hh,
-            bias: &bias,
-        };
-        let (_, cache) = forward(dims, &x, w, &h0, &c0);
+        let w = l.weights();
+        let (_, cache) = forward(dims, &l.x, w, &l.h0, &l.c0);
         let a = backward(&cache, w, OutputGrad::Every(&every), Some(&cell), true);
         let b = backward(&cache, w, OutputGrad::Last(&last), Some(&cell), true);
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();

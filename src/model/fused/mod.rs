@@ -175,52 +175,38 @@ fn forward_cpu<B: Backend>(
     from_vec::<B>(pack(dims, f, returns), packed_shape(dims, returns), &like)
 }
 
-impl FusedLstmBackend for burn::backend::Flex {
-    fn fused_lstm(
-        x: FloatTensor<Self>,
-        w_ih: FloatTensor<Self>,
-        w_hh: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        h0: FloatTensor<Self>,
-        c0: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
-    }
-    fn fused_lstm_last(
-        x: FloatTensor<Self>,
-        w_ih: FloatTensor<Self>,
-        w_hh: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        h0: FloatTensor<Self>,
-        c0: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
-    }
+/// The operation on a CPU backend: the kernel's inference pass (no autodiff, no cache).
+macro_rules! cpu_backend {
+    ($backend:ty) => {
+        #[allow(deprecated)]
+        impl FusedLstmBackend for $backend {
+            fn fused_lstm(
+                x: FloatTensor<Self>,
+                w_ih: FloatTensor<Self>,
+                w_hh: FloatTensor<Self>,
+                bias: FloatTensor<Self>,
+                h0: FloatTensor<Self>,
+                c0: FloatTensor<Self>,
+            ) -> FloatTensor<Self> {
+                forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
+            }
+
+            fn fused_lstm_last(
+                x: FloatTensor<Self>,
+                w_ih: FloatTensor<Self>,
+                w_hh: FloatTensor<Self>,
+                bias: FloatTensor<Self>,
+                h0: FloatTensor<Self>,
+                c0: FloatTensor<Self>,
+            ) -> FloatTensor<Self> {
+                forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
+            }
+        }
+    };
 }
 
-#[allow(deprecated)]
-impl FusedLstmBackend for burn::backend::NdArray {
-    fn fused_lstm(
-        x: FloatTensor<Self>,
-        w_ih: FloatTensor<Self>,
-        w_hh: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        h0: FloatTensor<Self>,
-        c0: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Every)
-    }
-    fn fused_lstm_last(
-        x: FloatTensor<Self>,
-        w_ih: FloatTensor<Self>,
-        w_hh: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        h0: FloatTensor<Self>,
-        c0: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        forward_cpu::<Self>(x, w_ih, w_hh, bias, h0, c0, Returns::Last)
-    }
-}
+cpu_backend!(burn::backend::Flex);
+cpu_backend!(burn::backend::NdArray);
 
 /// The state the backward step keeps: the forward cache and the weights it used.
 #[derive(Debug, Clone)]
