@@ -566,6 +566,7 @@ fn mass_track_from(
         roll_rate: &roll,
         pitch_rate: &pitch,
         wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
+        accel_mps2: None,
     };
     // No prior and no threshold: the balance alone.
     let tracking = Tracking {
@@ -868,4 +869,112 @@ fn a_logged_run_without_truth_needs_the_log_preset_and_runs_with_it() {
         assert_eq!(est.fz_n[w].len(), log.rows());
         assert!(est.fz_n[w].iter().all(|v| v.is_finite()));
     }
+}
+
+/// The payload's second threshold (`payload_sag_threshold_kg`) takes the sag of
+/// `garrote(m̂)` instead of `m̂` off the measured body height. A constant offset of the
+/// measured body height, with every acceleration unchanged, is explained by the filter as a
+/// heave of the whole car, road included (the suspension's and tyres' deflections unchanged):
+/// so on a run with a +15 % payload the roads with the threshold sit below those without it
+/// by the static sag of the mass the threshold withholds, `(m̂ − garrote(m̂)) · sag/kg`, the
+/// same on every wheel. The sag per kg from the car's statics (springs and tyres in series,
+/// the weight shared between the axles by the lever rule), not from the filter's matrices.
+#[test]
+fn the_payload_sag_threshold_lowers_the_road_by_the_sag_it_withholds() {
+    use roadsense::sim::VehicleSource;
+    let mut sim = SimConfig::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/configs/sim/c60.json"
+    )))
+    .unwrap();
+    sim.plant = PlantKind::Linear;
+    sim.seed = 78;
+    if let VehicleSource::Inline(p) = &mut sim.vehicle {
+        p.sprung_mass_kg *= 1.15;
+    }
+    let run = sim::simulate(&sim, &sim::road_for(&sim, None).unwrap()).unwrap();
+    let vehicle = VehicleParams::paper_sedan();
+    let estimate = |threshold: Option<f64>| {
+        let mut config = DkfUiConfig::strongest();
+        config.estimate_payload = true;
+        config.payload_sag_threshold_kg = threshold;
+        config.validate("test config").unwrap();
+        let mut f = DkfUi {
+            config,
+            vehicle: vehicle.clone(),
+            noise: NoiseCase::None,
+            plant_is_linear: false,
+        };
+        f.estimate(&run, "test run").unwrap()
+    };
+    let (without, with) = (estimate(None), estimate(Some(100.0)));
+    let mass = &without
+        .extra
+        .iter()
+        .find(|(n, _)| n == "est_sprung_mass_kg")
+        .unwrap()
+        .1;
+    let m0 = vehicle.sprung_mass_kg;
+    let (a1, a2, l, g) = (
+        vehicle.a1_m,
+        vehicle.a2_m,
+        vehicle.wheelbase_m(),
+        vehicle.gravity_mps2,
+    );
+    let series = |k: f64, kt: f64| k * kt / (k + kt);
+    let front = (a2 / l) * g
+        / (2.0
+            * series(
+                vehicle.front.spring_stiffness_npm,
+                vehicle.front.tire_stiffness_npm,
+            ));
+    let rear = (a1 / l) * g
+        / (2.0
+            * series(
+                vehicle.rear.spring_stiffness_npm,
+                vehicle.rear.tire_stiffness_npm,
+            ));
+    let sag_per_kg = (a2 * front + a1 * rear) / l;
+    // The last 2 s: the mass estimate has converged and the filter's heave with it.
+    let late = run.rows() - 2000..run.rows();
+    let mean = |v: &[f64]| v[late.clone()].iter().sum::<f64>() / late.len() as f64;
+    let withheld: Vec<f64> = mass
+        .iter()
+        .map(|&m| {
+            // The non-negative garrote of threshold τ withholds all of a departure d within
+            // τ and τ²/d beyond it (d − d(1 − τ²/d²)).
+            let d = m - m0;
+            if d.abs() <= 100.0 {
+                d
+            } else {
+                100.0 * 100.0 / d
+            }
+        })
+        .collect();
+    let want = -mean(&withheld) * sag_per_kg;
+    assert!(
+        mean(mass) > m0 + 150.0,
+        "the payload is seen: {} kg",
+        mean(mass)
+    );
+    for w in Wheel::ALL {
+        let shift: Vec<f64> = with.road_m[w]
+            .iter()
+            .zip(&without.road_m[w])
+            .map(|(a, b)| a - b)
+            .collect();
+        let got = mean(&shift);
+        assert!(
+            (got / want - 1.0).abs() < 1e-3,
+            "{w:?}: the road moved {:.3} mm, the withheld sag is {:.3} mm",
+            got * 1e3,
+            want * 1e3
+        );
+    }
+    // The forces keep the estimate itself: the static load moves with m̂, not with its sag.
+    let force_shift = Wheel::ALL
+        .iter()
+        .map(|&w| (mean(&with.fz_n[w]) - mean(&without.fz_n[w])).abs())
+        .fold(0.0, f64::max);
+    assert!(force_shift < 5.0, "forces moved {force_shift:.2} N");
 }

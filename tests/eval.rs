@@ -135,7 +135,7 @@ fn relative_error_is_eq_35() {
     assert!((roadsense::eval::metrics::relative_error_percent(90.0, 100.0) + 10.0).abs() < 1e-12);
 }
 
-/// A fusion (`configs/fusion/wheels.json`) is the convex combination of its members' own
+/// A fusion (`configs/fusion/wheels-fixed-load.json`) is the convex combination of its members' own
 /// estimates, computed here from the members run alone (the LSTM with its load transfer from
 /// the measured speed, as the config asks), forces and roads with the config's weights,
 /// `w·LSTM + (1 − w)·DKF-UI`. A weight outside [0, 1] is refused by field.
@@ -151,7 +151,7 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
     config.seed = 41;
     config.duration_s = 3.0;
     let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
-    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels.json")).unwrap();
+    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels-fixed-load.json")).unwrap();
     let fused = fusion.estimate(&run, "run").unwrap();
     let mut lstm = LstmRunner::load(
         &root.join("checkpoints/wheels"),
@@ -173,7 +173,7 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
     };
     let b = dkf.estimate(&run, "run").unwrap();
     let weights: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(root.join("configs/fusion/wheels.json")).unwrap(),
+        &std::fs::read_to_string(root.join("configs/fusion/wheels-fixed-load.json")).unwrap(),
     )
     .unwrap();
     let (wf, wr) = (
@@ -282,7 +282,7 @@ fn a_fusion_with_the_payload_option_carries_one_mass_estimate_in_both_members() 
     config.seed = 43;
     config.duration_s = 2.0;
     let run = sim::simulate(&config, &sim::road_for(&config, None).unwrap()).unwrap();
-    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels-payload.json")).unwrap();
+    let mut fusion = Fusion::load(&root.join("configs/fusion/wheels.json")).unwrap();
     let est = fusion.estimate(&run, "run").unwrap();
     let column = |name: &str| {
         est.extra

@@ -259,6 +259,15 @@ pub struct DkfUiConfig {
     /// the forces; default false (the vehicle's nominal mass).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub estimate_payload: bool,
+    /// With `estimate_payload`, the static sag taken off the measured body height is that of
+    /// the payload's departure from the nominal mass shrunk once more, by a non-negative
+    /// garrote of this threshold (kg); the forces keep the estimate itself. The mass estimate
+    /// wanders while it converges in the first second, and the sag's change there is in the
+    /// road's band; a second threshold keeps that wander out of the road under sensor noise,
+    /// at the cost of part of a real payload's sag (`configs/dkfui/README.md`). Absent: the
+    /// sag of the estimate itself.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload_sag_threshold_kg: Option<f64>,
     /// Add the longitudinal load transfer `∓ m a_x h / (2 l)` (front −, rear +) to the forces,
     /// `a_x` the derivative of the measured speed `meas_speed_mps` (low-passed at
     /// `load_transfer_lowpass_hz`), `h` the vehicle's `nonlinear.longitudinal.cg_height_m`:
@@ -389,6 +398,20 @@ impl DkfUiConfig {
                 format!("{place}: field load_transfer_model"),
                 "applies only with \"load_transfer\": true",
             ));
+        }
+        if let Some(t) = self.payload_sag_threshold_kg {
+            if !(t.is_finite() && (0.0..=1000.0).contains(&t)) {
+                return Err(Error::field(
+                    format!("{place}: field payload_sag_threshold_kg"),
+                    format!("must lie in [0, 1000] kg, got {t}"),
+                ));
+            }
+            if !self.estimate_payload {
+                return Err(Error::field(
+                    format!("{place}: field payload_sag_threshold_kg"),
+                    "applies only with \"estimate_payload\": true",
+                ));
+            }
         }
         if let Some(v) = self.warp_prior_m
             && !(v.is_finite() && v > 0.0)
@@ -1642,6 +1665,17 @@ impl DkfUi {
             .iter()
             .map(|w| column(&wheel_column("meas_zu_ddot", *w, "mps2"), 1.0))
             .collect::<Result<_>>()?;
+        // The acceleration the fit holds on, from the measured speed where the run has it (a
+        // log without it: no hold), low-passed as the fusion's speed gate takes it.
+        let accel = match run.get("meas_speed_mps") {
+            Some(_) => Some(
+                super::smoothed_speed(run, source, self.config.load_transfer_lowpass_hz, || {
+                    format!("{source}: no meas_speed_mps")
+                })?
+                .1,
+            ),
+            None => None,
+        };
         let car = super::payload::HeaveBalance {
             stiffness_npm: std::array::from_fn(|i| params.axle(Wheel::ALL[i]).spring_stiffness_npm),
             damping_nspm: std::array::from_fn(|i| params.axle(Wheel::ALL[i]).damping_nspm),
@@ -1664,6 +1698,7 @@ impl DkfUi {
             roll_rate: &roll,
             pitch_rate: &pitch,
             wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
+            accel_mps2: accel.as_deref(),
         };
         Ok(super::payload::track_sprung_mass(
             &car,
@@ -1770,7 +1805,14 @@ impl DkfUi {
         };
         for k in 0..n {
             let extra_kg = sprung_mass_kg.map(|m| m[k] - vehicle.sprung_mass_kg);
-            measurements_at(&mut y, columns, k, extra_kg, &sag);
+            let sag_kg = match (sprung_mass_kg, self.config.payload_sag_threshold_kg) {
+                (Some(m), Some(t)) => {
+                    let m0 = vehicle.sprung_mass_kg;
+                    Some(super::payload::garrote(m[k], m0, t) - m0)
+                }
+                _ => extra_kg,
+            };
+            measurements_at(&mut y, columns, k, sag_kg, &sag);
             if let Some(f) = &mut floor
                 && let Some(r) = f.push(&y.as_slice()[..columns.len()], self.config.r_floor_si)
             {
@@ -2096,13 +2138,40 @@ mod tests {
         assert!(c.warp_preview);
         let bad = DkfUiConfig {
             warp_prior_m: None,
-            ..c
+            ..c.clone()
         };
         let e = bad.validate("x.json").unwrap_err().to_string();
         assert!(
             e.contains("x.json") && e.contains("warp_preview") && e.contains("warp_prior_m"),
             "{e}"
         );
+        // The payload's sag threshold needs the payload, and a threshold in kg.
+        let bad = DkfUiConfig {
+            payload_sag_threshold_kg: Some(80.0),
+            ..c.clone()
+        };
+        let e = bad.validate("x.json").unwrap_err().to_string();
+        assert!(
+            e.contains("x.json: field payload_sag_threshold_kg") && e.contains("estimate_payload"),
+            "{e}"
+        );
+        let bad = DkfUiConfig {
+            payload_sag_threshold_kg: Some(f64::NAN),
+            estimate_payload: true,
+            ..c.clone()
+        };
+        let e = bad.validate("x.json").unwrap_err().to_string();
+        assert!(
+            e.contains("payload_sag_threshold_kg") && e.contains("[0, 1000] kg"),
+            "{e}"
+        );
+        DkfUiConfig {
+            payload_sag_threshold_kg: Some(80.0),
+            estimate_payload: true,
+            ..c
+        }
+        .validate("x.json")
+        .unwrap();
     }
 
     /// The payload's known input: the static sag per kg at the measured body height is the

@@ -44,6 +44,12 @@ pub struct FusionConfig {
     /// DKF-UI's `estimate_payload`; one estimate, the same in both); default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub payload: bool,
+    /// With `payload`, the DKF-UI member's `payload_sag_threshold_kg`: the static sag it takes
+    /// off the measured body height is that of the payload's departure shrunk by a second
+    /// garrote of this threshold (kg); its forces and the LSTM's keep the estimate itself.
+    /// Default none (the sag of the estimate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub payload_sag_threshold_kg: Option<f64>,
     /// A second estimator for changing speeds that takes over the LSTM's share where the car
     /// is away from the first one's training speed or accelerating ([`SpeedGate`]): an LSTM
     /// trained over changing speeds (`checkpoints/wheels-speed`) or a wheelbase read-out
@@ -198,6 +204,20 @@ impl FusionConfig {
                 format!("must lie in [5, 300] km/h, got {v}"),
             ));
         }
+        if let Some(t) = self.payload_sag_threshold_kg {
+            if !(t.is_finite() && (0.0..=1000.0).contains(&t)) {
+                return Err(Error::field(
+                    format!("{place}: field payload_sag_threshold_kg"),
+                    format!("must lie in [0, 1000] kg, got {t}"),
+                ));
+            }
+            if !self.payload {
+                return Err(Error::field(
+                    format!("{place}: field payload_sag_threshold_kg"),
+                    "applies only with \"payload\": true",
+                ));
+            }
+        }
         match self.mode.as_str() {
             "streaming" => Ok(LstmMode::Streaming),
             "window" => Ok(LstmMode::Window),
@@ -281,6 +301,9 @@ impl Fusion {
         if c.payload {
             lstm.enable_payload(vehicle.clone())?;
             config.estimate_payload = true;
+            if c.payload_sag_threshold_kg.is_some() {
+                config.payload_sag_threshold_kg = c.payload_sag_threshold_kg;
+            }
         }
         let speed_expert = match &c.speed_expert {
             None => None,

@@ -79,6 +79,9 @@ pub struct HeaveSignals<'a> {
     pub roll_rate: &'a [f64],
     pub pitch_rate: &'a [f64],
     pub wheel_acc: [&'a [f64]; 4],
+    /// The car's longitudinal acceleration (m/s², from the measured speed) where the run has
+    /// it: while it exceeds [`Tracking::hold_accel_mps2`] the fit takes no new data.
+    pub accel_mps2: Option<&'a [f64]>,
 }
 
 /// Settings: the filters' corner (Hz), the memory and the prior's weight (s).
@@ -101,10 +104,24 @@ pub struct Tracking {
     /// estimator's own wander at the nominal load (a few kg) are read as none, a real payload
     /// (hundreds of kg) loses τ²/Δ of it.
     pub threshold_kg: f64,
+    /// While the measured longitudinal acceleration exceeds this (m/s²), and for
+    /// `hold_release_s` after, the fit takes no new data and the estimate holds: the pitch the
+    /// load transfer causes moves each wheel's travel slowly (a ramp, then a step back), which
+    /// the balance's high-passes turn into a transient the ratio reads as mass (60 → 70 km/h:
+    /// −60 to −140 kg on some roads). The filters keep running.
+    pub hold_accel_mps2: f64,
+    pub hold_release_s: f64,
+    /// The prior's weight grows with the measured sensor noise, `ε·(1 + κ·ρ)`: ρ the body
+    /// accelerometer's noise floor over case 1's variance (the running mean of its squared
+    /// second difference / 6, white noise's), κ this gain. The data's information about the
+    /// mass falls as the noise's variance rises, the prior's does not: under noise the first
+    /// tenths of a second wander by up to ±130 kg (case 2) with a prior sized for clean
+    /// sensors. 0: the prior of clean sensors at every noise level.
+    pub noise_prior_gain: f64,
 }
 
 /// The non-negative garrote of `m` toward `m0` with threshold `tau` (kg).
-fn garrote(m: f64, m0: f64, tau: f64) -> f64 {
+pub(crate) fn garrote(m: f64, m0: f64, tau: f64) -> f64 {
     let d = m - m0;
     if tau <= 0.0 {
         m
@@ -131,6 +148,21 @@ impl Default for Tracking {
             prior_s: 0.05,
             initial_transients: true,
             threshold_kg: 30.0,
+            // Above the measured speed's noise (its 2 Hz low-passed derivative peaks at
+            // 0.17–0.28 m/s² under case 2, seeds 1001–1008; 0.3 m/s² held the fit on noisy
+            // runs at constant speed), below the evaluation's speed changes (2–2.8 m/s²); the
+            // release covers the balance's high-passes' transient after the pitch settles
+            // (0.5 s and 1 s left dips of 60–110 kg after it on seeds 201–210 at 60 → 70 km/h,
+            // 2 s at most 50 kg).
+            hold_accel_mps2: 0.6,
+            hold_release_s: 2.0,
+            // Chosen on seeds 1001–1020 (2026-12-24) over 0, 1, 3 and 10: the smallest gain with
+            // which the payload fusion's force under noise stays below the default DKF-UI's
+            // (case 2: 78.5, 73.3, 68.2, 61.6 N against 76.4 N), its mean over nominal, the
+            // noise cases and ±15 % with and without case 2 within 0.3 N of the best (0); a
+            // larger gain buys the noise with the payload under noise (+15 % with case 2:
+            // 179, 185, 197, 231 N).
+            noise_prior_gain: 1.0,
         }
     }
 }
@@ -165,7 +197,16 @@ pub fn track_sprung_mass(
     let mut rates = [Section::default(); 4];
     let mut law_hp = Section::default();
     let mut transients = tracking.initial_transients.then(Transients::default);
+    let release = (tracking.hold_release_s / dt).round() as usize;
+    let mut meter = NoiseMeter::default();
+    let mut held_until = None;
     for k in 0..n {
+        if let Some(a) = s.accel_mps2
+            && a[k].abs() > tracking.hold_accel_mps2
+        {
+            held_until = Some(k + release);
+        }
+        let held = held_until.is_some_and(|until| k <= until) && !out.is_empty();
         let (roll_acc, pitch_acc) = if k == 0 {
             (0.0, 0.0)
         } else {
@@ -200,17 +241,54 @@ pub fn track_sprung_mass(
         };
         let force = lpf.step(&lp, u + damping);
         let a = lpa.step(&lp, a);
+        let eps = eps * (1.0 + tracking.noise_prior_gain * meter.push(s.body_acc[k]));
+        let phi = transients.as_mut().map(|t| t.step(&f, &lp, k == 0));
+        if held {
+            let last = *out.last().expect("not held at the first sample");
+            out.push(last);
+            continue;
+        }
         saf = forget * saf + a * force;
         saa = forget * saa + a * a;
-        let m = if let Some(t) = transients.as_mut() {
-            let phi = t.step(&f, &lp, k == 0);
-            t.fit(forget, [a, phi[0], phi[1]], force, eps, car.nominal_mass_kg)
-        } else {
-            (saf + eps * car.nominal_mass_kg) / (saa + eps)
+        let m = match (transients.as_mut(), phi) {
+            (Some(t), Some(phi)) => {
+                t.fit(forget, [a, phi[0], phi[1]], force, eps, car.nominal_mass_kg)
+            }
+            _ => (saf + eps * car.nominal_mass_kg) / (saa + eps),
         };
         out.push(garrote(m, car.nominal_mass_kg, tracking.threshold_kg));
     }
     out
+}
+
+/// The body accelerometer's noise floor in units of case 1's variance (0.06 m²/s⁴,
+/// CONVENTIONS.md): the running mean of the squared second difference over 6, which for
+/// white noise of variance σ² is σ² (`Var(x_k − 2x_{k−1} + x_{k−2}) = 6σ²`) and for the
+/// body's motion, two decades below the sampling rate, almost nothing. (The wheel
+/// accelerometers carry the road's short wavelengths up to the sampling rate: not a floor.)
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoiseMeter {
+    last: [f64; 2],
+    seen: usize,
+    sum: f64,
+}
+
+impl NoiseMeter {
+    /// Take one sample (m/s²); the level so far (0 before the third sample).
+    pub fn push(&mut self, x: f64) -> f64 {
+        let [a, b] = self.last;
+        if self.seen >= 2 {
+            let d = x - 2.0 * a + b;
+            self.sum += d * d / 6.0;
+        }
+        self.last = [x, a];
+        self.seen += 1;
+        if self.seen <= 2 {
+            return 0.0;
+        }
+        let case1 = crate::sensors::NoiseCase::Case1.variances().zs_ddot_m2ps4;
+        self.sum / (self.seen - 2) as f64 / case1
+    }
 }
 
 /// The start-up transients' regressors and the least squares of the mass beside them.
@@ -281,7 +359,97 @@ impl BiquadState {
 
 #[cfg(test)]
 mod tests {
-    use super::garrote;
+    use super::{HeaveBalance, HeaveSignals, NoiseMeter, Tracking, garrote, track_sprung_mass};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    /// The meter reads white noise of case 1's variance as 1 and case 2's as 4/3 (the second
+    /// difference of white noise has variance 6σ²), and a body motion of 1 m/s² at 1.5 Hz
+    /// sampled at 1 kHz as almost nothing ((2π·1.5/1000)⁴/12 of 1 m²/s⁴ over 0.06).
+    #[test]
+    fn the_noise_meter_reads_white_noise_in_units_of_case_1() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for (variance, want) in [(0.06, 1.0), (0.08, 4.0 / 3.0)] {
+            let normal = Normal::new(0.0, f64::sqrt(variance)).unwrap();
+            let mut meter = NoiseMeter::default();
+            let mut level = 0.0;
+            for _ in 0..40_000 {
+                level = meter.push(normal.sample(&mut rng));
+            }
+            assert!((level / want - 1.0).abs() < 0.03, "{level} for {want}");
+        }
+        let mut meter = NoiseMeter::default();
+        let mut level = 0.0;
+        for k in 0..10_000 {
+            level = meter.push((std::f64::consts::TAU * 1.5 * k as f64 * 1e-3).sin());
+        }
+        let want = (std::f64::consts::TAU * 1.5e-3).powi(4) / 2.0 / 6.0 / 0.06;
+        assert!((level / want - 1.0).abs() < 0.01, "{level} against {want}");
+        assert!(level < 1e-7, "a body motion is not noise");
+    }
+
+    /// While the measured acceleration exceeds the hold's threshold, and for the release time
+    /// after, the estimate keeps its last value; before and after, it moves with the data.
+    #[test]
+    fn the_estimate_holds_while_the_car_accelerates() {
+        let n = 3000;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let mut draw = || {
+            (0..n)
+                .map(|_| normal.sample(&mut rng))
+                .collect::<Vec<f64>>()
+        };
+        let (body, roll, pitch) = (draw(), draw(), draw());
+        let wheels: Vec<Vec<f64>> = (0..4).map(|_| draw()).collect();
+        let accel: Vec<f64> = (0..n)
+            .map(|k| if (1000..1200).contains(&k) { 2.0 } else { 0.0 })
+            .collect();
+        let car = HeaveBalance {
+            stiffness_npm: [2.0e4; 4],
+            damping_nspm: [1.5e3; 4],
+            corner_x_m: [1.2, -1.4, 1.2, -1.4],
+            corner_y_m: [0.75, 0.75, -0.75, -0.75],
+            nominal_mass_kg: 1370.0,
+            damper_law_nspm: None,
+        };
+        let tracking = Tracking {
+            threshold_kg: 0.0,
+            hold_release_s: 0.5,
+            ..Tracking::default()
+        };
+        let signals = |accel: Option<&[f64]>| {
+            track_sprung_mass(
+                &car,
+                &HeaveSignals {
+                    body_acc: &body,
+                    roll_rate: &roll,
+                    pitch_rate: &pitch,
+                    wheel_acc: std::array::from_fn(|i| wheels[i].as_slice()),
+                    accel_mps2: accel,
+                },
+                1e-3,
+                tracking,
+            )
+        };
+        let (free, held) = (signals(None), signals(Some(&accel)));
+        assert_eq!(
+            free[..1000],
+            held[..1000],
+            "no hold before the acceleration"
+        );
+        let last = 1199 + 500;
+        assert!(
+            held[1000..=last].iter().all(|&m| m == held[999]),
+            "held from 1000 to {last}"
+        );
+        assert_ne!(free[last], held[last], "the free estimate moved meanwhile");
+        assert_ne!(
+            held[last + 1],
+            held[last],
+            "the fit takes data again after the release"
+        );
+    }
 
     /// The non-negative garrote (Breiman 1995) in one variable: zero within the threshold,
     /// continuous at it, the departure less τ²/Δ outside, the identity at τ = 0.
