@@ -78,11 +78,13 @@ def main():
         timings.append({"key": f"lstm_train_h{hidden}", **t,
                         "name": f"training 2x{hidden}, per window ({1 / t['median_s']:.0f} windows/s)"})
 
-    model = Estimator(64).eval()
     with torch.inference_mode():
         batch = torch.randn(1000, 120, 5)
-        t = per(timed(lambda: model(batch), 1, 2 if args.quick else 7), 1000)
-        timings.append({"key": "lstm_infer_b1000", **t, "name": "batched inference b=1000, per window"})
+        for hidden, key in ((128, "lstm_infer_h128_b1000"), (64, "lstm_infer_b1000")):
+            model = Estimator(hidden).eval()
+            t = per(timed(lambda: model(batch), 1, 2 if args.quick else 7), 1000)
+            timings.append({"key": key, **t,
+                            "name": f"batched inference 2x{hidden}, b=1000, per window"})
         one = torch.randn(1, 120, 5)
         t = timed(lambda: model(one), 5, 3 if args.quick else 51)
         timings.append({"key": "lstm_window_b1", **t, "name": "one window, batch 1"})

@@ -12,6 +12,8 @@
 //! the departure from m₀ then shrunk by a garrote of `threshold_kg` (the wander at nominal load).
 //! With `initial_transients` the fit is `f ≈ m a + α φ₁ + β φ₂`, φ the filter chain's own modes
 //! from the first sample (the integrals of the travel start from rest while the car moves).
+//! While the car accelerates (the measured speed's derivative, `accel_mps2`) the fit holds,
+//! and the prior's weight grows with the body accelerometer's measured noise ([`NoiseMeter`]).
 //! Roll and pitch accelerations are the gyro rates' backward differences (their noise is
 //! integrated twice by L², i.e. once). With the dampers' own law (bump and rebound rates,
 //! [`HeaveBalance::damper_law_nspm`]) the damping term is `HP[Σ_w c_w(r_w)·r_w]` with the
@@ -110,6 +112,7 @@ pub struct Tracking {
     /// the balance's high-passes turn into a transient the ratio reads as mass (60 → 70 km/h:
     /// −60 to −140 kg on some roads). The filters keep running.
     pub hold_accel_mps2: f64,
+    /// How long the hold lasts after the acceleration falls below its threshold, s.
     pub hold_release_s: f64,
     /// The prior's weight grows with the measured sensor noise, `ε·(1 + κ·ρ)`: ρ the body
     /// accelerometer's noise floor over case 1's variance (the running mean of its squared

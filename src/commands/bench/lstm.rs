@@ -67,14 +67,14 @@ fn training(label: &str, device: Device, kernel: LstmKernel, hidden: usize, quic
     }
 }
 
-fn inference(kernel: LstmKernel, quick: bool) -> Timing {
+fn inference(kernel: LstmKernel, hidden: usize, quick: bool) -> Timing {
     let device = Device::flex();
     device.seed(1);
-    let model = config(64, kernel).init(&device).valid();
+    let model = config(hidden, kernel).init(&device).valid();
     let batch = Tensor::<3>::random([1000, 120, 5], Distribution::Normal(0.0, 1.0), &device);
     let t = bench::time(
         &format!(
-            "LSTM 2×64 batched inference, {}, Flex: b = 1000 windows (per window)",
+            "LSTM 2×{hidden} batched inference, {}, Flex: b = 1000 windows (per window)",
             kernel_label(kernel)
         ),
         1,
@@ -94,10 +94,13 @@ pub fn timings(quick: bool, run: &Table, only: Option<&str>) -> anyhow::Result<V
     let wanted = |group: &str| only.is_none_or(|o| group.contains(o));
     let mut out = training_timings(&wanted, quick);
     if wanted("lstm-infer-fused") {
-        out.push(inference(LstmKernel::Fused, quick).keyed("lstm_infer_b1000"));
+        out.push(inference(LstmKernel::Fused, 64, quick).keyed("lstm_infer_b1000"));
+    }
+    if wanted("lstm-infer-fused-h128") {
+        out.push(inference(LstmKernel::Fused, 128, quick).keyed("lstm_infer_h128_b1000"));
     }
     if wanted("lstm-infer-burn") {
-        out.push(inference(LstmKernel::Burn, quick));
+        out.push(inference(LstmKernel::Burn, 64, quick));
     }
     if !wanted("lstm-window-stream-run")
         && !["lstm-window", "lstm-stream", "lstm-run"]
