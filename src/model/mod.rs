@@ -480,6 +480,44 @@ impl LstmEstimator {
         }
     }
 
+    /// The top layer's final hidden state by the fused kernel through all layers a step at
+    /// a time ([`fused::kernel::forward_stack_last`]: no layer's output sequence stored), on a
+    /// device without autodiff, where no dropout applies — bitwise the layers one after the
+    /// other. `None` elsewhere (training, burn's `Lstm`).
+    fn stack_last(&self, x: &Tensor<3>) -> Option<Tensor<2>> {
+        let device = x.device();
+        if self.kernel != LstmKernel::Fused || device.is_autodiff() {
+            return None;
+        }
+        let [batch, time, input] = x.dims();
+        let weights: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, usize)> = self
+            .layers
+            .iter()
+            .map(|layer| {
+                let (w_ih, w_hh, bias) = packed_weights(layer);
+                let hidden = w_hh.dims()[0];
+                (f32_values(w_ih), f32_values(w_hh), f32_values(bias), hidden)
+            })
+            .collect();
+        let stack = fused::kernel::Stack {
+            batch,
+            time,
+            input,
+            layers: weights
+                .iter()
+                .map(|(w_ih, w_hh, bias, hidden)| {
+                    (fused::kernel::Weights { w_ih, w_hh, bias }, *hidden)
+                })
+                .collect(),
+        };
+        let top = stack.layers.last()?.1;
+        let out = fused::kernel::forward_stack_last(&f32_values(x.clone()), &stack);
+        Some(Tensor::from_data(
+            TensorData::new(out, [batch, top]),
+            &device,
+        ))
+    }
+
     /// Window mode: inputs `[batch, time, inputs]` → outputs at the last step `[batch, outputs]`.
     /// A model with a FIR read-out needs [`LstmEstimator::forward_with`].
     pub fn forward(&self, x: Tensor<3>) -> Tensor<2> {
@@ -523,16 +561,21 @@ impl LstmEstimator {
                     .reshape([batch, inputs]),
             )
         });
-        let (top, below) = self
-            .layers
-            .split_last()
-            .expect("a model has at least one LSTM layer");
-        let mut h = x;
-        for layer in below {
-            let (out, _) = self.layer_forward(layer, h, None);
-            h = self.drop(out);
-        }
-        let last = self.layer_last(top, h);
+        let last = match self.stack_last(&x) {
+            Some(last) => last,
+            None => {
+                let (top, below) = self
+                    .layers
+                    .split_last()
+                    .expect("a model has at least one LSTM layer");
+                let mut h = x;
+                for layer in below {
+                    let (out, _) = self.layer_forward(layer, h, None);
+                    h = self.drop(out);
+                }
+                self.layer_last(top, h)
+            }
+        };
         let y = self.head.forward(self.drop(last));
         let y = match skip {
             Some(s) => y + s,

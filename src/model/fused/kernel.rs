@@ -268,6 +268,135 @@ fn stream_chunk(
     cell.copy_from_slice(&c);
 }
 
+/// A stack of layers for [`forward_stack_last`]: layer `l`'s input is layer `l − 1`'s hidden
+/// state (the first layer's, the sequence `x`), each from a zero state.
+pub struct Stack<'a> {
+    pub batch: usize,
+    pub time: usize,
+    pub input: usize,
+    /// Each layer's weights and hidden width, bottom first.
+    pub layers: Vec<(Weights<'a>, usize)>,
+}
+
+/// Inference through a stack of layers, a step at a time through all of them: at step `t`
+/// every layer in turn, the one below's new hidden state its input, so no layer's output
+/// sequence is ever stored (a window model's batch at 2 × 128 would otherwise write out and
+/// copy 61 MB per 1000 windows). Returns the top layer's final hidden state
+/// `[batch, hidden_top]`. Each layer's step is [`stream_chunk`]'s arithmetic on the same rows,
+/// so the result is bitwise that of the layers run one after the other with
+/// [`forward_inference`].
+pub fn forward_stack_last(x: &[f32], stack: &Stack) -> Vec<f32> {
+    let Stack {
+        batch,
+        time,
+        input,
+        ref layers,
+    } = *stack;
+    assert!(!layers.is_empty(), "fused lstm stack: no layer");
+    assert_eq!(
+        x.len(),
+        batch * time * input,
+        "fused lstm stack: input size"
+    );
+    let mut width = input;
+    let packed: Vec<math::PackedMatrix> = layers
+        .iter()
+        .map(|(w, hidden)| {
+            let g4 = 4 * hidden;
+            assert_eq!(w.w_ih.len(), width * g4, "fused lstm stack: w_ih size");
+            assert_eq!(w.w_hh.len(), hidden * g4, "fused lstm stack: w_hh size");
+            assert_eq!(w.bias.len(), g4, "fused lstm stack: bias size");
+            let stacked = [w.w_ih, w.w_hh].concat();
+            let p = math::PackedMatrix::pack(width + hidden, g4, &stacked, (g4, 1));
+            width = *hidden;
+            p
+        })
+        .collect();
+    let top = layers[layers.len() - 1].1;
+    let mut out = vec![0.0f32; batch * top];
+    if batch == 0 {
+        return out;
+    }
+    let per = chunk_rows(batch);
+    out.par_chunks_mut(per * top)
+        .enumerate()
+        .for_each(|(k, out)| {
+            let start = k * per;
+            let rows = out.len() / top.max(1);
+            stack_chunk(x, stack, &packed, start, rows, out);
+        });
+    out
+}
+
+/// [`forward_stack_last`] for the rows `start..start + rows`, into `out` (`[rows, hidden_top]`).
+fn stack_chunk(
+    x: &[f32],
+    stack: &Stack,
+    packed: &[math::PackedMatrix],
+    start: usize,
+    rows: usize,
+    out: &mut [f32],
+) {
+    struct Layer {
+        k: usize,
+        hidden: usize,
+        xh: Vec<f32>,
+        g: Vec<f32>,
+        h: Vec<f32>,
+        c: Vec<f32>,
+        c_new: Vec<f32>,
+        tanh_c: Vec<f32>,
+    }
+    let mut below = stack.input;
+    let mut state: Vec<Layer> = stack
+        .layers
+        .iter()
+        .map(|&(_, hidden)| {
+            let k = below + hidden;
+            below = hidden;
+            Layer {
+                k,
+                hidden,
+                xh: vec![0.0; rows * k],
+                g: vec![0.0; rows * 4 * hidden],
+                h: vec![0.0; rows * hidden],
+                c: vec![0.0; rows * hidden],
+                c_new: vec![0.0; rows * hidden],
+                tanh_c: vec![0.0; rows * hidden],
+            }
+        })
+        .collect();
+    let (time, input) = (stack.time, stack.input);
+    for t in 0..time {
+        for l in 0..state.len() {
+            let (done, rest) = state.split_at_mut(l);
+            let layer = &mut rest[0];
+            let (k, hidden) = (layer.k, layer.hidden);
+            let width = k - hidden;
+            for r in 0..rows {
+                let row = &mut layer.xh[r * k..(r + 1) * k];
+                match done.last() {
+                    None => row[..width]
+                        .copy_from_slice(&x[((start + r) * time + t) * input..][..input]),
+                    Some(prev) => row[..width].copy_from_slice(&prev.h[r * width..(r + 1) * width]),
+                }
+                row[width..].copy_from_slice(&layer.h[r * hidden..(r + 1) * hidden]);
+            }
+            math::matmul_packed(&layer.xh, &packed[l], &mut layer.g, false);
+            math::cell_forward(
+                &mut layer.g,
+                stack.layers[l].0.bias,
+                &layer.c,
+                &mut layer.c_new,
+                &mut layer.tanh_c,
+                &mut layer.h,
+            );
+            std::mem::swap(&mut layer.c, &mut layer.c_new);
+        }
+    }
+    out.copy_from_slice(&state[state.len() - 1].h);
+}
+
 #[allow(clippy::too_many_arguments)]
 fn forward_chunk(
     dims: Dims,
@@ -573,6 +702,68 @@ mod tests {
                 bias: &self.bias,
             }
         }
+    }
+
+    /// The stack a step at a time through all layers gives, to the bit, the top layer's last
+    /// hidden state of the layers run one after the other from zero states (the window
+    /// model's inference before it), for three layers of different widths and a batch that
+    /// splits into uneven chunks and register blocks.
+    #[test]
+    fn the_stack_step_by_step_is_the_layers_one_after_the_other() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let (batch, time, input) = (37, 29, 5);
+        let widths = [24usize, 16, 8];
+        let mut below = input;
+        let layers: Vec<Layer> = widths
+            .iter()
+            .map(|&hidden| {
+                let dims = Dims {
+                    batch,
+                    time,
+                    input: below,
+                    hidden,
+                };
+                below = hidden;
+                Layer::random(&mut rng, dims, 0.4)
+            })
+            .collect();
+        let x = layers[0].x.clone();
+        let mut h = x.clone();
+        let mut width = input;
+        for (layer, &hidden) in layers.iter().zip(&widths) {
+            let dims = Dims {
+                batch,
+                time,
+                input: width,
+                hidden,
+            };
+            let zeros = vec![0.0f32; batch * hidden];
+            h = forward_inference(dims, &h, layer.weights(), &zeros, &zeros).out;
+            width = hidden;
+        }
+        let top = widths[2];
+        let want: Vec<f32> = (0..batch)
+            .flat_map(|b| h[(b * time + time - 1) * top..(b * time + time) * top].to_vec())
+            .collect();
+        let stack = Stack {
+            batch,
+            time,
+            input,
+            layers: layers
+                .iter()
+                .zip(&widths)
+                .map(|(l, &w)| (l.weights(), w))
+                .collect(),
+        };
+        let got = forward_stack_last(&x, &stack);
+        assert_eq!(got.len(), batch * top);
+        assert!(
+            got.iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "the stack differs from the layers one after the other"
+        );
+        assert!(want.iter().any(|v| v.abs() > 1e-3), "a non-trivial output");
     }
 
     /// A scalar loss L = Σ a·out + Σ b·c_T with fixed random a, b, in f64 from the f32 kernel.
