@@ -132,6 +132,28 @@ impl NoiseVariances {
         }
     }
 
+    /// The variance of the delivered column `name` (as [`NoiseVariances::of_column`] names
+    /// them) × `factor`; the wheel accelerometers share one variance, so any of their four
+    /// names scales all four. `None` for a column the sensor chain does not deliver.
+    pub fn scale_column(&mut self, name: &str, factor: f64) -> Option<()> {
+        let v = match name {
+            "meas_zs_m" => &mut self.zs_m2,
+            "meas_zs_dot_mps" => &mut self.zs_dot_m2ps2,
+            "meas_zs_ddot_mps2" => &mut self.zs_ddot_m2ps4,
+            "meas_roll_rate_dps" => &mut self.roll_rate_d2ps2,
+            "meas_roll_acc_dps2" => &mut self.roll_acc_d2ps4,
+            "meas_pitch_rate_dps" => &mut self.pitch_rate_d2ps2,
+            "meas_pitch_acc_dps2" => &mut self.pitch_acc_d2ps4,
+            "meas_speed_mps" => &mut self.speed_m2ps2,
+            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => {
+                &mut self.zu_ddot_m2ps4
+            }
+            _ => return None,
+        };
+        *v *= factor;
+        Some(())
+    }
+
     /// The variance of a delivered column (CONVENTIONS.md names, e.g. `meas_zs_ddot_mps2`,
     /// `meas_zu_ddot_rr_mps2`), in that column's unit squared; `None` for a column the
     /// sensor chain does not deliver.

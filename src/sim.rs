@@ -80,6 +80,10 @@ pub struct SimConfig {
     /// `noise`; default none (use `noise`). For noise sweeps.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_scale: Option<f64>,
+    /// Per delivered column (CONVENTIONS.md names), a factor on its noise variance after
+    /// `noise` / `noise_scale`: a sensor noisier (or quieter) than the others; default none.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub noise_channel_scale: std::collections::BTreeMap<String, f64>,
     /// Filters of the IMU chain.
     #[serde(default)]
     pub sensors: SensorConfig,
@@ -92,10 +96,15 @@ impl SimConfig {
     /// The sensor-noise variances of this config: `noise_scale` × case 1 when given, else
     /// the `noise` case's.
     pub fn noise_variances(&self) -> crate::sensors::NoiseVariances {
-        match self.noise_scale {
+        let mut v = match self.noise_scale {
             Some(scale) => NoiseCase::Case1.variances().scaled(scale),
             None => self.noise.variances(),
+        };
+        for (name, factor) in &self.noise_channel_scale {
+            // Checked by `validate`: every name is a delivered column.
+            let _ = v.scale_column(name, *factor);
         }
+        v
     }
 
     /// Read a config file, or a run sidecar (whose `config` field is a config), resolve
@@ -163,6 +172,21 @@ impl SimConfig {
         crate::error::check_positive(place, "sample_rate_hz", self.sample_rate_hz, 100_000.0)?;
         if let Some(scale) = self.noise_scale {
             crate::error::check_real(place, "noise_scale", scale, 0.0, 100.0)?;
+        }
+        for (name, factor) in &self.noise_channel_scale {
+            let key = format!("noise_channel_scale.{name}");
+            crate::error::check_real(place, &key, *factor, 0.0, 100.0)?;
+            if crate::sensors::NoiseVariances::default()
+                .scale_column(name, 1.0)
+                .is_none()
+            {
+                return Err(field(
+                    &key,
+                    format!(
+                        "`{name}` is not a column the sensor chain delivers (the meas_* names of CONVENTIONS.md)"
+                    ),
+                ));
+            }
         }
         if self.duration_s * self.sample_rate_hz > 1e8 {
             return Err(field(

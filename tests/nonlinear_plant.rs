@@ -492,6 +492,37 @@ fn noise_scale_multiplies_the_variances_of_noise_case_1() {
     c.noise_scale = Some(-1.0);
     let e = c.validate("s.json").unwrap_err().to_string();
     assert!(e.contains("noise_scale"), "{e}");
+    // One sensor noisier than the others (`noise_channel_scale`): the body accelerometer at
+    // 4 × the scaled case's variance, the others as they were.
+    c.noise_scale = Some(2.0);
+    c.noise_channel_scale = [("meas_zs_ddot_mps2".to_string(), 4.0)].into();
+    c.validate("test").unwrap();
+    let noisy = sim::simulate(&c, &road).unwrap();
+    let var_of = |t: &roadsense::io::Table, m: &str, truth: &str| {
+        let (meas, truth) = (col(t, m), col(t, truth));
+        meas.iter()
+            .zip(truth)
+            .map(|(m, t)| (m - t).powi(2))
+            .sum::<f64>()
+            / meas.len() as f64
+    };
+    let var = var_of(&noisy, "meas_zs_ddot_mps2", "zs_ddot_mps2");
+    assert!(
+        (var / (4.0 * want) - 1.0).abs() < 0.05,
+        "variance {var}, want {}",
+        4.0 * want
+    );
+    let rate = |t: &roadsense::io::Table| var_of(t, "meas_pitch_rate_dps", "pitch_rate_dps");
+    assert!(
+        (rate(&noisy) / rate(&run) - 1.0).abs() < 0.05,
+        "the pitch gyro unchanged"
+    );
+    c.noise_channel_scale = [("meas_zs_ddot".to_string(), 4.0)].into();
+    let e = c.validate("s.json").unwrap_err().to_string();
+    assert!(
+        e.contains("s.json: field noise_channel_scale.meas_zs_ddot") && e.contains("delivers"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -128,6 +128,7 @@ fn plan_run(
         plant: s.plant,
         noise: s.noise,
         noise_scale: None,
+        noise_channel_scale: Default::default(),
         sensors: Default::default(),
         seed,
     };

@@ -106,6 +106,13 @@ pub struct Tracking {
     /// estimator's own wander at the nominal load (a few kg) are read as none, a real payload
     /// (hundreds of kg) loses τ²/Δ of it.
     pub threshold_kg: f64,
+    /// The threshold grows with the measured noise as the prior does, `τ·(1 + g·ρ)` (ρ as
+    /// for `noise_prior_gain`): a departure is believed only beyond what the sensors' noise
+    /// makes the estimate wander by — under case 2 the first second's wander reached
+    /// 130 kg, and with a body accelerometer at 4 × case 1's variance the `wheels` fusion's
+    /// force error was 159 N against 60 N at a constant threshold (seeds 1001–1020). 0: the
+    /// same threshold at every noise level.
+    pub threshold_noise_gain: f64,
     /// While the measured longitudinal acceleration exceeds this (m/s²), and for
     /// `hold_release_s` after, the fit takes no new data and the estimate holds: the pitch the
     /// load transfer causes moves each wheel's travel slowly (a ramp, then a step back), which
@@ -166,6 +173,12 @@ impl Default for Tracking {
             // larger gain buys the noise with the payload under noise (+15 % with case 2:
             // 179, 185, 197, 231 N).
             noise_prior_gain: 1.0,
+            // Chosen on seeds 1001–1020 (2026-12-24) over 0, 0.5 and 1 with κ = 1: the lowest
+            // mean worst-wheel force of the `wheels` fusion over nominal, case 1, case 2,
+            // 2 × case 2, ±15 % with and without case 2 and a body accelerometer at 4 × case 1
+            // (105.3, 91.9, 93.0 N; 98.6, 94.2, 97.2 N without the last case). It buys the
+            // noise with the payload under noise (+15 % with case 2: 185, 207, 241 N).
+            threshold_noise_gain: 0.5,
         }
     }
 }
@@ -244,7 +257,9 @@ pub fn track_sprung_mass(
         };
         let force = lpf.step(&lp, u + damping);
         let a = lpa.step(&lp, a);
-        let eps = eps * (1.0 + tracking.noise_prior_gain * meter.push(s.body_acc[k]));
+        let rho = meter.push(s.body_acc[k]);
+        let eps = eps * (1.0 + tracking.noise_prior_gain * rho);
+        let tau = tracking.threshold_kg * (1.0 + tracking.threshold_noise_gain * rho);
         let phi = transients.as_mut().map(|t| t.step(&f, &lp, k == 0));
         if held {
             let last = *out.last().expect("not held at the first sample");
@@ -259,7 +274,7 @@ pub fn track_sprung_mass(
             }
             _ => (saf + eps * car.nominal_mass_kg) / (saa + eps),
         };
-        out.push(garrote(m, car.nominal_mass_kg, tracking.threshold_kg));
+        out.push(garrote(m, car.nominal_mass_kg, tau));
     }
     out
 }

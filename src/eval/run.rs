@@ -84,6 +84,10 @@ pub struct Case {
     /// `noise`). DKF-UI presets with `"r_si": "from-noise"` then take R from `noise`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_scale: Option<f64>,
+    /// Per delivered column, a factor on its noise variance (the simulation config's
+    /// `noise_channel_scale`: one sensor noisier than the others).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub noise_channel_scale: std::collections::BTreeMap<String, f64>,
     /// Plant sprung mass × this (the springs keep their design preload).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sprung_mass_scale: Option<f64>,
@@ -421,6 +425,9 @@ pub fn case_config(config: &EvalConfig, path: &Path, case: &Case, seed: u64) -> 
             100.0,
         )?;
         sim.noise_scale = Some(scale);
+    }
+    if !case.noise_channel_scale.is_empty() {
+        sim.noise_channel_scale = case.noise_channel_scale.clone();
     }
     if let crate::sim::VehicleSource::Inline(p) = &mut sim.vehicle {
         let nominal = p.sprung_mass_kg;
