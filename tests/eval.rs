@@ -302,6 +302,37 @@ fn a_fusion_with_the_payload_option_carries_one_mass_estimate_in_both_members() 
     assert!((last / 1370.0 - 1.0).abs() < 0.05, "{last} kg");
 }
 
+/// The fusion's sag threshold: refused without the payload option, and out of range, by field.
+#[test]
+fn a_fusion_refuses_a_sag_threshold_without_the_payload_or_out_of_range() {
+    use roadsense::estimators::fusion::Fusion;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::temp_dir().join(format!("roadsense-fusion-sag-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let checkpoint = root.join("checkpoints/wheels");
+    for (payload, threshold, want) in [
+        (false, 80.0, "applies only with \"payload\": true"),
+        (true, -5.0, "must lie in [0, 1000] kg"),
+    ] {
+        let path = dir.join("fusion.json");
+        let config = serde_json::json!({
+            "checkpoint": checkpoint,
+            "mode": "streaming",
+            "lstm_weight_force": 0.7,
+            "lstm_weight_road": 0.2,
+            "payload": payload,
+            "payload_sag_threshold_kg": threshold,
+        });
+        std::fs::write(&path, config.to_string()).unwrap();
+        let e = Fusion::load(&path).err().expect("refused").to_string();
+        assert!(
+            e.contains("fusion.json: field payload_sag_threshold_kg") && e.contains(want),
+            "{e}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// The paper sensor set's fusion (`configs/fusion/paper.json`) needs no wheel accelerometer:
 /// its DKF-UI has no share and is not run. Away from 60 km/h its estimates are the wheelbase
 /// read-out's (`checkpoints/paper-speed`), at 60 km/h the `paper` LSTM's with the load transfer.

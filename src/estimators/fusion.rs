@@ -204,19 +204,12 @@ impl FusionConfig {
                 format!("must lie in [5, 300] km/h, got {v}"),
             ));
         }
-        if let Some(t) = self.payload_sag_threshold_kg {
-            if !(t.is_finite() && (0.0..=1000.0).contains(&t)) {
-                return Err(Error::field(
-                    format!("{place}: field payload_sag_threshold_kg"),
-                    format!("must lie in [0, 1000] kg, got {t}"),
-                ));
-            }
-            if !self.payload {
-                return Err(Error::field(
-                    format!("{place}: field payload_sag_threshold_kg"),
-                    "applies only with \"payload\": true",
-                ));
-            }
+        // Its range is the DKF-UI member's (checked where the member takes it, in `load`).
+        if self.payload_sag_threshold_kg.is_some() && !self.payload {
+            return Err(Error::field(
+                format!("{place}: field payload_sag_threshold_kg"),
+                "applies only with \"payload\": true",
+            ));
         }
         match self.mode.as_str() {
             "streaming" => Ok(LstmMode::Streaming),
@@ -303,6 +296,7 @@ impl Fusion {
             config.estimate_payload = true;
             if c.payload_sag_threshold_kg.is_some() {
                 config.payload_sag_threshold_kg = c.payload_sag_threshold_kg;
+                config.validate(&place)?;
             }
         }
         let speed_expert = match &c.speed_expert {
