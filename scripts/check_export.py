@@ -134,7 +134,30 @@ def noise_level(fir, x):
     u = updates[-1]
     d4 = x[4:u] - 4 * x[3 : u - 1] + 6 * x[2 : u - 2] - 4 * x[1 : u - 3] + x[0 : u - 4]
     q = (d4 * d4).sum(axis=0) / (70.0 * (u - 4))
-    return float(np.mean(q / np.array(fir["noise_reference"])))
+    r = q / np.array(fir["noise_reference"])
+    if "noise_criterion" in fir:
+        return least_error_level(fir["noise_levels"], fir["noise_criterion"], r)
+    return float(np.mean(r))
+
+
+def least_error_level(levels, stored, r):
+    """The level of least expected error (EXPORT.md): the signal floor taken off each input's
+    reading, then over every pair of adjacent levels and t in [0, 1] (the ends and the
+    parabola's vertex) the least e0 + e1 t + e2 t^2."""
+    n = len(r)
+    floor, table = np.array(stored[:n]), np.array(stored[n:]).reshape(len(levels) - 1, 3 + 3 * n)
+    r = np.maximum(r - floor, 0.0)
+    best_err, best_level = np.inf, levels[0]
+    for j, seg in enumerate(table):
+        e = seg[:3] + (r[:, None] * seg[3:].reshape(n, 3)).sum(axis=0)
+        ts = [0.0, 1.0]
+        if e[2] > 0 and 0 < -e[1] / (2 * e[2]) < 1:
+            ts.append(-e[1] / (2 * e[2]))
+        for t in ts:
+            err = e[0] + e[1] * t + e[2] * t * t
+            if err < best_err:
+                best_err, best_level = err, levels[j] + t * (levels[j + 1] - levels[j])
+    return float(best_level)
 
 
 def blend(levels, level):

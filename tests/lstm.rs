@@ -1239,12 +1239,15 @@ fn the_lag_structured_fit_is_the_direct_fit() {
             &validation,
             &config,
             Some(&sigma),
+            &[],
             method,
             &|_, _| true,
         )
         .unwrap()
     };
-    let ((wl, bl, cl), (wr, br, cr)) = (fit(GramMethod::Lags), fit(GramMethod::Rows));
+    let (lags, rows) = (fit(GramMethod::Lags), fit(GramMethod::Rows));
+    let (wl, bl, cl) = (lags.w, lags.bias, lags.choices);
+    let (wr, br, cr) = (rows.w, rows.bias, rows.choices);
     assert_eq!(wl.len(), n * 3 * 2 * 8, "3 bands × 2 levels × 8 outputs");
     let scale = wr.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
     for (a, b) in wl.iter().zip(&wr).chain(bl.iter().zip(&br)) {

@@ -106,6 +106,12 @@ pub struct Normalization {
     /// empty otherwise.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub noise_reference: Vec<f64>,
+    /// A noise-adaptive read-out's level of least expected error, from its fit
+    /// (`model::noise_level::Criterion`: per pair of adjacent levels, the clean error's and
+    /// each input's noise error's coefficients); empty for read-outs fitted before it, whose
+    /// meter takes the inputs' mean level.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub noise_criterion: Vec<f64>,
 }
 
 impl Normalization {
@@ -191,6 +197,7 @@ impl Normalization {
             memory_mean: vec![],
             memory_std: vec![],
             noise_reference: vec![],
+            noise_criterion: vec![],
         }
     }
 }

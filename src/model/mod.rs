@@ -341,6 +341,18 @@ impl LstmEstimator {
         layout.reference = (0..n)
             .map(|c| reference[c] / (normalization.input_std[c] * normalization.input_std[c]))
             .collect();
+        let table = &normalization.noise_criterion;
+        if !table.is_empty()
+            && crate::model::noise_level::Criterion::new(&layout.levels, n, table).is_none()
+        {
+            return Err(crate::Error::Invalid(format!(
+                "model.fir.noise: noise_criterion holds {} values, not {} finite ones (one signal floor per input, then {} per pair of adjacent noise levels)",
+                table.len(),
+                crate::model::noise_level::criterion_len(layout.levels.len(), n),
+                crate::model::noise_level::criterion_stride(n)
+            )));
+        }
+        layout.criterion = table.clone();
         Ok(())
     }
 }

@@ -16,8 +16,9 @@
 //! the squared fourth difference over every sample so far, over 70 (the fourth difference of
 //! white noise of variance σ² has variance (1 + 16 + 36 + 16 + 1)σ²; the body signals are
 //! band-limited far below the 500 Hz Nyquist frequency, so their own fourth difference at
-//! 1 kHz is small), divided by that input's case-1 variance. The run's level is the mean over
-//! the inputs. It is updated after 8, 16, 32, 64, 128 and 256 samples and then every 256
+//! 1 kHz is small), divided by that input's case-1 variance. The run's level is the level of
+//! least expected error given every input's own level ([`Criterion`], stored with the fit),
+//! or, for read-outs fitted before it existed, the mean over the inputs. It is updated after 8, 16, 32, 64, 128 and 256 samples and then every 256
 //! samples, so window inference, the streaming step and the whole-run path see the same value,
 //! and the streaming step re-blends its weights only then. Before the first update the level
 //! is the prior the meter is given — the read-out's largest level: the most cautious read-out
@@ -34,6 +35,102 @@ const FIRST_UPDATE: usize = 8;
 pub const UPDATE_EVERY: usize = 256;
 /// Variance of the fourth difference of unit white noise: 1 + 16 + 36 + 16 + 1.
 const D4_GAIN: f64 = 70.0;
+
+/// Values per segment of a [`Criterion`] table over `inputs` raw inputs: the clean error's
+/// three coefficients, then three per input.
+pub fn criterion_stride(inputs: usize) -> usize {
+    3 + 3 * inputs
+}
+
+/// The **level of least expected error** (`noise_criterion` in a checkpoint's
+/// normalisation): the read-outs' blend chosen from each input's own measured level rather
+/// than from their mean.
+///
+/// The read-out blended at `t` between levels `j` and `j + 1`, `w(t) = (1 − t)·w_j + t·w_{j+1}`,
+/// has on the fit's clean rows the mean squared error (normalised outputs, summed over them)
+/// `a0 + a1·t + a2·t²`, and white noise of `r_c` × case 1 on input `c` adds
+/// `r_c·(n0_c + n1_c·t + n2_c·t²)` — `w(t)ᵀ Σ_c w(t)`, with `Σ_c` the features' noise
+/// covariance from input `c` alone ([`noise_covariance`] of a one-hot variance), exact in
+/// expectation because every feature is a linear filter of the inputs. The level in force is
+/// the `λ_j + t·(λ_{j+1} − λ_j)` of least expected error over every segment and `t ∈ [0, 1]`.
+/// Under equal levels on every input this is the Wiener filter's own level, near the mean
+/// rule's; with one input far noisier than the others the mean rule reads the run as
+/// nearly clean and lets that input's noise through (one noisy heave velocity: 851 N on
+/// `paper`, BENCHMARKS.md), which the expected error sees.
+///
+/// The meter's reading of an input is its noise plus the clean signal's own fourth
+/// difference, which the expected error must not count as noise (on `paper`'s clean runs
+/// 0.5 % of case 1 for the angular accelerations, enough to move the clean read-out toward
+/// a noisier one): the table starts with each input's **signal floor**, its mean reading
+/// on the clean training runs, which is taken off the reading (not below 0).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Criterion {
+    levels: Vec<f64>,
+    inputs: usize,
+    /// The signal floor per input, multiples of case 1.
+    floor: Vec<f64>,
+    /// Per segment `j` (levels `j`, `j + 1`): `a0, a1, a2`, then `n0, n1, n2` per input.
+    table: Vec<f64>,
+}
+
+/// Values of a [`Criterion`]'s stored table for `levels` noise levels and `inputs` inputs.
+pub fn criterion_len(levels: usize, inputs: usize) -> usize {
+    inputs + levels.saturating_sub(1) * criterion_stride(inputs)
+}
+
+impl Criterion {
+    /// The criterion of read-outs at `levels` over `inputs` inputs from its stored table
+    /// (the signal floor per input, then `criterion_stride(inputs)` values per segment);
+    /// `None` unless it has [`criterion_len`] finite values and at least two levels.
+    pub fn new(levels: &[f64], inputs: usize, stored: &[f64]) -> Option<Criterion> {
+        (levels.len() > 1
+            && stored.len() == criterion_len(levels.len(), inputs)
+            && stored.iter().all(|v| v.is_finite()))
+        .then(|| Criterion {
+            levels: levels.to_vec(),
+            inputs,
+            floor: stored[..inputs].to_vec(),
+            table: stored[inputs..].to_vec(),
+        })
+    }
+
+    /// The level of least expected error for per-input readings `r` (multiples of case 1,
+    /// the signal floor included).
+    pub fn level(&self, r: &[f64]) -> f64 {
+        let r: Vec<f64> = r
+            .iter()
+            .zip(&self.floor)
+            .map(|(r, f)| (r - f).max(0.0))
+            .collect();
+        let mut best = (f64::INFINITY, self.levels[0]);
+        for (j, seg) in self
+            .table
+            .chunks_exact(criterion_stride(self.inputs))
+            .enumerate()
+        {
+            let mut e = [seg[0], seg[1], seg[2]];
+            for (c, &rc) in r.iter().enumerate() {
+                for (k, ek) in e.iter_mut().enumerate() {
+                    *ek += rc * seg[3 + 3 * c + k];
+                }
+            }
+            let at = |t: f64| e[0] + e[1] * t + e[2] * t * t;
+            // The segment's ends, and the parabola's vertex when it lies inside.
+            let vertex = (e[2] > 0.0).then(|| -e[1] / (2.0 * e[2]));
+            for t in [0.0, 1.0]
+                .into_iter()
+                .chain(vertex.filter(|t| *t > 0.0 && *t < 1.0))
+            {
+                let err = at(t);
+                if err < best.0 {
+                    let (lo, hi) = (self.levels[j], self.levels[j + 1]);
+                    best = (err, lo + t * (hi - lo));
+                }
+            }
+        }
+        best.1
+    }
+}
 
 /// Is the level updated after the sample numbered `count` (1-based)?
 pub fn updates_after(count: usize) -> bool {
@@ -61,6 +158,8 @@ pub struct NoiseMeter {
     level: f64,
     /// The level before the first update.
     prior: f64,
+    /// The level from the inputs' own levels (None: their mean).
+    criterion: Option<Criterion>,
 }
 
 impl NoiseMeter {
@@ -75,7 +174,14 @@ impl NoiseMeter {
             taken: 0,
             level: prior,
             prior,
+            criterion: None,
         }
+    }
+
+    /// The same meter, its level chosen by `criterion` from the inputs' own levels.
+    pub fn with_criterion(mut self, criterion: Option<Criterion>) -> NoiseMeter {
+        self.criterion = criterion;
+        self
     }
 
     /// Back to the start of a run.
@@ -105,14 +211,11 @@ impl NoiseMeter {
         }
         self.taken += 1;
         if updates_after(self.taken) {
-            let n = self.reference.len().max(1) as f64;
-            self.level = self
-                .sum
-                .iter()
-                .zip(&self.reference)
-                .map(|(s, r)| s / (self.terms as f64 * D4_GAIN) / r)
-                .sum::<f64>()
-                / n;
+            let readings = self.readings();
+            self.level = match &self.criterion {
+                Some(c) => c.level(&readings),
+                None => readings.iter().sum::<f64>() / self.reference.len().max(1) as f64,
+            };
         }
         self.level
     }
@@ -121,12 +224,28 @@ impl NoiseMeter {
     pub fn level(&self) -> f64 {
         self.level
     }
+
+    /// Each input's reading over every sample so far, multiples of case 1 (0 before the
+    /// fifth sample).
+    pub fn readings(&self) -> Vec<f64> {
+        self.sum
+            .iter()
+            .zip(&self.reference)
+            .map(|(s, r)| s / (self.terms.max(1) as f64 * D4_GAIN) / r)
+            .collect()
+    }
 }
 
 /// The level in force at every sample of a run (`rows`: `samples × stride`, the raw inputs
 /// first), as [`NoiseMeter::step`] gives it sample by sample.
-pub fn level_track(reference: &[f64], prior: f64, rows: &[f32], stride: usize) -> Vec<f32> {
-    let mut meter = NoiseMeter::new(reference, prior);
+pub fn level_track(
+    reference: &[f64],
+    prior: f64,
+    criterion: Option<Criterion>,
+    rows: &[f32],
+    stride: usize,
+) -> Vec<f32> {
+    let mut meter = NoiseMeter::new(reference, prior).with_criterion(criterion);
     rows.chunks_exact(stride)
         .map(|r| meter.step(r) as f32)
         .collect()
@@ -283,7 +402,7 @@ mod tests {
                 [(slow + sd0 * a) as f32, (3.0 * slow + sd1 * b) as f32]
             })
             .collect();
-        let track = level_track(&reference, 7.0, &rows, 2);
+        let track = level_track(&reference, 7.0, None, &rows, 2);
         // Input 0 at 1.44 × its reference, input 1 at 0.36 ×: the mean is 0.9.
         let last = *track.last().unwrap() as f64;
         assert!((last - 0.9).abs() < 0.05, "level {last}");
@@ -297,8 +416,72 @@ mod tests {
                 [s, 3.0 * s]
             })
             .collect();
-        let quiet = *level_track(&reference, 7.0, &clean, 2).last().unwrap();
+        let quiet = *level_track(&reference, 7.0, None, &clean, 2)
+            .last()
+            .unwrap();
         assert!(quiet < 1e-6, "a 5 Hz sine reads {quiet}");
+    }
+
+    /// The level of least expected error is the minimiser a fine search over the blends
+    /// finds (the independent reference: 10⁵ values of t per pair of levels), after the
+    /// signal floor is taken off; a reading at the floor is the clean read-out's level.
+    #[test]
+    fn the_criterion_takes_the_blend_of_least_expected_error() {
+        let levels = [0.0, 1.0, 4.0];
+        // Two inputs: floors 0.01 and 0; per pair a0 a1 a2, then n0 n1 n2 per input.
+        let stored = [
+            0.01, 0.0, //
+            1.0, 0.3, 0.1, 5.0, -6.0, 2.0, 1.0, -0.5, 0.1, //
+            1.4, 0.3, 0.05, 1.0, -0.8, 0.2, 0.6, -0.3, 0.05,
+        ];
+        let c = Criterion::new(&levels, 2, &stored).unwrap();
+        assert!(
+            Criterion::new(&levels, 2, &stored[1..]).is_none(),
+            "a short table"
+        );
+        let expected = |r: [f64; 2]| -> (f64, f64) {
+            let rho = [(r[0] - 0.01f64).max(0.0), r[1]];
+            let mut best = (f64::INFINITY, 0.0);
+            for j in 0..2 {
+                let s = &stored[2 + 9 * j..][..9];
+                for i in 0..=100_000 {
+                    let t = i as f64 / 100_000.0;
+                    let q = |k: usize| s[k] + s[k + 1] * t + s[k + 2] * t * t;
+                    let e = q(0) + rho[0] * q(3) + rho[1] * q(6);
+                    if e < best.0 {
+                        best = (e, levels[j] + t * (levels[j + 1] - levels[j]));
+                    }
+                }
+            }
+            best
+        };
+        for r in [
+            [0.01, 0.0],
+            [0.3, 0.1],
+            [1.0, 1.0],
+            [0.05, 2.0],
+            [3.0, 0.0],
+            [9.0, 9.0],
+        ] {
+            let (_, want) = expected(r);
+            let got = c.level(&r);
+            assert!((got - want).abs() < 1e-3, "readings {r:?}: {got} vs {want}");
+        }
+        assert_eq!(
+            c.level(&[0.01, 0.0]),
+            0.0,
+            "at the floor: the clean read-out"
+        );
+        // A meter with the criterion reads white noise on the second input alone.
+        let mut meter = NoiseMeter::new(&[1.0, 1.0], 4.0).with_criterion(Some(c.clone()));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..4096 {
+            let e: f64 = StandardNormal.sample(&mut rng);
+            meter.step(&[0.0, (2.0f64.sqrt() * e) as f32]);
+        }
+        let r = meter.readings();
+        assert!(r[0] == 0.0 && (r[1] - 2.0).abs() < 0.15, "readings {r:?}");
+        assert_eq!(meter.level(), c.level(&r));
     }
 
     #[test]

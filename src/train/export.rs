@@ -23,6 +23,9 @@ pub struct FirSpec {
     pub noise_levels: Vec<f64>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub noise_reference: Vec<f64>,
+    /// The level of least expected error's table (EXPORT.md); absent: the mean level.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub noise_criterion: Vec<f64>,
 }
 
 /// What goes beside the weights: how to feed the model and read its outputs. Every field
@@ -130,6 +133,7 @@ pub fn export(dir: &Path) -> Result<(Vec<u8>, ExportMeta)> {
                     Vec::new()
                 },
                 noise_reference: layout.reference.clone(),
+                noise_criterion: layout.criterion.clone(),
                 taps: f.taps.clone(),
                 blocks: f.blocks.clone(),
                 startup_edges_samples: f

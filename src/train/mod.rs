@@ -21,6 +21,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::Device;
 use burn::tensor::TensorData;
 use checkpoint::{Checkpoint, TrainState};
+use nalgebra::DMatrix;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -623,14 +624,25 @@ fn fit_fir(
         !observer.should_stop()
     };
     let begun = std::time::Instant::now();
-    let noise = read_out_noise(ds, fir, config, normalization);
-    let (w, b, choices) = crate::model::fir::fit_fir(
+    let per_input = read_out_noise(ds, fir, config, normalization);
+    // Every input's noise together (the sum in input order: the same sums as one covariance
+    // of every input's variance).
+    let noise = per_input
+        .split_first()
+        .map(|(first, rest)| rest.iter().fold(first.clone(), |acc, s| acc + s));
+    let crate::model::fir::FirFit {
+        w,
+        bias: b,
+        choices,
+        criterion,
+    } = crate::model::fir::fit_fir(
         ds,
         fir,
         windows,
         &validation,
         fc,
         noise.as_ref(),
+        &per_input,
         crate::model::fir::GramMethod::Lags,
         &progress,
     )
@@ -650,18 +662,53 @@ fn fit_fir(
             &crate::io::to_json_bytes(&choices),
         )?;
     }
+    if let Some(layout) = model.fir_layout.as_mut()
+        && !criterion.is_empty()
+    {
+        let mut stored = signal_floor(ds, layout);
+        stored.extend(criterion);
+        layout.criterion = stored;
+    }
     start_from_read_out(model, w, b)
 }
 
-/// A noise-adaptive read-out's features' noise covariance at case 1 (the memory
-/// front-end's channels by their impulse responses over 20 s); None for any other.
+/// Each raw input's signal floor (`model::noise_level::Criterion`): the noise meter's
+/// reading at the end of each clean training run, averaged over the runs.
+fn signal_floor(ds: &Dataset, layout: &crate::model::fir::FirLayout) -> Vec<f64> {
+    use rayon::prelude::*;
+    let runs: Vec<usize> = (0..ds.runs.len())
+        .filter(|&i| ds.manifest.runs[i].split == Split::Train)
+        .collect();
+    let readings: Vec<Vec<f64>> = runs
+        .par_iter()
+        .map(|&i| {
+            let r = &ds.runs[i];
+            let mut meter = crate::model::noise_level::NoiseMeter::new(&layout.reference, 0.0);
+            for row in r.inputs.chunks_exact(r.n_inputs) {
+                meter.step(row);
+            }
+            meter.readings()
+        })
+        .collect();
+    let n = readings.len().max(1) as f64;
+    (0..layout.inputs)
+        .map(|c| readings.iter().map(|r| r[c]).sum::<f64>() / n)
+        .collect()
+}
+
+/// A noise-adaptive read-out's features' noise covariance at case 1 from each input alone
+/// (the memory front-end's channels by their impulse responses over 20 s; their sum is the
+/// covariance of every input's noise together); empty for any other read-out.
 fn read_out_noise(
     ds: &Dataset,
     fir: &FirInputs,
     config: &TrainConfig,
     normalization: &Normalization,
-) -> Option<nalgebra::DMatrix<f64>> {
-    fir.layout().adaptive().then(|| {
+) -> Vec<DMatrix<f64>> {
+    if !fir.layout().adaptive() {
+        return Vec::new();
+    }
+    {
         let layout = fir.layout();
         let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
         let responses = crate::model::memory::impulse_responses(
@@ -672,18 +719,25 @@ fn read_out_noise(
             &normalization.memory_std,
             (20.0 * rate) as usize,
         );
-        crate::model::noise_level::noise_covariance(
-            &crate::model::noise_level::History {
-                inputs: layout.inputs,
-                lags: &layout.lags,
-                block: layout.block,
-                count: layout.count,
-            },
-            ds.manifest.input_names.len(),
-            &responses,
-            &layout.reference,
-        )
-    })
+        let history = crate::model::noise_level::History {
+            inputs: layout.inputs,
+            lags: &layout.lags,
+            block: layout.block,
+            count: layout.count,
+        };
+        (0..layout.inputs)
+            .map(|c| {
+                let mut alone = vec![0.0; layout.inputs];
+                alone[c] = layout.reference[c];
+                crate::model::noise_level::noise_covariance(
+                    &history,
+                    ds.manifest.input_names.len(),
+                    &responses,
+                    &alone,
+                )
+            })
+            .collect()
+    }
 }
 
 /// Start from the fitted read-out: set its weights, and zero the skip path and the LSTM's
@@ -745,13 +799,19 @@ pub fn train(
     complete_normalization(config, config_path, &ds, &mut start)?;
     let views = Views::new(config, &start.normalization, ds)?;
     let fir = views.initial_fits(&mut start.model, &train_windows, start.kind, observer)?;
+    // What the checkpoint keeps of the fit besides the weights: the level of least expected
+    // error (a fresh fit's, or the one the starting checkpoint carried).
+    let mut saved = start.normalization.clone();
+    if let Some(layout) = start.model.fir_layout.as_ref() {
+        saved.noise_criterion = layout.criterion.clone();
+    }
     let saver = Saver {
         dir,
         config,
         ds: &views.ds,
         input_names,
         fingerprint,
-        normalization: &start.normalization,
+        normalization: &saved,
         origin: start.origin.as_ref(),
     };
     let context = EpochContext {
@@ -1114,11 +1174,7 @@ impl Views<'_> {
             })?;
             set_linear(skip, w, b);
         }
-        let training = FirInputs::of_model(&views.ds, model);
-        let validation = views
-            .validation_noisy
-            .as_ref()
-            .and_then(|d| FirInputs::of_model(d, model));
+        let mut training = FirInputs::of_model(&views.ds, model);
         if fits && let Some(f) = &training {
             fit_fir(
                 model,
@@ -1129,7 +1185,15 @@ impl Views<'_> {
                 views.normalization,
                 observer,
             )?;
+            if adaptive {
+                // The measured levels under the fit's level of least expected error.
+                training = FirInputs::of_model(&views.ds, model);
+            }
         }
+        let validation = views
+            .validation_noisy
+            .as_ref()
+            .and_then(|d| FirInputs::of_model(d, model));
         Ok(ReadOutInputs {
             training,
             validation,

@@ -22,6 +22,11 @@ use nalgebra::DMatrix;
 /// (`config.noise`) each band is fitted once per level from the same sums, with
 /// `count·level·noise` added to `AᵀA` (`noise`: the features' noise covariance at case 1,
 /// [`crate::model::noise_level::noise_covariance`]); read-out `band·levels + level`.
+///
+/// With `per_input` (the features' noise covariance at case 1 from each input alone, which
+/// sum to `noise`), also the last band's table of the level of least expected error
+/// ([`crate::model::noise_level::Criterion`]).
+#[allow(clippy::too_many_arguments)]
 pub fn fit_fir(
     ds: &Dataset,
     fir: &FirInputs,
@@ -29,9 +34,10 @@ pub fn fit_fir(
     validation: &[Window],
     config: &super::FirConfig,
     noise: Option<&DMatrix<f64>>,
+    per_input: &[DMatrix<f64>],
     method: GramMethod,
     progress: &dyn Fn(usize, usize) -> bool,
-) -> Result<(Vec<f32>, Vec<f32>, Vec<RidgeChoice>)> {
+) -> Result<FirFit> {
     let n_ch = ds.manifest.input_names.len();
     let fit = Fit {
         ds,
@@ -61,17 +67,98 @@ pub fn fit_fir(
     );
     let mut fits = Vec::with_capacity(bands.len() * fir.layout().levels.len());
     let mut choices = Vec::new();
+    let mut criterion = Vec::new();
     for b in &bands {
-        let band = fit
-            .band(&b.rows, &b.held, b.lo, &fit.active(b.hi))
+        let keep = fit.active(b.hi);
+        let want = b.hi.is_none() && fir.layout().adaptive() && !per_input.is_empty();
+        let (band, table) = fit
+            .band(&b.rows, &b.held, b.lo, &keep, want.then_some(per_input))
             .map_err(|e| fit.band_error(b.lo, b.hi, e))?;
+        criterion.extend(table);
         for (wb, choice) in band {
             fits.push(wb);
             choices.extend(choice);
         }
     }
     let (w, bias) = fit.side_by_side(&fits);
-    Ok((w, bias, choices))
+    Ok(FirFit {
+        w,
+        bias,
+        choices,
+        criterion,
+    })
+}
+
+/// What [`fit_fir`] fitted.
+pub struct FirFit {
+    /// `W` as `[inputs, bands·outputs]` row-major, and `b`.
+    pub w: Vec<f32>,
+    pub bias: Vec<f32>,
+    /// The ridge chosen per band (with `ridge_candidates`).
+    pub choices: Vec<RidgeChoice>,
+    /// The level of least expected error's table (empty unless asked for).
+    pub criterion: Vec<f64>,
+}
+
+/// The outputs the level of least expected error is chosen for: the normal forces (`fz_*`)
+/// when there are any, else every output. One level serves every output; on `paper` the
+/// forces' expected error alone chose better than every output's summed (selection seeds
+/// 201–205, one noisy input at 2 × case 2: up to 21 N less force error, the band-limited road
+/// within 0.07 mm; BENCHMARKS.md, "The level of least expected error").
+fn criterion_weights(ds: &Dataset) -> Vec<f64> {
+    let names = &ds.manifest.output_names;
+    let force = |n: &String| n.starts_with("fz_");
+    let any = names.iter().any(force);
+    names
+        .iter()
+        .map(|n| if force(n) || !any { 1.0 } else { 0.0 })
+        .collect()
+}
+
+/// The table of [`crate::model::noise_level::Criterion`] from one band's normal equations
+/// `g` (on the features `keep`, the bias last) and its read-outs `coefs` (one per level,
+/// `keep.len() + 1` × outputs): per pair of adjacent levels the clean mean squared error of
+/// the blend `(1 − t)·c_j + t·c_{j+1}` as `a0 + a1·t + a2·t²`, summed over the outputs, and per
+/// input `c` the noise error `w(t)ᵀ Σ_c w(t)` as `n0 + n1·t + n2·t²`; both summed over the
+/// outputs with `weight`.
+fn criterion_table(
+    g: &Gram,
+    keep: &[usize],
+    coefs: &[DMatrix<f64>],
+    per_input: &[DMatrix<f64>],
+    weight: &[f64],
+) -> Vec<f64> {
+    let count = g.count.max(1) as f64;
+    let k = keep.len();
+    let dot = |a: &DMatrix<f64>, b: &DMatrix<f64>| {
+        (0..a.ncols())
+            .map(|o| weight[o] * a.column(o).dot(&b.column(o)))
+            .sum::<f64>()
+    };
+    let gc: Vec<DMatrix<f64>> = coefs.iter().map(|c| &g.ata * c).collect();
+    // Σ_c on the kept features, the bias's row and column zero.
+    let sc: Vec<Vec<DMatrix<f64>>> = per_input
+        .iter()
+        .map(|s| {
+            let s = DMatrix::<f64>::from_fn(k, k, |a, b| s[(keep[a], keep[b])]);
+            coefs.iter().map(|c| &s * c.rows(0, k)).collect()
+        })
+        .collect();
+    let mut table = Vec::new();
+    for j in 0..coefs.len() - 1 {
+        let (c, d) = (&coefs[j], &coefs[j + 1] - &coefs[j]);
+        let yy: f64 = g.yty.iter().zip(weight).map(|(y, w)| y * w).sum();
+        table.push((yy - 2.0 * dot(c, &g.aty) + dot(c, &gc[j])) / count);
+        table.push(2.0 * (dot(&d, &gc[j]) - dot(&d, &g.aty)) / count);
+        table.push((dot(&d, &gc[j + 1]) - dot(&d, &gc[j])) / count);
+        let (ck, dk) = (c.rows(0, k).into_owned(), d.rows(0, k).into_owned());
+        for s in &sc {
+            table.push(dot(&ck, &s[j]));
+            table.push(2.0 * dot(&dk, &s[j]));
+            table.push(dot(&dk, &s[j + 1]) - dot(&dk, &s[j]));
+        }
+    }
+    table
 }
 
 /// One band's read-outs, one per noise level: (W over every feature, b) and the ridge
@@ -182,8 +269,16 @@ impl Fit<'_> {
         bands
     }
 
-    /// A band's read-outs, one per noise level, on the features `keep`.
-    fn band(&self, rows: &[Window], held: &[Window], lo: usize, keep: &[usize]) -> Result<Fitted> {
+    /// A band's read-outs, one per noise level, on the features `keep`; with `per_input`,
+    /// also their table of the level of least expected error.
+    fn band(
+        &self,
+        rows: &[Window],
+        held: &[Window],
+        lo: usize,
+        keep: &[usize],
+        per_input: Option<&[DMatrix<f64>]>,
+    ) -> Result<(Fitted, Vec<f64>)> {
         let (n_in, n_out) = (self.n_in, self.n_out);
         let candidates = &self.config.ridge_candidates;
         let train = self.gram(rows, keep)?;
@@ -208,6 +303,17 @@ impl Fit<'_> {
         };
         let levels = &self.fir.layout().levels;
         let mut out = Vec::with_capacity(levels.len());
+        // Each level's read-out as the criterion needs it: keep.len() + 1 rows, bias last.
+        let mut coefs = Vec::new();
+        let as_coef = |(w, b): &(Vec<f32>, Vec<f32>)| {
+            DMatrix::<f64>::from_fn(keep.len() + 1, n_out, |i, o| {
+                if i < keep.len() {
+                    w[i * n_out + o] as f64
+                } else {
+                    b[o] as f64
+                }
+            })
+        };
         for &level in levels {
             let load = |g: &Gram| match self.noise {
                 Some(sigma) if level > 0.0 => g.with_noise(sigma, keep, level),
@@ -221,17 +327,30 @@ impl Fit<'_> {
                         .filter(|_| level > 0.0)
                         .map(|sigma| (sigma, keep, level));
                     let coef = train.solve_with_noise(term, &vec![self.config.ridge; n_out])?;
-                    out.push((spread(train.split(&coef)), None));
+                    let wb = train.split(&coef);
+                    if per_input.is_some() {
+                        coefs.push(as_coef(&wb));
+                    }
+                    out.push((spread(wb), None));
                 }
                 Some(v) => {
-                    let train = load(&train);
-                    let (wb, mut choice) = fit_validated(&train, &load(v), candidates, lo)?;
+                    let noisy = load(&train);
+                    let (wb, mut choice) = fit_validated(&noisy, &load(v), candidates, lo)?;
                     choice.noise_level = level;
+                    if per_input.is_some() {
+                        coefs.push(as_coef(&wb));
+                    }
                     out.push((spread(wb), Some(choice)));
                 }
             }
         }
-        Ok(out)
+        let table = match per_input {
+            Some(p) if coefs.len() > 1 => {
+                criterion_table(&train, keep, &coefs, p, &criterion_weights(self.ds))
+            }
+            _ => Vec::new(),
+        };
+        Ok((out, table))
     }
 
     /// The normal equations of `rows` on the features `keep`: from the lag structure when
@@ -376,6 +495,81 @@ impl super::lag_gram::LagSource for FirLagSource<'_> {
         self.ds.window_targets(w, &mut y);
         for (o, v) in out.iter_mut().zip(x.iter().chain(&y)) {
             *o = *v as f64;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+
+    /// The table's quadratics are the blend's error computed directly (independent
+    /// references: the Gram's own mean squared error of the blended coefficients, and the
+    /// noise's quadratic form `w(t)ᵀ Σ_c w(t)` of the blended weights) at t = 0, 0.3, 1, for
+    /// three levels' read-outs over two inputs, weighted outputs and a feature left out.
+    #[test]
+    fn the_criterion_table_is_the_blends_expected_error() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (n_feat, n_out, rows) = (4, 2, 300);
+        let data: Vec<(Vec<f32>, Vec<f32>)> = (0..rows)
+            .map(|_| {
+                let x: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let y = vec![x[0] - 0.5 * x[1], 0.3 * x[2] + 0.1];
+                (x, y)
+            })
+            .collect();
+        // Features 0, 1, 3 kept (feature 2 left out of this band).
+        let keep = [0usize, 1, 3];
+        let g = Gram::of_rows(
+            3,
+            n_out,
+            rows,
+            |r, x, y| {
+                x.copy_from_slice(&data[r].0);
+                y.extend_from_slice(&data[r].1);
+            },
+            &|_| true,
+        )
+        .unwrap();
+        let coefs: Vec<DMatrix<f64>> = (0..3)
+            .map(|_| DMatrix::from_fn(4, n_out, |_, _| rng.random_range(-1.0..1.0)))
+            .collect();
+        let per_input: Vec<DMatrix<f64>> = (0..2)
+            .map(|_| {
+                let a = DMatrix::from_fn(n_feat, n_feat, |_, _| rng.random_range(-1.0..1.0));
+                &a * a.transpose()
+            })
+            .collect();
+        let weight = [1.0, 0.25];
+        let table = criterion_table(&g, &keep, &coefs, &per_input, &weight);
+        assert_eq!(table.len(), 2 * (3 + 3 * 2));
+        for j in 0..2 {
+            let seg = &table[j * 9..(j + 1) * 9];
+            for t in [0.0, 0.3, 1.0] {
+                let c = &coefs[j] * (1.0 - t) + &coefs[j + 1] * t;
+                let mse = g.mse(&c);
+                let clean: f64 = mse.iter().zip(&weight).map(|(m, w)| m * w).sum();
+                let poly = |k: usize| seg[k] + seg[k + 1] * t + seg[k + 2] * t * t;
+                assert!((poly(0) - clean).abs() < 1e-9, "segment {j}, t {t}: clean");
+                for (ci, s) in per_input.iter().enumerate() {
+                    let noise: f64 = (0..n_out)
+                        .map(|o| {
+                            let w: Vec<f64> = (0..3).map(|i| c[(i, o)]).collect();
+                            let q: f64 = (0..3)
+                                .flat_map(|a| (0..3).map(move |b| (a, b)))
+                                .map(|(a, b)| w[a] * s[(keep[a], keep[b])] * w[b])
+                                .sum();
+                            weight[o] * q
+                        })
+                        .sum();
+                    assert!(
+                        (poly(3 + 3 * ci) - noise).abs() < 1e-9 * noise.abs().max(1.0),
+                        "segment {j}, t {t}, input {ci}: {} vs {noise}",
+                        poly(3 + 3 * ci)
+                    );
+                }
+            }
         }
     }
 }

@@ -30,7 +30,7 @@ pub mod fit;
 mod inputs;
 pub mod lag_gram;
 
-pub use fit::{GramMethod, fit_fir};
+pub use fit::{FirFit, GramMethod, fit_fir};
 pub use inputs::FirInputs;
 
 use serde::{Deserialize, Serialize};
@@ -307,6 +307,7 @@ impl FirConfig {
                 .as_ref()
                 .map_or_else(|| vec![0.0], |n| n.levels.clone()),
             reference: Vec::new(),
+            criterion: Vec::new(),
         }
     }
 }
@@ -328,6 +329,9 @@ pub struct FirLayout {
     /// noise meter (set from the checkpoint's normalisation; empty until then, and without
     /// noise levels).
     pub reference: Vec<f64>,
+    /// The level of least expected error's table ([`super::noise_level::Criterion`]), from
+    /// the fit; empty: the meter takes the inputs' mean level.
+    pub criterion: Vec<f64>,
 }
 
 impl FirLayout {
@@ -390,6 +394,12 @@ impl FirLayout {
     /// measured).
     pub fn meter(&self) -> super::noise_level::NoiseMeter {
         super::noise_level::NoiseMeter::new(&self.reference, self.prior_level())
+            .with_criterion(self.level_criterion())
+    }
+
+    /// The level of least expected error, when the fit gave one.
+    pub fn level_criterion(&self) -> Option<super::noise_level::Criterion> {
+        super::noise_level::Criterion::new(&self.levels, self.inputs, &self.criterion)
     }
 
     /// The level before the meter's first update: the largest.
@@ -401,7 +411,13 @@ impl FirLayout {
     /// inputs first); zeros without noise levels.
     pub fn level_track(&self, rows: &[f32], stride: usize) -> Vec<f32> {
         if self.adaptive() {
-            super::noise_level::level_track(&self.reference, self.prior_level(), rows, stride)
+            super::noise_level::level_track(
+                &self.reference,
+                self.prior_level(),
+                self.level_criterion(),
+                rows,
+                stride,
+            )
         } else {
             vec![0.0; rows.len() / stride.max(1)]
         }
