@@ -18,8 +18,8 @@
 //! band-limited far below the 500 Hz Nyquist frequency, so their own fourth difference at
 //! 1 kHz is small), divided by that input's case-1 variance. The run's level is the level of
 //! least expected error given every input's own level ([`Criterion`], stored with the fit),
-//! or, for read-outs fitted before it existed, the mean over the inputs. It is updated after 8, 16, 32, 64, 128 and 256 samples and then every 256
-//! samples, so window inference, the streaming step and the whole-run path see the same value,
+//! or, for read-outs fitted before it existed, the mean over the inputs. It is updated after
+//! 8, 16, 32, 64, 128 and 256 samples and then every 256 samples, so window inference, the streaming step and the whole-run path see the same value,
 //! and the streaming step re-blends its weights only then. Before the first update the level
 //! is the prior the meter is given — the read-out's largest level: the most cautious read-out
 //! until the noise is known (the paper's MRMSE, the mean of the running RMSE from the first
@@ -47,8 +47,8 @@ pub fn criterion_stride(inputs: usize) -> usize {
 /// than from their mean.
 ///
 /// The read-out blended at `t` between levels `j` and `j + 1`, `w(t) = (1 − t)·w_j + t·w_{j+1}`,
-/// has on the fit's clean rows the mean squared error (normalised outputs, summed over them)
-/// `a0 + a1·t + a2·t²`, and white noise of `r_c` × case 1 on input `c` adds
+/// has on the fit's clean rows the mean squared error (normalised outputs, summed over the
+/// normal forces: `fit::criterion_weights`) `a0 + a1·t + a2·t²`, and white noise of `r_c` × case 1 on input `c` adds
 /// `r_c·(n0_c + n1_c·t + n2_c·t²)` — `w(t)ᵀ Σ_c w(t)`, with `Σ_c` the features' noise
 /// covariance from input `c` alone ([`noise_covariance`] of a one-hot variance), exact in
 /// expectation because every feature is a linear filter of the inputs. The level in force is

@@ -708,36 +708,34 @@ fn read_out_noise(
     if !fir.layout().adaptive() {
         return Vec::new();
     }
-    {
-        let layout = fir.layout();
-        let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
-        let responses = crate::model::memory::impulse_responses(
-            memory,
-            layout.inputs,
-            rate,
-            &normalization.memory_mean,
-            &normalization.memory_std,
-            (20.0 * rate) as usize,
-        );
-        let history = crate::model::noise_level::History {
-            inputs: layout.inputs,
-            lags: &layout.lags,
-            block: layout.block,
-            count: layout.count,
-        };
-        (0..layout.inputs)
-            .map(|c| {
-                let mut alone = vec![0.0; layout.inputs];
-                alone[c] = layout.reference[c];
-                crate::model::noise_level::noise_covariance(
-                    &history,
-                    ds.manifest.input_names.len(),
-                    &responses,
-                    &alone,
-                )
-            })
-            .collect()
-    }
+    let layout = fir.layout();
+    let (memory, rate) = (&config.model.memory, ds.manifest.sample_rate_hz);
+    let responses = crate::model::memory::impulse_responses(
+        memory,
+        layout.inputs,
+        rate,
+        &normalization.memory_mean,
+        &normalization.memory_std,
+        (20.0 * rate) as usize,
+    );
+    let history = crate::model::noise_level::History {
+        inputs: layout.inputs,
+        lags: &layout.lags,
+        block: layout.block,
+        count: layout.count,
+    };
+    (0..layout.inputs)
+        .map(|c| {
+            let mut alone = vec![0.0; layout.inputs];
+            alone[c] = layout.reference[c];
+            crate::model::noise_level::noise_covariance(
+                &history,
+                ds.manifest.input_names.len(),
+                &responses,
+                &alone,
+            )
+        })
+        .collect()
 }
 
 /// Start from the fitted read-out: set its weights, and zero the skip path and the LSTM's

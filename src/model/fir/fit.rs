@@ -144,10 +144,10 @@ fn criterion_table(
             coefs.iter().map(|c| &s * c.rows(0, k)).collect()
         })
         .collect();
+    let yy: f64 = g.yty.iter().zip(weight).map(|(y, w)| y * w).sum();
     let mut table = Vec::new();
     for j in 0..coefs.len() - 1 {
         let (c, d) = (&coefs[j], &coefs[j + 1] - &coefs[j]);
-        let yy: f64 = g.yty.iter().zip(weight).map(|(y, w)| y * w).sum();
         table.push((yy - 2.0 * dot(c, &g.aty) + dot(c, &gc[j])) / count);
         table.push(2.0 * (dot(&d, &gc[j]) - dot(&d, &g.aty)) / count);
         table.push((dot(&d, &gc[j + 1]) - dot(&d, &gc[j])) / count);
