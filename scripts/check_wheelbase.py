@@ -14,7 +14,8 @@ fractional sample p_n where the distance travelled S_k = sum_{m<k} max(v_m, 0) d
 (linear interpolation; zero before the run; none beyond max_history_s); block means of the
 history from now. One read-out per start-up band and noise level (weights: readouts x 8 x
 (features + 1), bias last); the noise level measured online from the inputs' fourth
-differences (EXPORT.md, "noise-adaptive read-out"), the two nearest levels blended; then the
+differences (EXPORT.md, "noise-adaptive read-out": with `noise_criterion` the level of least
+expected error, else the mean), the two nearest levels blended; then the
 outputs denormalised and, with `load_transfer`, -/+ gain * a_x added to the front / rear forces
 (a_x: the measured speed low-passed by a 2nd-order Butterworth settled at its first sample,
 backward-differenced, 0 at the first sample).
@@ -25,6 +26,9 @@ import math
 import sys
 
 import numpy as np
+
+sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+from check_export import least_error_level  # noqa: E402  (EXPORT.md's level of least expected error)
 
 WHEELS = ["lf", "lr", "rf", "rr"]
 
@@ -122,7 +126,11 @@ def noise_levels(meta, x):
         taken = k + 1
         if taken >= 8 and ((taken <= 256 and taken & (taken - 1) == 0) or taken % 256 == 0):
             terms = max(taken - 4, 0)
-            level = float(np.mean(sums[k] / (terms * 70.0) / ref))
+            r = sums[k] / (terms * 70.0) / ref
+            if meta.get("noise_criterion"):
+                level = least_error_level(meta["config"]["noise_levels"], meta["noise_criterion"], r)
+            else:
+                level = float(np.mean(r))
         out[k] = level
     return out
 

@@ -606,6 +606,11 @@ pub struct ModelMeta {
     pub output_std: Vec<f64>,
     /// Noise case 1's variance of each input in normalised units (the noise meter's reference).
     pub noise_reference: Vec<f64>,
+    /// The level of least expected error (`model::noise_level::Criterion`): the signal floor
+    /// per input, then per pair of adjacent noise levels the last band's error coefficients;
+    /// absent (read-outs fitted before 2026-12-24): the meter takes the inputs' mean level.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub noise_criterion: Vec<f64>,
     pub features: usize,
     pub readouts: usize,
     /// The ridge chosen per start-up band and output.
@@ -649,6 +654,8 @@ struct FitData {
 struct BandFit {
     /// levels × outputs × (features + 1), the bias last.
     weights: Vec<f64>,
+    /// The last band's table of the level of least expected error (empty for the others).
+    criterion: Vec<f64>,
     ridge: Vec<f64>,
     validation_rmse: Vec<f64>,
 }
@@ -815,6 +822,22 @@ impl FitData {
         )
     }
 
+    /// Each input's signal floor (`model::noise_level::signal_floor`) over the clean training
+    /// runs, in the read-out's normalised units.
+    fn signal_floor(&self) -> Vec<f64> {
+        let n = self.layout.inputs;
+        let rows: Vec<Vec<f32>> = self
+            .train
+            .iter()
+            .filter_map(|&r| self.prepared[r].as_ref())
+            .map(|p| p.x.iter().map(|&v| v as f32).collect())
+            .collect();
+        crate::model::noise_level::signal_floor(
+            &self.noise_reference,
+            rows.iter().map(|r| (r.as_slice(), n)),
+        )
+    }
+
     /// Start-up band `band`'s read-outs: the ridge of least validation error per output on
     /// the clean normal equations, then one solve per noise level with the features' noise
     /// covariance added.
@@ -858,6 +881,7 @@ impl FitData {
         });
         let keep: Vec<usize> = (0..layout.features()).collect();
         let mut weights = Vec::new();
+        let mut coefs = Vec::new();
         for &level in &layout.levels {
             let coef = match (&sigma, level > 0.0) {
                 (Some(s), true) => g.with_noise(s, &keep, level).solve(&ridge)?,
@@ -867,9 +891,36 @@ impl FitData {
             for o in 0..OUTPUTS {
                 weights.extend(coef.column(o).iter());
             }
+            coefs.push(coef);
         }
+        // The last band's level of least expected error: each input's noise alone.
+        let criterion = match &sigma {
+            Some(_) if band + 1 == bands => {
+                let rows: Vec<(usize, usize)> = train_rows
+                    .iter()
+                    .copied()
+                    .filter(|(r, _)| r % config.noise_runs_every == 0)
+                    .collect();
+                let per_input: Vec<nalgebra::DMatrix<f64>> = (0..layout.inputs)
+                    .map(|c| {
+                        let mut alone = vec![0.0; layout.inputs];
+                        alone[c] = self.noise_reference[c];
+                        layout.noise_covariance(&self.prepared, &rows, &alone)
+                    })
+                    .collect();
+                let names = &self.ds.manifest.output_names;
+                let weight = crate::model::fir::fit::criterion_weights(names);
+                let mut stored = self.signal_floor();
+                stored.extend(crate::model::fir::fit::criterion_table(
+                    &g, &keep, &coefs, &per_input, &weight,
+                ));
+                stored
+            }
+            _ => Vec::new(),
+        };
         Ok(BandFit {
             weights,
+            criterion,
             ridge,
             validation_rmse: best.iter().map(|b| b.0.sqrt()).collect(),
         })
@@ -879,6 +930,15 @@ impl FitData {
 const CHUNK: usize = 256;
 
 impl WheelbaseModel {
+    /// The level of least expected error, when the fit gave one (else the meter's mean).
+    fn criterion(&self) -> Option<crate::model::noise_level::Criterion> {
+        crate::model::noise_level::Criterion::new(
+            &self.meta.config.noise_levels,
+            self.meta.noise_reference.len(),
+            &self.meta.noise_criterion,
+        )
+    }
+
     /// Fit on the dataset the config names (`config_path`: the config's file, for relative
     /// paths and messages): the runs prepared ([`FitData::load`]), their rows per start-up
     /// band, then each band's read-outs ([`FitData::fit_band`]).
@@ -893,7 +953,7 @@ impl WheelbaseModel {
         let layout = &data.layout;
         let nf = layout.features();
         let mut weights = Vec::with_capacity(layout.readouts() * OUTPUTS * (nf + 1));
-        let (mut ridges, mut rmse) = (Vec::new(), Vec::new());
+        let (mut ridges, mut rmse, mut criterion) = (Vec::new(), Vec::new(), Vec::new());
         for band in 0..layout.bands() {
             let fitted = data.fit_band(
                 config,
@@ -905,6 +965,7 @@ impl WheelbaseModel {
             weights.extend(fitted.weights);
             ridges.push(fitted.ridge);
             rmse.push(fitted.validation_rmse);
+            criterion.extend(fitted.criterion);
         }
         let m = &data.ds.manifest;
         let bytes = weights_bytes(&weights);
@@ -929,6 +990,7 @@ impl WheelbaseModel {
                 input_mean: data.input_mean,
                 input_std: data.input_std,
                 noise_reference: data.noise_reference,
+                noise_criterion: criterion,
             },
             weights,
         })
@@ -984,6 +1046,22 @@ impl WheelbaseModel {
         {
             return Err(Error::Invalid(format!(
                 "{place}: the layout, normalisation or sizes disagree with the config (an edited file?)"
+            )));
+        }
+        if !meta.noise_criterion.is_empty()
+            && crate::model::noise_level::Criterion::new(
+                &meta.config.noise_levels,
+                n,
+                &meta.noise_criterion,
+            )
+            .is_none()
+        {
+            return Err(Error::Invalid(format!(
+                "{place}: field noise_criterion: {} values, not the {} finite ones its {} inputs and {} noise levels need",
+                meta.noise_criterion.len(),
+                crate::model::noise_level::criterion_len(meta.config.noise_levels.len(), n),
+                n,
+                meta.config.noise_levels.len()
             )));
         }
         let wpath = dir.join(WEIGHTS_FILE);
@@ -1072,7 +1150,8 @@ impl WheelbaseModel {
             prepared = prepared.with_acceleration(speed, dt, lt.lowpass_hz);
         }
         let prior = *meta.config.noise_levels.last().expect("levels");
-        let mut meter = NoiseMeter::new(&meta.noise_reference, prior);
+        let mut meter =
+            NoiseMeter::new(&meta.noise_reference, prior).with_criterion(self.criterion());
         let mut row = vec![0.0f32; n];
         let levels = (0..samples)
             .map(|k| {
@@ -1259,7 +1338,8 @@ impl WheelbaseModel {
         let prior = *layout.levels.last().expect("levels");
         WheelbaseStream {
             model: self,
-            meter: NoiseMeter::new(&self.meta.noise_reference, prior),
+            meter: NoiseMeter::new(&self.meta.noise_reference, prior)
+                .with_criterion(self.criterion()),
             history: Prepared {
                 x: Vec::new(),
                 distance: Vec::new(),

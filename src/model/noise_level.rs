@@ -236,6 +236,28 @@ impl NoiseMeter {
     }
 }
 
+/// Each input's signal floor for a [`Criterion`]: the meter's reading (case-1 variances
+/// `reference`) at the end of each clean run, averaged over the runs; `runs` gives each run's
+/// rows (`samples × stride`, the raw inputs first).
+pub fn signal_floor<'a>(
+    reference: &[f64],
+    runs: impl Iterator<Item = (&'a [f32], usize)>,
+) -> Vec<f64> {
+    let mut sum = vec![0.0; reference.len()];
+    let mut count = 0usize;
+    for (rows, stride) in runs {
+        let mut meter = NoiseMeter::new(reference, 0.0);
+        for row in rows.chunks_exact(stride) {
+            meter.step(row);
+        }
+        for (s, r) in sum.iter_mut().zip(meter.readings()) {
+            *s += r;
+        }
+        count += 1;
+    }
+    sum.iter().map(|s| s / count.max(1) as f64).collect()
+}
+
 /// The level in force at every sample of a run (`rows`: `samples × stride`, the raw inputs
 /// first), as [`NoiseMeter::step`] gives it sample by sample.
 pub fn level_track(

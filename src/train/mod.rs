@@ -675,25 +675,10 @@ fn fit_fir(
 /// Each raw input's signal floor (`model::noise_level::Criterion`): the noise meter's
 /// reading at the end of each clean training run, averaged over the runs.
 fn signal_floor(ds: &Dataset, layout: &crate::model::fir::FirLayout) -> Vec<f64> {
-    use rayon::prelude::*;
-    let runs: Vec<usize> = (0..ds.runs.len())
+    let train = (0..ds.runs.len())
         .filter(|&i| ds.manifest.runs[i].split == Split::Train)
-        .collect();
-    let readings: Vec<Vec<f64>> = runs
-        .par_iter()
-        .map(|&i| {
-            let r = &ds.runs[i];
-            let mut meter = crate::model::noise_level::NoiseMeter::new(&layout.reference, 0.0);
-            for row in r.inputs.chunks_exact(r.n_inputs) {
-                meter.step(row);
-            }
-            meter.readings()
-        })
-        .collect();
-    let n = readings.len().max(1) as f64;
-    (0..layout.inputs)
-        .map(|c| readings.iter().map(|r| r[c]).sum::<f64>() / n)
-        .collect()
+        .map(|i| (ds.runs[i].inputs.as_slice(), ds.runs[i].n_inputs));
+    crate::model::noise_level::signal_floor(&layout.reference, train)
 }
 
 /// A noise-adaptive read-out's features' noise covariance at case 1 from each input alone

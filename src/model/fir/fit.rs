@@ -105,8 +105,7 @@ pub struct FirFit {
 /// forces' expected error alone chose better than every output's summed (selection seeds
 /// 201–205, one noisy input at 2 × case 2: up to 21 N less force error, the band-limited road
 /// within 0.07 mm; BENCHMARKS.md, "The level of least expected error").
-fn criterion_weights(ds: &Dataset) -> Vec<f64> {
-    let names = &ds.manifest.output_names;
+pub(crate) fn criterion_weights(names: &[String]) -> Vec<f64> {
     let force = |n: &String| n.starts_with("fz_");
     let any = names.iter().any(force);
     names
@@ -121,7 +120,7 @@ fn criterion_weights(ds: &Dataset) -> Vec<f64> {
 /// the blend `(1 − t)·c_j + t·c_{j+1}` as `a0 + a1·t + a2·t²`, summed over the outputs, and per
 /// input `c` the noise error `w(t)ᵀ Σ_c w(t)` as `n0 + n1·t + n2·t²`; both summed over the
 /// outputs with `weight`.
-fn criterion_table(
+pub(crate) fn criterion_table(
     g: &Gram,
     keep: &[usize],
     coefs: &[DMatrix<f64>],
@@ -345,9 +344,13 @@ impl Fit<'_> {
             }
         }
         let table = match per_input {
-            Some(p) if coefs.len() > 1 => {
-                criterion_table(&train, keep, &coefs, p, &criterion_weights(self.ds))
-            }
+            Some(p) if coefs.len() > 1 => criterion_table(
+                &train,
+                keep,
+                &coefs,
+                p,
+                &criterion_weights(&self.ds.manifest.output_names),
+            ),
             _ => Vec::new(),
         };
         Ok((out, table))
