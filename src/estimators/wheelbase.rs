@@ -36,7 +36,8 @@
 //! their weights (the interpolation between samples and the block means), averaged over the
 //! rows of every `noise_runs_every`-th training run. The ridge per band and output is the candidate of least error on the
 //! validation runs. At run time the noise level is measured from the inputs (the FIR
-//! read-out's noise meter) and the read-outs of the two nearest levels are blended.
+//! read-out's noise meter, at the level of least expected error the fit tabulated:
+//! `model::noise_level::Criterion`) and the read-outs of the two nearest levels are blended.
 
 use super::{AccelerationMeter, Estimates, Estimator, check_measurement, sample_time_s};
 use crate::dataset::{Dataset, Split};
