@@ -872,14 +872,14 @@ impl FitData {
             }
         }
         let ridge: Vec<f64> = best.iter().map(|b| b.1).collect();
-        let sigma = (layout.levels.len() > 1).then(|| {
-            let rows: Vec<(usize, usize)> = train_rows
-                .iter()
-                .copied()
-                .filter(|(r, _)| r % config.noise_runs_every == 0)
-                .collect();
-            layout.noise_covariance(&self.prepared, &rows, &self.noise_reference)
-        });
+        // The rows the noise covariances are averaged over.
+        let noise_rows: Vec<(usize, usize)> = train_rows
+            .iter()
+            .copied()
+            .filter(|(r, _)| r % config.noise_runs_every == 0)
+            .collect();
+        let sigma = (layout.levels.len() > 1)
+            .then(|| layout.noise_covariance(&self.prepared, &noise_rows, &self.noise_reference));
         let keep: Vec<usize> = (0..layout.features()).collect();
         let mut weights = Vec::new();
         let mut coefs = Vec::new();
@@ -897,16 +897,11 @@ impl FitData {
         // The last band's level of least expected error: each input's noise alone.
         let criterion = match &sigma {
             Some(_) if band + 1 == bands => {
-                let rows: Vec<(usize, usize)> = train_rows
-                    .iter()
-                    .copied()
-                    .filter(|(r, _)| r % config.noise_runs_every == 0)
-                    .collect();
                 let per_input: Vec<nalgebra::DMatrix<f64>> = (0..layout.inputs)
                     .map(|c| {
                         let mut alone = vec![0.0; layout.inputs];
                         alone[c] = self.noise_reference[c];
-                        layout.noise_covariance(&self.prepared, &rows, &alone)
+                        layout.noise_covariance(&self.prepared, &noise_rows, &alone)
                     })
                     .collect();
                 let names = &self.ds.manifest.output_names;
