@@ -199,6 +199,36 @@ fn a_config_or_run_without_what_the_read_out_needs_is_refused_by_name() {
     assert!(e.contains("meas_speed_mps") && e.contains("log.csv"), "{e}");
 }
 
+/// A noise-adaptive read-out carries the level of least expected error in its `model.json`
+/// (one signal floor per input, then 3 + 3 per input for each pair of adjacent levels); a
+/// file whose table has lost a value is refused by its field name on loading.
+#[test]
+fn a_read_out_with_a_broken_noise_criterion_is_refused_by_name() {
+    let dir = scratch("criterion");
+    let ds = tiny_dataset(&dir);
+    let path = tiny_config(&dir, &ds, &[0.0, 1.0, 3.0]);
+    let config = WheelbaseConfig::load(&path).unwrap();
+    let model = WheelbaseModel::fit(&config, &path, &|_| {}).unwrap();
+    let n = model.meta.noise_reference.len();
+    assert_eq!(model.meta.noise_criterion.len(), n + 2 * (3 + 3 * n));
+    let folder = dir.join("readout");
+    model.save(&folder).unwrap();
+    assert!(WheelbaseModel::load(&folder).is_ok());
+    let file = folder.join("model.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    json["noise_criterion"].as_array_mut().unwrap().pop();
+    std::fs::write(&file, json.to_string()).unwrap();
+    let e = WheelbaseModel::load(&folder)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("noise_criterion") && e.contains("model.json"),
+        "{e}"
+    );
+}
+
 /// The per-sample step a car runs gives the whole-run estimate, also after the stream has
 /// dropped samples its taps no longer reach (a 0.5 s history: dropped after 1.2 s).
 #[test]
