@@ -374,14 +374,16 @@ fn the_paper_tuning_runs_a_full_run_without_nan_and_the_linear_car_is_reconstruc
         r_foh * 1e3,
         r_imu * 1e3
     );
-    // Measured (seed 21): ideal ZOH 158 N / 6.6 mm, ideal FOH 5.9 N / 0.05 mm, IMU chain with
+    // Measured (seed 21): ideal ZOH 158 N / 6.6 mm, ideal FOH 17.9 N / 0.11 mm, IMU chain with
     // ZOH 199 N / 30.7 mm. ZOH holds the road at the step's first sample while the plant's road
-    // moves within the step; FOH models exactly what the plant does.
+    // moves within the step; FOH moves it linearly, as the plant's road did until 2026-12-24
+    // (5.9 N then, the road linear between its 5 cm samples); the plant's road is now a cubic
+    // between them (`road::catmull_rom`), which FOH follows to second order within a step.
     assert!(f_zoh < 250.0 && r_zoh < 10e-3, "ZOH: {f_zoh} N, {r_zoh} m");
-    assert!(f_foh < 15.0 && r_foh < 0.2e-3, "FOH: {f_foh} N, {r_foh} m");
+    assert!(f_foh < 30.0 && r_foh < 0.3e-3, "FOH: {f_foh} N, {r_foh} m");
     assert!(
-        f_foh < f_zoh / 10.0 && r_foh < r_zoh / 10.0,
-        "FOH beats ZOH"
+        f_foh < f_zoh / 5.0 && r_foh < r_zoh / 5.0,
+        "FOH beats ZOH by far (9× and 59× measured)"
     );
     // The IMU chain (the filtered derivatives of the gyros, the integrated vertical speed)
     // is a model error the ideal sensors do not have: with the same hold it can only be worse.

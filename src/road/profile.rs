@@ -254,6 +254,45 @@ impl RoadConfig {
     }
 }
 
+/// The **Catmull-Rom** interpolant of the samples `z` between `z[i]` and `z[i + 1]` at the
+/// fraction `t ∈ [0, 1)`: height and slope per sample spacing.
+///
+/// A cubic Hermite segment whose tangent at each sample is the central difference
+/// `(z[i+1] − z[i−1])/2` (one-sided at the ends), so the slope is continuous at every sample.
+/// The plant's tyres see the road's slope through their damping (`c_t·v·dz/dx`): the linear
+/// interpolation used until 2026-12-24 made that slope jump at every sample (every 5 cm), an
+/// impulse train no real road has (a tyre envelops the road over its contact patch). Its
+/// pulses fall inside the 1 ms integration steps at a phase that moves with the speed, and
+/// where that phase sweeps slowly (58, 62, 70 km/h on the 5 cm grid) the plant's response to
+/// them reached the body and wheels as a slow warp force no estimator could follow: the default
+/// DKF-UI 224.5 N at 58 km/h and 126.0 N at 70 km/h against 47.5 N at 60 km/h, where 5 cm is
+/// exactly three steps (tuning seeds 1001–1005; BENCHMARKS.md, "The road between its samples"). The interpolant passes
+/// through every sample and reproduces quadratics, so the road's spectrum is unchanged where
+/// the grid resolves it.
+pub fn catmull_rom(z: &[f64], i: usize, t: f64) -> (f64, f64) {
+    let n = z.len();
+    let tangent = |k: usize| -> f64 {
+        if k == 0 {
+            z[1] - z[0]
+        } else if k + 1 >= n {
+            z[n - 1] - z[n - 2]
+        } else {
+            0.5 * (z[k + 1] - z[k - 1])
+        }
+    };
+    let (z0, z1, m0, m1) = (z[i], z[i + 1], tangent(i), tangent(i + 1));
+    let (t2, t3) = (t * t, t * t * t);
+    let height = (2.0 * t3 - 3.0 * t2 + 1.0) * z0
+        + (t3 - 2.0 * t2 + t) * m0
+        + (3.0 * t2 - 2.0 * t3) * z1
+        + (t3 - t2) * m1;
+    let slope = (6.0 * t2 - 6.0 * t) * z0
+        + (3.0 * t2 - 4.0 * t + 1.0) * m0
+        + (6.0 * t - 6.0 * t2) * z1
+        + (3.0 * t2 - 2.0 * t) * m1;
+    (height, slope)
+}
+
 impl RoadProfile {
     /// Number of samples per track.
     pub fn len(&self) -> usize {
@@ -270,27 +309,21 @@ impl RoadProfile {
         self.x0_m + (self.len().saturating_sub(1)) as f64 * self.dx_m
     }
 
-    /// Height of `track` at `x_m` by linear interpolation, clamped to the ends, m.
+    /// Height of `track` at `x_m`, clamped to the ends, m: the Catmull-Rom interpolant of the
+    /// samples ([`catmull_rom`]).
     pub fn height_m(&self, track: Track, x_m: f64) -> f64 {
-        let z = match track {
-            Track::Left => &self.left_m,
-            Track::Right => &self.right_m,
-        };
+        let z = self.track(track);
         let u = ((x_m - self.x0_m) / self.dx_m).max(0.0);
         let i = u.floor() as usize;
         if i + 1 >= z.len() {
             return *z.last().unwrap_or(&0.0);
         }
-        let frac = u - i as f64;
-        z[i] + (z[i + 1] - z[i]) * frac
+        catmull_rom(z, i, u - i as f64).0
     }
 
-    /// Slope dz/dx of `track` at `x_m` (of the linear interpolation; 0 beyond the ends).
+    /// Slope dz/dx of `track` at `x_m`, of the same interpolant (0 beyond the ends).
     pub fn slope(&self, track: Track, x_m: f64) -> f64 {
-        let z = match track {
-            Track::Left => &self.left_m,
-            Track::Right => &self.right_m,
-        };
+        let z = self.track(track);
         let u = (x_m - self.x0_m) / self.dx_m;
         if u < 0.0 || z.len() < 2 {
             return 0.0;
@@ -299,7 +332,14 @@ impl RoadProfile {
         if i + 1 >= z.len() {
             return 0.0;
         }
-        (z[i + 1] - z[i]) / self.dx_m
+        catmull_rom(z, i, u - i as f64).1 / self.dx_m
+    }
+
+    fn track(&self, track: Track) -> &[f64] {
+        match track {
+            Track::Left => &self.left_m,
+            Track::Right => &self.right_m,
+        }
     }
 
     /// The profile as a table `x_m, z_left_m, z_right_m`.
@@ -375,18 +415,75 @@ mod tests {
     use super::*;
 
     #[test]
-    fn interpolation_is_linear_and_clamped() {
+    fn interpolation_passes_through_the_samples_and_is_clamped() {
         let road = RoadProfile {
             x0_m: 1.0,
             dx_m: 0.5,
             left_m: vec![0.0, 1.0, 3.0],
             right_m: vec![0.0; 3],
         };
-        assert_eq!(road.height_m(Track::Left, 1.25), 0.5);
-        assert_eq!(road.height_m(Track::Left, 1.75), 2.0);
+        assert_eq!(road.height_m(Track::Left, 1.0), 0.0);
+        assert_eq!(road.height_m(Track::Left, 1.5), 1.0);
         assert_eq!(road.height_m(Track::Left, 0.0), 0.0);
         assert_eq!(road.height_m(Track::Left, 9.0), 3.0);
+        assert_eq!(road.slope(Track::Left, 9.0), 0.0);
         assert_eq!(road.x_end_m(), 2.0);
+        // Hermite segment 0 with tangents 1 (one-sided) and 1.5 (central), per sample, at
+        // t = 1/2: (z0 + z1)/2 + (m0 − m1)/8 = 0.5 − 0.0625.
+        assert!((road.height_m(Track::Left, 1.25) - 0.4375).abs() < 1e-15);
+    }
+
+    /// A sinusoid sampled on the grid: the interpolant's height and slope against the
+    /// analytic ones, and their convergence as the grid is refined (cubic Hermite with
+    /// central-difference tangents is third order: halving the spacing divides the error by
+    /// about 8).
+    #[test]
+    fn the_interpolant_converges_to_a_smooth_road_at_third_order() {
+        let k = std::f64::consts::TAU / 1.0; // 1 m wavelength
+        let err = |dx: f64| -> (f64, f64) {
+            let n = (4.0 / dx) as usize + 1;
+            let z: Vec<f64> = (0..n).map(|i| (k * i as f64 * dx).sin()).collect();
+            let road = RoadProfile {
+                x0_m: 0.0,
+                dx_m: dx,
+                left_m: z.clone(),
+                right_m: z,
+            };
+            let (mut eh, mut es) = (0.0f64, 0.0f64);
+            for j in 0..2000 {
+                let x = 1.0 + 2.0 * j as f64 / 2000.0;
+                eh = eh.max((road.height_m(Track::Left, x) - (k * x).sin()).abs());
+                es = es.max((road.slope(Track::Left, x) - k * (k * x).cos()).abs() / k);
+            }
+            (eh, es)
+        };
+        let (h1, s1) = err(0.05);
+        let (h2, s2) = err(0.025);
+        assert!(h1 < 5e-3 && s1 < 2e-2, "height {h1}, slope {s1}");
+        assert!(h1 / h2 > 6.0, "height error {h1} → {h2}");
+        assert!(s1 / s2 > 3.5, "slope error {s1} → {s2}");
+    }
+
+    /// The slope is continuous across every sample (the linear interpolation's jumped by the
+    /// change of the chord's slope) and is the height's derivative.
+    #[test]
+    fn the_slope_is_continuous_and_the_heights_derivative() {
+        let z: Vec<f64> = (0..40).map(|i| ((i * 7919) % 13) as f64 * 1e-3).collect();
+        let road = RoadProfile {
+            x0_m: 0.0,
+            dx_m: 0.05,
+            left_m: z.clone(),
+            right_m: z,
+        };
+        for i in 1..38 {
+            let x = i as f64 * 0.05;
+            let (below, above) = (road.slope(Track::Left, x - 1e-9), road.slope(Track::Left, x + 1e-9));
+            assert!((below - above).abs() < 1e-5, "slope jumps at {x}: {below} vs {above}");
+            let mid = x + 0.0173;
+            let h = 1e-6;
+            let fd = (road.height_m(Track::Left, mid + h) - road.height_m(Track::Left, mid - h)) / (2.0 * h);
+            assert!((fd - road.slope(Track::Left, mid)).abs() < 1e-6, "at {mid}: {fd}");
+        }
     }
 
     #[test]
