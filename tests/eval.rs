@@ -399,3 +399,81 @@ fn the_paper_fusion_runs_on_the_paper_sensors_and_hands_over_away_from_60_kmh() 
         }
     }
 }
+
+/// With `speed_expert.lstm_weight_force_open` the LSTM share's force weight follows the gate:
+/// the fusion's `lstm_weight_force` at the first LSTM's speed, the open weight where the expert
+/// has taken over (75 km/h, the gate fully open), and the roads keep their one weight.
+#[test]
+fn a_fusion_gives_the_lstm_share_its_open_weight_where_the_speed_gate_is_open() {
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+    use roadsense::estimators::fusion::Fusion;
+    use roadsense::estimators::lstm::{LstmMode, LstmRunner};
+    use roadsense::sim::{self, SimConfig};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = scratch("fusion-open");
+    let config = dir.join("open.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"checkpoint": "{}", "lstm_weight_force": 0.7, "lstm_weight_road": 0.2,
+                "speed_expert": {{"checkpoint": "{}", "speed_deadband_kmh": 8, "speed_ramp_kmh": 4,
+                                  "lstm_weight_force_open": 0.25}}}}"#,
+            root.join("checkpoints/wheels").display(),
+            root.join("checkpoints/wheels-speed").display()
+        ),
+    )
+    .unwrap();
+    let mut fusion = Fusion::load(&config).unwrap();
+    let mut dkf = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: roadsense::vehicle::VehicleParams::paper_sedan(),
+        noise: roadsense::sensors::NoiseCase::None,
+        plant_is_linear: false,
+    };
+    for (kmh, checkpoint, wf) in [
+        (60.0, "checkpoints/wheels", 0.7),
+        (75.0, "checkpoints/wheels-speed", 0.25),
+    ] {
+        let mut sim_config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+        sim_config.seed = 47;
+        sim_config.duration_s = 2.0;
+        sim_config.speed_kmh = Some(kmh);
+        let run = sim::simulate(&sim_config, &sim::road_for(&sim_config, None).unwrap()).unwrap();
+        let fused = fusion.estimate(&run, "run").unwrap();
+        let mut member = LstmRunner::load(
+            &root.join(checkpoint),
+            roadsense::train::Backend::Flex,
+            LstmMode::Streaming,
+        )
+        .unwrap();
+        let a = member.estimate(&run, "run").unwrap();
+        let b = dkf.estimate(&run, "run").unwrap();
+        for w in roadsense::wheel::Wheel::ALL {
+            for k in (0..run.rows()).step_by(37) {
+                let want = wf * a.fz_n[w][k] + (1.0 - wf) * b.fz_n[w][k];
+                assert!(
+                    (fused.fz_n[w][k] - want).abs() < 1e-6,
+                    "{kmh} km/h force {w:?} {k}"
+                );
+                let want = 0.2 * a.road_m[w][k] + 0.8 * b.road_m[w][k];
+                assert!(
+                    (fused.road_m[w][k] - want).abs() < 1e-9,
+                    "{kmh} km/h road {w:?} {k}"
+                );
+            }
+        }
+    }
+    std::fs::write(
+        &config,
+        r#"{"checkpoint": "x", "lstm_weight_force": 0.7, "lstm_weight_road": 0.2,
+            "speed_expert": {"checkpoint": "y", "lstm_weight_force_open": 1.5}}"#,
+    )
+    .unwrap();
+    let e = Fusion::load(&config).err().unwrap().to_string();
+    assert!(
+        e.contains("open.json") && e.contains("lstm_weight_force_open"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

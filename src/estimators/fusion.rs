@@ -99,6 +99,12 @@ pub struct SpeedExpertConfig {
     /// expert would extrapolate and the first LSTM keeps its share; default 30.
     #[serde(default = "thirty")]
     pub expert_min_speed_kmh: f64,
+    /// The LSTM share's force weight where the gate is open (the fusion's `lstm_weight_force`
+    /// where it is shut, blended by the gate's weight between): away from its training
+    /// speed the DKF-UI member may deserve more of the force than at it. Default: the fusion's
+    /// `lstm_weight_force` everywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lstm_weight_force_open: Option<f64>,
 }
 
 fn thirty() -> f64 {
@@ -188,6 +194,13 @@ impl FusionConfig {
         for (name, w) in [
             ("lstm_weight_force", self.lstm_weight_force),
             ("lstm_weight_road", self.lstm_weight_road),
+            (
+                "speed_expert.lstm_weight_force_open",
+                self.speed_expert
+                    .as_ref()
+                    .and_then(|e| e.lstm_weight_force_open)
+                    .unwrap_or(0.0),
+            ),
         ] {
             if !(0.0..=1.0).contains(&w) {
                 return Err(Error::field(
@@ -328,9 +341,14 @@ impl Fusion {
 
     /// The LSTM member's estimates: the first LSTM's, or with a speed expert the per-sample
     /// mix `(1 − g)·first + g·expert` of forces and roads by the gate's weight g (the extra
-    /// columns are the first LSTM's).
-    fn lstm_estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
+    /// columns are the first LSTM's); and the gate's weights, with a speed expert.
+    fn lstm_estimate(
+        &mut self,
+        run: &Table,
+        source: &str,
+    ) -> Result<(Estimates, Option<Vec<f64>>)> {
         let mut a = self.lstm.estimate(run, source)?;
+        let mut gate_weights = None;
         if let Some((expert, gate)) = &mut self.speed_expert {
             let b = expert.estimate(run, source)?;
             let g = gate.weights(run, source)?;
@@ -344,8 +362,9 @@ impl Fusion {
                     }
                 }
             }
+            gate_weights = Some(g);
         }
-        Ok(a)
+        Ok((a, gate_weights))
     }
 
     /// Has the DKF-UI a share anywhere (else it is not run)?
@@ -353,14 +372,27 @@ impl Fusion {
         self.lstm_weight_force < 1.0
             || self.lstm_weight_road < 1.0
             || self.dkf_force_below_kmh.is_some()
+            || self
+                .speed_expert
+                .as_ref()
+                .is_some_and(|(_, g)| g.config.lstm_weight_force_open.is_some_and(|w| w < 1.0))
     }
 
-    /// The LSTM's force weight at each sample of `run`: `lstm_weight_force`, going to 0 below
-    /// `dkf_force_below_kmh` of the measured speed (over 5 km/h).
-    fn force_weights(&self, run: &Table, source: &str) -> Result<Vec<f64>> {
-        let w = self.lstm_weight_force;
+    /// The LSTM's force weight at each sample of `run`: `lstm_weight_force`, blended toward
+    /// the speed expert's `lstm_weight_force_open` by the gate's weights `gate` where it has
+    /// one, going to 0 below `dkf_force_below_kmh` of the measured speed (over 5 km/h).
+    fn force_weights(&self, run: &Table, source: &str, gate: Option<&[f64]>) -> Result<Vec<f64>> {
+        let shut = self.lstm_weight_force;
+        let open = self
+            .speed_expert
+            .as_ref()
+            .and_then(|(_, g)| g.config.lstm_weight_force_open);
+        let base: Vec<f64> = match (gate, open) {
+            (Some(g), Some(open)) => g.iter().map(|gk| (1.0 - gk) * shut + gk * open).collect(),
+            _ => vec![shut; run.rows()],
+        };
         let Some(below) = self.dkf_force_below_kmh else {
-            return Ok(vec![w; run.rows()]);
+            return Ok(base);
         };
         let (smooth, _) = super::smoothed_speed(
             run,
@@ -374,7 +406,8 @@ impl Fusion {
         )?;
         Ok(smooth
             .iter()
-            .map(|v| w * ((v * 3.6 - (below - 5.0)) / 5.0).clamp(0.0, 1.0))
+            .zip(&base)
+            .map(|(v, w)| w * ((v * 3.6 - (below - 5.0)) / 5.0).clamp(0.0, 1.0))
             .collect())
     }
 
@@ -423,12 +456,12 @@ impl Estimator for Fusion {
     }
 
     fn estimate(&mut self, run: &Table, source: &str) -> Result<Estimates> {
-        let a = self.lstm_estimate(run, source)?;
+        let (a, gate) = self.lstm_estimate(run, source)?;
         if !self.runs_dkf_ui() {
             return Ok(a);
         }
         let b = self.dkf.estimate(run, source)?;
-        let weights = self.force_weights(run, source)?;
+        let weights = self.force_weights(run, source, gate.as_deref())?;
         Ok(self.combine(a, b, &weights))
     }
 }

@@ -477,12 +477,22 @@ mod tests {
         };
         for i in 1..38 {
             let x = i as f64 * 0.05;
-            let (below, above) = (road.slope(Track::Left, x - 1e-9), road.slope(Track::Left, x + 1e-9));
-            assert!((below - above).abs() < 1e-5, "slope jumps at {x}: {below} vs {above}");
+            let (below, above) = (
+                road.slope(Track::Left, x - 1e-9),
+                road.slope(Track::Left, x + 1e-9),
+            );
+            assert!(
+                (below - above).abs() < 1e-5,
+                "slope jumps at {x}: {below} vs {above}"
+            );
             let mid = x + 0.0173;
             let h = 1e-6;
-            let fd = (road.height_m(Track::Left, mid + h) - road.height_m(Track::Left, mid - h)) / (2.0 * h);
-            assert!((fd - road.slope(Track::Left, mid)).abs() < 1e-6, "at {mid}: {fd}");
+            let fd = (road.height_m(Track::Left, mid + h) - road.height_m(Track::Left, mid - h))
+                / (2.0 * h);
+            assert!(
+                (fd - road.slope(Track::Left, mid)).abs() < 1e-6,
+                "at {mid}: {fd}"
+            );
         }
     }
 
