@@ -335,6 +335,20 @@ impl RoadProfile {
         catmull_rom(z, i, u - i as f64).1 / self.dx_m
     }
 
+    /// [`Self::height_m`] and [`Self::slope`] at once (the same values, bit for bit: the plant
+    /// needs both at every wheel and stage, and the interpolant gives them together).
+    pub fn height_and_slope(&self, track: Track, x_m: f64) -> (f64, f64) {
+        let z = self.track(track);
+        let u_raw = (x_m - self.x0_m) / self.dx_m;
+        let u = u_raw.max(0.0);
+        let i = u.floor() as usize;
+        if i + 1 >= z.len() {
+            return (*z.last().unwrap_or(&0.0), 0.0);
+        }
+        let (height, slope) = catmull_rom(z, i, u - i as f64);
+        (height, if u_raw < 0.0 { 0.0 } else { slope / self.dx_m })
+    }
+
     fn track(&self, track: Track) -> &[f64] {
         match track {
             Track::Left => &self.left_m,
@@ -462,6 +476,30 @@ mod tests {
         assert!(h1 < 5e-3 && s1 < 2e-2, "height {h1}, slope {s1}");
         assert!(h1 / h2 > 6.0, "height error {h1} → {h2}");
         assert!(s1 / s2 > 3.5, "slope error {s1} → {s2}");
+    }
+
+    #[test]
+    fn height_and_slope_together_are_the_two_apart() {
+        let road = RoadProfile {
+            x0_m: 1.0,
+            dx_m: 0.05,
+            left_m: (0..30).map(|i| ((i * 31) % 7) as f64 * 1e-3).collect(),
+            right_m: vec![0.0; 30],
+        };
+        for j in 0..400 {
+            let x = 0.5 + j as f64 * 0.0071;
+            let (h, s) = road.height_and_slope(Track::Left, x);
+            assert_eq!(
+                h.to_bits(),
+                road.height_m(Track::Left, x).to_bits(),
+                "height at {x}"
+            );
+            assert_eq!(
+                s.to_bits(),
+                road.slope(Track::Left, x).to_bits(),
+                "slope at {x}"
+            );
+        }
     }
 
     /// The slope is continuous across every sample (the linear interpolation's jumped by the

@@ -66,8 +66,7 @@ impl RoadInput<'_> {
             } else {
                 Track::Right
             };
-            z[w.index()] = self.road.height_m(track, x);
-            slope[w.index()] = self.road.slope(track, x);
+            (z[w.index()], slope[w.index()]) = self.road.height_and_slope(track, x);
         }
         (z, slope)
     }
