@@ -446,8 +446,16 @@ impl Estimator for Fusion {
         if !self.runs_dkf_ui() {
             return format!("{}{expert}", self.lstm.label());
         }
+        let open = match &self.speed_expert {
+            Some((_, g)) => g
+                .config
+                .lstm_weight_force_open
+                .map(|w| format!(", {w} off its speed"))
+                .unwrap_or_default(),
+            None => String::new(),
+        };
         format!(
-            "fusion of {}{expert} ({} force, {} road) and {}",
+            "fusion of {}{expert} ({} force{open}, {} road) and {}",
             self.lstm.label(),
             self.lstm_weight_force,
             self.lstm_weight_road,
