@@ -312,31 +312,16 @@ impl RoadProfile {
     /// Height of `track` at `x_m`, clamped to the ends, m: the Catmull-Rom interpolant of the
     /// samples ([`catmull_rom`]).
     pub fn height_m(&self, track: Track, x_m: f64) -> f64 {
-        let z = self.track(track);
-        let u = ((x_m - self.x0_m) / self.dx_m).max(0.0);
-        let i = u.floor() as usize;
-        if i + 1 >= z.len() {
-            return *z.last().unwrap_or(&0.0);
-        }
-        catmull_rom(z, i, u - i as f64).0
+        self.height_and_slope(track, x_m).0
     }
 
     /// Slope dz/dx of `track` at `x_m`, of the same interpolant (0 beyond the ends).
     pub fn slope(&self, track: Track, x_m: f64) -> f64 {
-        let z = self.track(track);
-        let u = (x_m - self.x0_m) / self.dx_m;
-        if u < 0.0 || z.len() < 2 {
-            return 0.0;
-        }
-        let i = u.floor() as usize;
-        if i + 1 >= z.len() {
-            return 0.0;
-        }
-        catmull_rom(z, i, u - i as f64).1 / self.dx_m
+        self.height_and_slope(track, x_m).1
     }
 
-    /// [`Self::height_m`] and [`Self::slope`] at once (the same values, bit for bit: the plant
-    /// needs both at every wheel and stage, and the interpolant gives them together).
+    /// Height and slope at once: the plant needs both at every wheel and stage, and the
+    /// interpolant gives them together.
     pub fn height_and_slope(&self, track: Track, x_m: f64) -> (f64, f64) {
         let z = self.track(track);
         let u_raw = (x_m - self.x0_m) / self.dx_m;
