@@ -233,6 +233,16 @@ pub struct DkfUiConfig {
     /// in it. Absent: no prior (the paper).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warp_prior_m: Option<f64>,
+    /// Order of the backward difference that gives the road's rate at sample k from the
+    /// estimated heights, where the model's accelerations see it (tyre damping,
+    /// [`FilterSystem::PreviousInput`]): 1, `(d_k − d_{k−1})/T`, the rate half a step back;
+    /// 2, `(3d_k − 4d_{k−1} + d_{k−2})/(2T)`, the rate at the sample to second order. The
+    /// plant's road is smooth between its samples, so its rate within a step is not constant
+    /// as FOH's is, and the accelerometers see it at the sample (`configs/dkfui/README.md`:
+    /// 42.1 → 33.0 N nominal on the tuning seeds). Default 2; a model without tyre damping
+    /// ignores it.
+    #[serde(default = "two")]
+    pub road_rate_order: u8,
     /// Give the warp prior the road warp the wheelbase preview implies instead of zero
     /// ([`super::warp_preview`]): the rear wheels meet the front wheels' road `a1 + a2` later,
     /// so the road's warp is the filter's own front cross-level now minus one wheelbase back
@@ -299,6 +309,10 @@ pub struct DkfUiConfig {
 
 fn one_hz() -> f64 {
     1.0
+}
+
+fn two() -> u8 {
+    2
 }
 
 fn ten() -> f64 {
@@ -378,6 +392,12 @@ impl DkfUiConfig {
                 ));
             }
             _ => {}
+        }
+        if !(1..=2).contains(&self.road_rate_order) {
+            return Err(Error::field(
+                format!("{place}: field road_rate_order"),
+                format!("must be 1 or 2, got {}", self.road_rate_order),
+            ));
         }
         let lp = self.load_transfer_lowpass_hz;
         if !(lp.is_finite() && lp > 0.0 && lp <= 100.0) {
@@ -934,8 +954,18 @@ fn static_load_per_kg(vehicle: &VehicleParams) -> PerWheel<f64> {
     PerWheel::from_fn(|w| b[w] - a[w])
 }
 
-/// Number of states of the filter with the road heights as states.
-pub const NA: usize = NX + 4;
+/// Number of states of the filter whose accelerations see the road's rate: the car's, then
+/// the two previous road inputs.
+pub const NA: usize = NX + 8;
+
+/// The backward difference of the road's rate at sample k, `Σ_j c_j d_{k−j} / T`, of
+/// order 1 or 2 (`road_rate_order`).
+fn road_rate_weights(order: u8) -> [f64; 3] {
+    match order {
+        1 => [1.0, -1.0, 0.0],
+        _ => [1.5, -2.0, 0.5],
+    }
+}
 
 /// The discrete system a [`DkfUi`] runs on.
 #[derive(Debug, Clone)]
@@ -948,11 +978,15 @@ pub enum FilterSystem {
     },
     /// A model whose accelerations see the road's rate (tyre damping), FOH: over a step the
     /// road is linear, `ṙ = (d_{k+1} − d_k)/T` in the state equation, and the accelerations
-    /// at sample k see `(d_k − d_{k−1})/T`, so the previous input is four more states
-    /// (`[ξ; d_{k−1}]`, copied exactly) and `y_k = C ξ_k + H d_k − F d_{k−1}`.
+    /// at sample k see the backward difference `Σ_j c_j d_{k−j} / T` of `road_rate_order`
+    /// ([`road_rate_weights`]), so the two previous inputs are eight more states
+    /// (`[ξ; d_{k−1}; d_{k−2}]`, copied exactly) and `y_k = C ξ_k + H d_k + F (c_1 d_{k−1} +
+    /// c_2 d_{k−2})`.
     PreviousInput {
         sys: UnknownInputSystem<NA>,
         gamma1: SMatrix<f64, NX, 4>,
+        /// The backward difference's weights `c_j`.
+        rate_weights: [f64; 3],
     },
 }
 
@@ -1065,14 +1099,20 @@ impl DkfUi {
                 ));
             }
             let p = c.nrows();
+            let rate_weights = road_rate_weights(self.config.road_rate_order);
+            let [c0, c1, c2] = rate_weights;
+            let h = &c_road + &rate * c0 + &c * DMatrix::from_fn(NX, 4, |i, j| gamma1[(i, j)]);
+            // d_{k−1} ← d_k (the input matrix), d_{k−2} ← d_{k−1}.
             let mut a = SMatrix::<f64, NA, NA>::zeros();
             a.fixed_view_mut::<NX, NX>(0, 0).copy_from(&dm.phi);
+            a.fixed_view_mut::<4, 4>(NX + 4, NX).fill_with_identity();
             let mut g_aug = SMatrix::<f64, NA, 4>::zeros();
             g_aug.fixed_view_mut::<NX, 4>(0, 0).copy_from(&g);
             g_aug.fixed_view_mut::<4, 4>(NX, 0).fill_with_identity();
             let mut c_aug = DMatrix::<f64>::zeros(p, NA);
             c_aug.view_mut((0, 0), (p, NX)).copy_from(&c);
-            c_aug.view_mut((0, NX), (p, 4)).copy_from(&(-rate));
+            c_aug.view_mut((0, NX), (p, 4)).copy_from(&(&rate * c1));
+            c_aug.view_mut((0, NX + 4), (p, 4)).copy_from(&(&rate * c2));
             let q = SVector::<f64, NA>::from_fn(|i, _| {
                 if i < NX {
                     q_of(i)
@@ -1090,6 +1130,7 @@ impl DkfUi {
                     r,
                 },
                 gamma1,
+                rate_weights,
             });
         }
         Ok(FilterSystem::Heights {
@@ -1208,6 +1249,7 @@ enum Filter {
         gdm: Box<SquareRootGdm<NA>>,
         sys: Box<UnknownInputSystem<NA>>,
         gamma1: SMatrix<f64, NX, 4>,
+        rate_weights: [f64; 3],
         dt_s: f64,
     },
 }
@@ -1218,7 +1260,8 @@ struct FilterStep {
     x: SVector<f64, NX>,
     /// Road heights r̂_k.
     road: SVector<f64, 4>,
-    /// Road rates `(r̂_k − r̂_{k−1})/T` (zero for a model without tyre damping).
+    /// Road rates, the model's backward difference of r̂ (zero for a model without tyre
+    /// damping).
     road_rate: SVector<f64, 4>,
 }
 
@@ -1241,10 +1284,15 @@ impl Filter {
                 sys: Box::new(sys),
                 gamma1,
             },
-            FilterSystem::PreviousInput { sys, gamma1 } => {
+            FilterSystem::PreviousInput {
+                sys,
+                gamma1,
+                rate_weights,
+            } => {
                 let mut x = SVector::<f64, NA>::zeros();
                 x.fixed_rows_mut::<NX>(0).copy_from(&(x0 - gamma1 * r0));
                 x.fixed_rows_mut::<4>(NX).copy_from(&r0);
+                x.fixed_rows_mut::<4>(NX + 4).copy_from(&r0);
                 Filter::PreviousInput {
                     gdm: Box::new(
                         SquareRootGdm::new(&sys, x, p0)?
@@ -1253,6 +1301,7 @@ impl Filter {
                     ),
                     sys: Box::new(sys),
                     gamma1,
+                    rate_weights,
                     dt_s,
                 }
             }
@@ -1307,14 +1356,19 @@ impl Filter {
                 }
             }
             Filter::PreviousInput {
-                gdm, gamma1, dt_s, ..
+                gdm,
+                gamma1,
+                rate_weights: [c0, c1, c2],
+                dt_s,
+                ..
             } => {
                 let s = gdm.step(y);
-                let previous = s.x.fixed_rows::<4>(NX).into_owned();
+                let previous = s.x.fixed_rows::<4>(NX);
+                let before = s.x.fixed_rows::<4>(NX + 4);
                 FilterStep {
                     x: s.x.fixed_rows::<NX>(0).into_owned() + *gamma1 * s.d,
                     road: s.d,
-                    road_rate: (s.d - previous) / *dt_s,
+                    road_rate: (s.d * *c0 + previous * *c1 + before * *c2) / *dt_s,
                 }
             }
         }
@@ -2054,10 +2108,30 @@ mod tests {
         assert_eq!(due, vec![49, 99, 199, 399, 799, 999]);
     }
 
+    /// The backward differences are exact on the polynomials of their order (Taylor): the
+    /// first on a line, the second on a parabola, whose rate at sample k is `2·a·t_k + b`.
+    #[test]
+    fn the_road_rate_weights_are_exact_to_their_order() {
+        let t = 1e-3;
+        let rate = |order: u8, f: &dyn Fn(f64) -> f64, k: f64| {
+            let w = road_rate_weights(order);
+            (0..3).map(|j| w[j] * f((k - j as f64) * t)).sum::<f64>() / t
+        };
+        let line = |x: f64| 0.3 + 2.0 * x;
+        let parabola = |x: f64| 0.3 + 2.0 * x + 500.0 * x * x;
+        let k = 7.0;
+        assert!((rate(1, &line, k) - 2.0).abs() < 1e-9);
+        assert!((rate(2, &line, k) - 2.0).abs() < 1e-9);
+        let exact = 2.0 + 1000.0 * k * t;
+        assert!((rate(2, &parabola, k) - exact).abs() < 1e-9);
+        // The first order is the rate half a step back: off by a·T on the parabola.
+        assert!((rate(1, &parabola, k) - (exact - 500.0 * t)).abs() < 1e-9);
+    }
+
     /// The doubling's steady state against two independent references: it satisfies the
     /// (discounted) Riccati equation it solves, and its gain is the gain the square-root
     /// recursion settles to from P0 (the filter of `"covariance": "recursive"`), on the
-    /// shipped default's system (the plant's linearisation, 18 states, 9 measurements).
+    /// shipped default's system (the plant's linearisation, 22 states, 9 measurements).
     #[test]
     fn the_steady_state_is_the_riccati_solution_and_the_recursions_limit() {
         let path =
