@@ -95,7 +95,7 @@ impl NoiseCase {
             roll_acc_d2ps4: 0.2 * scale,
             pitch_rate_d2ps2: 0.3 * scale,
             pitch_acc_d2ps4: 0.2 * scale,
-            zu_ddot_m2ps4: 0.06 * scale,
+            zu_ddot_m2ps4: [0.06 * scale; 4],
             speed_m2ps2: SPEED_CASE1_VARIANCE_M2PS2 * scale,
         }
     }
@@ -111,7 +111,8 @@ pub struct NoiseVariances {
     pub roll_acc_d2ps4: f64,
     pub pitch_rate_d2ps2: f64,
     pub pitch_acc_d2ps4: f64,
-    pub zu_ddot_m2ps4: f64,
+    /// The four wheel accelerometers, in the wheel order lf, lr, rf, rr (CONVENTIONS.md).
+    pub zu_ddot_m2ps4: [f64; 4],
     /// The bus speed signal `meas_speed_mps` ([`measure_speed`]), (m/s)².
     pub speed_m2ps2: f64,
 }
@@ -127,14 +128,14 @@ impl NoiseVariances {
             roll_acc_d2ps4: self.roll_acc_d2ps4 * factor,
             pitch_rate_d2ps2: self.pitch_rate_d2ps2 * factor,
             pitch_acc_d2ps4: self.pitch_acc_d2ps4 * factor,
-            zu_ddot_m2ps4: self.zu_ddot_m2ps4 * factor,
+            zu_ddot_m2ps4: self.zu_ddot_m2ps4.map(|v| v * factor),
             speed_m2ps2: self.speed_m2ps2 * factor,
         }
     }
 
     /// The variance of the delivered column `name` (as [`NoiseVariances::of_column`] names
-    /// them) × `factor`; the wheel accelerometers share one variance, so any of their four
-    /// names scales all four. `None` for a column the sensor chain does not deliver.
+    /// them) × `factor`; each wheel accelerometer has its own. `None` for a column the sensor
+    /// chain does not deliver.
     pub fn scale_column(&mut self, name: &str, factor: f64) -> Option<()> {
         let v = match name {
             "meas_zs_m" => &mut self.zs_m2,
@@ -145,10 +146,7 @@ impl NoiseVariances {
             "meas_pitch_rate_dps" => &mut self.pitch_rate_d2ps2,
             "meas_pitch_acc_dps2" => &mut self.pitch_acc_d2ps4,
             "meas_speed_mps" => &mut self.speed_m2ps2,
-            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => {
-                &mut self.zu_ddot_m2ps4
-            }
-            _ => return None,
+            _ => &mut self.zu_ddot_m2ps4[wheel_accelerometer(name)?],
         };
         *v *= factor;
         Some(())
@@ -167,10 +165,17 @@ impl NoiseVariances {
             "meas_pitch_rate_dps" => self.pitch_rate_d2ps2,
             "meas_pitch_acc_dps2" => self.pitch_acc_d2ps4,
             "meas_speed_mps" => self.speed_m2ps2,
-            _ if name.starts_with("meas_zu_ddot_") && name.ends_with("_mps2") => self.zu_ddot_m2ps4,
-            _ => return None,
+            _ => self.zu_ddot_m2ps4[wheel_accelerometer(name)?],
         })
     }
+}
+
+/// The index (wheel order lf, lr, rf, rr) of a wheel accelerometer's column
+/// `meas_zu_ddot_{lf,lr,rf,rr}_mps2`; `None` for any other name.
+fn wheel_accelerometer(name: &str) -> Option<usize> {
+    crate::wheel::Wheel::ALL
+        .into_iter()
+        .position(|w| crate::wheel::wheel_column("meas_zu_ddot", w, "mps2") == name)
 }
 
 /// Case 1's variance of the speed signal: σ = 0.02 m/s (the paper gives none; a wheel-speed
@@ -300,7 +305,7 @@ pub fn measure<R: rand::Rng>(
         pitch_rate_dps: noisy(truth.pitch_rate_dps.clone(), noise.pitch_rate_d2ps2),
         pitch_acc_dps2: noisy(pitch_acc, noise.pitch_acc_d2ps4),
         zu_ddot_mps2: [0, 1, 2, 3]
-            .map(|i| noisy(truth.zu_ddot_mps2[i].clone(), noise.zu_ddot_m2ps4)),
+            .map(|i| noisy(truth.zu_ddot_mps2[i].clone(), noise.zu_ddot_m2ps4[i])),
     }
 }
 

@@ -517,6 +517,40 @@ fn noise_scale_multiplies_the_variances_of_noise_case_1() {
         (rate(&noisy) / rate(&run) - 1.0).abs() < 0.05,
         "the pitch gyro unchanged"
     );
+    // Each wheel accelerometer has its own variance: the right-front one at 4 ×, the other
+    // three as they were (until 2026-12-24 the four shared one, so naming each of them
+    // multiplied all four by the product of the factors).
+    c.noise_channel_scale = [("meas_zu_ddot_rf_mps2".to_string(), 4.0)].into();
+    let one_wheel = sim::simulate(&c, &road).unwrap();
+    let wheel = |t: &roadsense::io::Table, w: &str| {
+        var_of(
+            t,
+            &format!("meas_zu_ddot_{w}_mps2"),
+            &format!("zu_ddot_{w}_mps2"),
+        )
+    };
+    let wheel_want = 2.0 * NoiseCase::Case1.variances().zu_ddot_m2ps4[2];
+    for w in ["lf", "lr", "rf", "rr"] {
+        let factor = if w == "rf" { 4.0 } else { 1.0 };
+        let var = wheel(&one_wheel, w);
+        assert!(
+            (var / (factor * wheel_want) - 1.0).abs() < 0.05,
+            "{w}: variance {var}, want {}",
+            factor * wheel_want
+        );
+    }
+    c.noise_channel_scale = ["lf", "lr", "rf", "rr"]
+        .map(|w| (format!("meas_zu_ddot_{w}_mps2"), 4.0))
+        .into();
+    let all_wheels = sim::simulate(&c, &road).unwrap();
+    for w in ["lf", "lr", "rf", "rr"] {
+        let var = wheel(&all_wheels, w);
+        assert!(
+            (var / (4.0 * wheel_want) - 1.0).abs() < 0.05,
+            "{w}: variance {var}, want {}",
+            4.0 * wheel_want
+        );
+    }
     c.noise_channel_scale = [("meas_zs_ddot".to_string(), 4.0)].into();
     let e = c.validate("s.json").unwrap_err().to_string();
     assert!(

@@ -519,7 +519,7 @@ fn noise_variance_si(name: &str, case: NoiseCase) -> f64 {
         "meas_zs_ddot_mps2" => v.zs_ddot_m2ps4,
         "meas_roll_acc_dps2" => v.roll_acc_d2ps4 * deg2,
         "meas_pitch_acc_dps2" => v.pitch_acc_d2ps4 * deg2,
-        _ => v.zu_ddot_m2ps4,
+        _ => v.of_column(name).unwrap_or(0.0),
     }
 }
 
