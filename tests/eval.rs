@@ -180,10 +180,34 @@ fn a_fusion_is_the_weighted_mean_of_its_members() {
         weights["lstm_weight_force"].as_f64().unwrap(),
         weights["lstm_weight_road"].as_f64().unwrap(),
     );
+    // With `lstm_weight_force_noisy` the force weight moves with the body accelerometer's
+    // noise floor: the running mean of its squared second difference over 6, in units of
+    // case 1's variance 0.06 m²/s⁴ (CONVENTIONS.md), clamped to [0, 1] — computed here from
+    // that definition. On this clean run it is ≈ 4e-4, so the weight is the clean one to
+    // 2e-4.
+    let wn = weights["lstm_weight_force_noisy"].as_f64().unwrap_or(wf);
+    let acc = run.get("meas_zs_ddot_mps2").unwrap();
+    let mut sum = 0.0;
+    let force_weight: Vec<f64> = (0..acc.len())
+        .map(|k| {
+            if k < 2 {
+                return wf;
+            }
+            let d = acc[k] - 2.0 * acc[k - 1] + acc[k - 2];
+            sum += d * d / 6.0;
+            let level = (sum / (k - 1) as f64 / 0.06).clamp(0.0, 1.0);
+            wf + (wn - wf) * level
+        })
+        .collect();
+    assert!(
+        force_weight.iter().all(|v| (v - wf).abs() < 1e-3),
+        "a clean run keeps the clean weight"
+    );
     for w in roadsense::wheel::Wheel::ALL {
         for k in (0..run.rows()).step_by(37) {
-            let want = wf * a.fz_n[w][k] + (1.0 - wf) * b.fz_n[w][k];
-            assert!((fused.fz_n[w][k] - want).abs() < 1e-9, "force {w:?} {k}");
+            let wk = force_weight[k];
+            let want = wk * a.fz_n[w][k] + (1.0 - wk) * b.fz_n[w][k];
+            assert!((fused.fz_n[w][k] - want).abs() < 1e-6, "force {w:?} {k}");
             let want = wr * a.road_m[w][k] + (1.0 - wr) * b.road_m[w][k];
             assert!((fused.road_m[w][k] - want).abs() < 1e-12, "road {w:?} {k}");
         }
@@ -403,6 +427,91 @@ fn the_paper_fusion_runs_on_the_paper_sensors_and_hands_over_away_from_60_kmh() 
 /// With `speed_expert.lstm_weight_force_open` the LSTM share's force weight follows the gate:
 /// the fusion's `lstm_weight_force` at the first LSTM's speed, the open weight where the expert
 /// has taken over (75 km/h, the gate fully open), and the roads keep their one weight.
+/// `lstm_weight_force_noisy`: the LSTM's force weight follows the body accelerometer's
+/// measured noise floor, from `lstm_weight_force` on clean sensors to the noisy weight at noise
+/// case 1's variance and above. The implied weight `(fused − dkf)/(lstm − dkf)` is read off
+/// the members' own estimates: 0.3 on a clean run, 0.8 under case 2, and under a quarter of
+/// case 1's variances 0.3 + 0.5 · 0.25 (the floor is linear in the variance: Var of the second
+/// difference of white noise is 6σ², the running mean converges as 1/√n).
+#[test]
+fn a_fusion_moves_its_force_weight_with_the_measured_noise_floor() {
+    use roadsense::estimators::Estimator;
+    use roadsense::estimators::dkf_ui::{DkfUi, DkfUiConfig};
+    use roadsense::estimators::fusion::Fusion;
+    use roadsense::estimators::lstm::{LstmMode, LstmRunner};
+    use roadsense::sim::{self, SimConfig};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = scratch("fusion-noisy");
+    let config = dir.join("noisy.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"checkpoint": "{}", "lstm_weight_force": 0.3, "lstm_weight_force_noisy": 0.8,
+                "lstm_weight_road": 0.2}}"#,
+            root.join("checkpoints/wheels").display()
+        ),
+    )
+    .unwrap();
+    let mut fusion = Fusion::load(&config).unwrap();
+    let mut member = LstmRunner::load(
+        &root.join("checkpoints/wheels"),
+        roadsense::train::Backend::Flex,
+        LstmMode::Streaming,
+    )
+    .unwrap();
+    let mut dkf = DkfUi {
+        config: DkfUiConfig::strongest(),
+        vehicle: roadsense::vehicle::VehicleParams::paper_sedan(),
+        noise: roadsense::sensors::NoiseCase::None,
+        plant_is_linear: false,
+    };
+    for (scale, want, tol) in [
+        (0.0, 0.3, 1e-3),
+        (0.25, 0.425, 0.03),
+        (4.0 / 3.0, 0.8, 1e-9),
+    ] {
+        let mut sim_config = SimConfig::load(&root.join("configs/sim/c60.json")).unwrap();
+        sim_config.seed = 48;
+        sim_config.duration_s = 2.0;
+        sim_config.noise_scale = Some(scale);
+        let run = sim::simulate(&sim_config, &sim::road_for(&sim_config, None).unwrap()).unwrap();
+        let fused = fusion.estimate(&run, "run").unwrap();
+        let a = member.estimate(&run, "run").unwrap();
+        let b = dkf.estimate(&run, "run").unwrap();
+        let mut checked = 0;
+        for w in roadsense::wheel::Wheel::ALL {
+            for k in (1000..run.rows()).step_by(13) {
+                let gap = a.fz_n[w][k] - b.fz_n[w][k];
+                if gap.abs() < 20.0 {
+                    continue;
+                }
+                let implied = (fused.fz_n[w][k] - b.fz_n[w][k]) / gap;
+                assert!(
+                    (implied - want).abs() < tol,
+                    "noise scale {scale}: weight {implied} at {w:?} {k}, want {want}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(
+            checked > 50,
+            "noise scale {scale}: {checked} samples checked"
+        );
+    }
+    std::fs::write(
+        &config,
+        r#"{"checkpoint": "x", "lstm_weight_force": 0.3, "lstm_weight_force_noisy": 1.5,
+            "lstm_weight_road": 0.2}"#,
+    )
+    .unwrap();
+    let e = Fusion::load(&config).err().unwrap().to_string();
+    assert!(
+        e.contains("noisy.json") && e.contains("lstm_weight_force_noisy"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn a_fusion_gives_the_lstm_share_its_open_weight_where_the_speed_gate_is_open() {
     use roadsense::estimators::Estimator;

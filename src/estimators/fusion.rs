@@ -32,6 +32,16 @@ pub struct FusionConfig {
     pub dkf_ui: Option<String>,
     /// The LSTM's weight for the forces, in [0, 1] (the DKF-UI's is 1 − it).
     pub lstm_weight_force: f64,
+    /// The LSTM's force weight (where a speed expert's gate is shut) once the body
+    /// accelerometer's measured noise floor reaches noise case 1's variance, blended linearly
+    /// from `lstm_weight_force` at a clean floor: the DKF-UI member's force error grows with
+    /// the sensors' noise faster than a noise-augmented LSTM's (the `wheels` LSTM: +26 % from
+    /// no noise to case 2, the default DKF-UI +110 %), so the better mix moves toward the LSTM
+    /// as the sensors get noisier. The floor is the payload's ([`super::payload::NoiseMeter`]:
+    /// the running mean of the squared second difference over 6, causal, O(1) per sample),
+    /// read from `meas_zs_ddot_mps2`. Default: `lstm_weight_force` at every noise level.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lstm_weight_force_noisy: Option<f64>,
     /// The LSTM's weight for the road heights, in [0, 1].
     pub lstm_weight_road: f64,
     /// Add the longitudinal load transfer from the measured speed `meas_speed_mps` to the
@@ -177,6 +187,8 @@ pub struct Fusion {
     pub lstm: LstmRunner,
     pub dkf: DkfUi,
     pub lstm_weight_force: f64,
+    /// [`FusionConfig::lstm_weight_force_noisy`].
+    pub lstm_weight_force_noisy: Option<f64>,
     pub lstm_weight_road: f64,
     pub speed_expert: Option<(Box<dyn Estimator + Send>, SpeedGate)>,
     /// [`FusionConfig::dkf_force_below_kmh`].
@@ -194,6 +206,10 @@ impl FusionConfig {
         for (name, w) in [
             ("lstm_weight_force", self.lstm_weight_force),
             ("lstm_weight_road", self.lstm_weight_road),
+            (
+                "lstm_weight_force_noisy",
+                self.lstm_weight_force_noisy.unwrap_or(0.0),
+            ),
             (
                 "speed_expert.lstm_weight_force_open",
                 self.speed_expert
@@ -333,6 +349,7 @@ impl Fusion {
                 plant_is_linear: false,
             },
             lstm_weight_force: c.lstm_weight_force,
+            lstm_weight_force_noisy: c.lstm_weight_force_noisy,
             lstm_weight_road: c.lstm_weight_road,
             speed_expert,
             dkf_force_below_kmh: c.dkf_force_below_kmh,
@@ -378,18 +395,40 @@ impl Fusion {
                 .is_some_and(|(_, g)| g.config.lstm_weight_force_open.is_some_and(|w| w < 1.0))
     }
 
-    /// The LSTM's force weight at each sample of `run`: `lstm_weight_force`, blended toward
-    /// the speed expert's `lstm_weight_force_open` by the gate's weights `gate` where it has
-    /// one, going to 0 below `dkf_force_below_kmh` of the measured speed (over 5 km/h).
+    /// The LSTM's force weight at each sample of `run`: `lstm_weight_force` (toward
+    /// `lstm_weight_force_noisy` as the measured noise floor rises to case 1's), blended
+    /// toward the speed expert's `lstm_weight_force_open` by the gate's weights `gate` where
+    /// it has one, going to 0 below `dkf_force_below_kmh` of the measured speed (over 5 km/h).
     fn force_weights(&self, run: &Table, source: &str, gate: Option<&[f64]>) -> Result<Vec<f64>> {
-        let shut = self.lstm_weight_force;
+        let shut: Vec<f64> = match self.lstm_weight_force_noisy {
+            None => vec![self.lstm_weight_force; run.rows()],
+            Some(noisy) => {
+                let acc = run.get("meas_zs_ddot_mps2").ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "{source}: a fusion with lstm_weight_force_noisy needs the column \
+                         meas_zs_ddot_mps2 (the body accelerometer, whose noise floor it reads)"
+                    ))
+                })?;
+                let mut meter = super::payload::NoiseMeter::default();
+                acc.iter()
+                    .map(|&a| {
+                        let t = meter.push(a).clamp(0.0, 1.0);
+                        (1.0 - t) * self.lstm_weight_force + t * noisy
+                    })
+                    .collect()
+            }
+        };
         let open = self
             .speed_expert
             .as_ref()
             .and_then(|(_, g)| g.config.lstm_weight_force_open);
         let base: Vec<f64> = match (gate, open) {
-            (Some(g), Some(open)) => g.iter().map(|gk| (1.0 - gk) * shut + gk * open).collect(),
-            _ => vec![shut; run.rows()],
+            (Some(g), Some(open)) => g
+                .iter()
+                .zip(&shut)
+                .map(|(gk, s)| (1.0 - gk) * s + gk * open)
+                .collect(),
+            _ => shut,
         };
         let Some(below) = self.dkf_force_below_kmh else {
             return Ok(base);
@@ -454,8 +493,12 @@ impl Estimator for Fusion {
                 .unwrap_or_default(),
             None => String::new(),
         };
+        let noisy = self
+            .lstm_weight_force_noisy
+            .map(|w| format!(" ({w} noisy)"))
+            .unwrap_or_default();
         format!(
-            "fusion of {}{expert} ({} force{open}, {} road) and {}",
+            "fusion of {}{expert} ({}{noisy} force{open}, {} road) and {}",
             self.lstm.label(),
             self.lstm_weight_force,
             self.lstm_weight_road,
