@@ -537,8 +537,14 @@ pub struct UnknownInputSystem<const N: usize = NX> {
 }
 
 /// How closely a steady-state covariance must satisfy the filter's Riccati equation (the
-/// residual's largest entry over the solution's) for its gain to be used.
-pub const RICCATI_RESIDUAL: f64 = 1e-8;
+/// residual's largest entry over the solution's) for its gain to be used. The doubling's
+/// answers on the nonlinear plant's runs lie at 1e-10–2e-8 (the 22-state filter's); the
+/// linear plant's pathological ones, where rounding in the invisible warp's huge part swamps
+/// the rest, at 1e-5–1e-4. 1e-8 until 2026-12-24 (night): it refused 36 of the 3816 settles of
+/// `configs/eval/unseen.json`, all at 1.0–1.8e-8, so which of those runs fell back to the
+/// recursion turned on rounding (reordering the doubling's products moved the payload
+/// filter's band-limited road at 40→100 km/h by 4 %; at 1e-7 by 2e-7).
+pub const RICCATI_RESIDUAL: f64 = 1e-7;
 
 /// The projected square-root Gillijns–De Moor filter on an [`UnknownInputSystem`].
 #[derive(Debug, Clone)]
