@@ -504,23 +504,14 @@ fn measurement_row(name: &str) -> Option<(Observed, f64)> {
     })
 }
 
-/// Noise variance (SI²) of a measurement under a noise case.
+/// Noise variance (SI²) of a measurement under a noise case: the column's variance in its
+/// own unit, times the square of its factor to SI ([`measurement_row`]).
 fn noise_variance_si(name: &str, case: NoiseCase) -> f64 {
     if !name.starts_with("meas_") {
         return 0.0; // a true signal carries no noise
     }
-    let v = case.variances();
-    let deg2 = units::rad_from_deg(1.0).powi(2);
-    match name {
-        "meas_zs_m" => v.zs_m2,
-        "meas_zs_dot_mps" => v.zs_dot_m2ps2,
-        "meas_roll_rate_dps" => v.roll_rate_d2ps2 * deg2,
-        "meas_pitch_rate_dps" => v.pitch_rate_d2ps2 * deg2,
-        "meas_zs_ddot_mps2" => v.zs_ddot_m2ps4,
-        "meas_roll_acc_dps2" => v.roll_acc_d2ps4 * deg2,
-        "meas_pitch_acc_dps2" => v.pitch_acc_d2ps4 * deg2,
-        _ => v.of_column(name).unwrap_or(0.0),
-    }
+    let factor = measurement_row(name).map_or(1.0, |(_, f)| f);
+    case.variances().of_column(name).unwrap_or(0.0) * (factor * factor)
 }
 
 /// A linear discrete system with unknown input and direct feedthrough:
